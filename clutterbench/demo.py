@@ -1,0 +1,55 @@
+"""The main job on the embedded default: generate a small dataset, train the particle LDP briefly,
+and compare methods on the held-out clutters."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+from .datagen.pipeline import GenConfig, generate_dataset
+from .eval.env import EpisodeConfig
+from .eval.runner import evaluate
+from .zoo.checkpoint import CONFIG, load_checkpoint
+from .zoo.train import TrainConfig, train
+
+DEMO_DATA = GenConfig(scenario="demo", train_clutters=40, test_clutters=10, seed=0, directions=9)
+DEMO_TRAIN = TrainConfig(steps=500, batch_size=16, lr=2e-3, seed=0)
+DEMO_METHODS = ["naive", "wo-dp", "oracle-up", "oracle"]
+
+
+def run_demo(out: Path, fresh: bool = False, quiet: bool = False) -> int:
+    if fresh and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    times = {}
+    t = time.perf_counter()
+    data = out / "data"
+    generate_dataset(data, DEMO_DATA, workers=min(2, os.cpu_count() or 1), progress=not quiet)
+    times["datagen_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    ckpt = out / "ldp-particle.demo"
+    if not (ckpt / CONFIG).is_file():
+        train("ldp-particle", data, ckpt, DEMO_TRAIN, progress=not quiet)
+    model = load_checkpoint(ckpt)
+    times["train_s"] = time.perf_counter() - t
+    metrics = json.loads((ckpt / "metrics.json").read_text())
+
+    t = time.perf_counter()
+    r = evaluate(data, DEMO_METHODS, out / "eval", checkpoints={"dynamics": model}, cfg=EpisodeConfig(), progress=not quiet)
+    times["eval_s"] = time.perf_counter() - t
+
+    print()
+    print(f"ldp-particle.demo: held-out relation accuracy {metrics['test']['accuracy']:.3f} "
+          f"(F1 {metrics['test']['f1']:.3f}, n={metrics['test']['samples']}); train loss "
+          f"{metrics['train_loss_first10']:.3f} -> {metrics['train_loss_last10']:.3f}")
+    print()
+    print(r["table"])
+    print()
+    print("stage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
+    print(f"outputs: {out} (data/, ldp-particle.demo/, eval/results.json, eval/recordings/*/*.rrd)")
+    (out / "demo_times.json").write_text(json.dumps(times, indent=2) + "\n")
+    return 0

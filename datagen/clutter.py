@@ -1,0 +1,136 @@
+"""Scenarios and clutter generation: objects dropped one at a time into a pile that settles.
+
+A clutter is fully described by a JSON spec (``ClutterSpec.to_json``): the objects (category +
+parameters), their settled poses, the scenario and seed. Rebuilding a scene from the spec gives
+the same physics bit for bit, so every probe and every evaluation episode can be replayed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .objects import CATEGORIES, ObjectGeometry, ObjectSpec, build_geometry, sample_spec
+from .sim import TABLE_HALF, Sim, vec_to_pose
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A category mix (name -> weight), an object-count range and the drop area half-width (m)."""
+
+    name: str
+    categories: dict
+    min_objects: int
+    max_objects: int
+    spread: float = 0.08
+    doc: str = ""
+
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in [
+        Scenario(
+            "demo",
+            {"box": 0.5, "can": 0.25, "bowl": 0.25},
+            min_objects=5,
+            max_objects=7,
+            spread=0.07,
+            doc="Skeleton mix of boxes, cans and bowls (concave); small piles for the embedded demo.",
+        ),
+    ]
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; expected one of {sorted(SCENARIOS)}")
+    return SCENARIOS[name]
+
+
+class UnstableClutter(RuntimeError):
+    """The pile did not come to rest on the table; the message says why."""
+
+
+@dataclasses.dataclass
+class ClutterSpec:
+    scenario: str
+    seed: int
+    objects: list[ObjectSpec]
+    poses: np.ndarray  # (n,7) settled poses
+
+    def geometries(self) -> list[ObjectGeometry]:
+        return [build_geometry(o) for o in self.objects]
+
+    def to_json(self) -> dict:
+        return {
+            "scenario": self.scenario,
+            "seed": int(self.seed),
+            "objects": [o.to_json() for o in self.objects],
+            "poses": [[float(x) for x in p] for p in self.poses],
+        }
+
+    @staticmethod
+    def from_json(d: dict) -> "ClutterSpec":
+        return ClutterSpec(
+            scenario=d["scenario"],
+            seed=int(d["seed"]),
+            objects=[ObjectSpec.from_json(o) for o in d["objects"]],
+            poses=np.asarray(d["poses"], dtype=np.float64).reshape(-1, 7),
+        )
+
+
+def random_quaternion(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def off_table(poses: np.ndarray) -> np.ndarray:
+    return (np.abs(poses[:, 0]) > TABLE_HALF[0]) | (np.abs(poses[:, 1]) > TABLE_HALF[1]) | (poses[:, 2] < -0.01)
+
+
+def generate_clutter(scenario: str, seed: int, max_redrops: int = 3) -> ClutterSpec:
+    """Drop a pile for ``scenario`` from ``seed``; raises :class:`UnstableClutter` with its reason."""
+    sc = get_scenario(scenario)
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(sc.min_objects, sc.max_objects + 1))
+    names = sorted(sc.categories)
+    w = np.array([sc.categories[c] for c in names], dtype=float)
+    cats = rng.choice(names, size=n, p=w / w.sum())
+    objects = [sample_spec(str(c), rng) for c in cats]
+    geoms = [build_geometry(o) for o in objects]
+
+    sim = Sim()
+    for k, g in enumerate(geoms):
+        radius = float(np.linalg.norm(g.extent()) / 2)
+        for attempt in range(max_redrops + 1):
+            xy = rng.uniform(-sc.spread, sc.spread, size=2)
+            z = sim.top_z_over(xy, radius) + radius + 0.005
+            pose = np.concatenate([xy, [z], random_quaternion(rng)])
+            if attempt == 0:
+                sim.add_object(g, pose)
+            else:
+                sim.bodies[k].set_linear_velocity(np.zeros(3))
+                sim.bodies[k].set_angular_velocity(np.zeros(3))
+                sim.entities[k].set_pose(vec_to_pose(pose))
+            sim.settle(max_steps=240, speed=0.02)
+            if not off_table(sim.poses()[k : k + 1])[0]:
+                break
+        else:
+            raise UnstableClutter(f"seed {seed}: object {k} ({g.category}) rolled off the table {max_redrops + 1} times")
+    sim.settle(max_steps=1200, speed=0.005)
+    poses = sim.poses()
+    if off_table(poses).any():
+        raise UnstableClutter(f"seed {seed}: objects {np.flatnonzero(off_table(poses)).tolist()} left the table")
+    # Canonicalise: a scene rebuilt from the recorded poses must itself be at rest, because every
+    # probe and episode starts from such a rebuild.
+    re = Sim.from_poses(geoms, poses)
+    re.settle(max_steps=1200, speed=0.005)
+    if re.max_speed() > 0.005:
+        raise UnstableClutter(f"seed {seed}: pile did not come to rest (max speed {re.max_speed():.3f} m/s)")
+    poses = re.poses()
+    return ClutterSpec(scenario=scenario, seed=seed, objects=objects, poses=poses)
+
+
+__all__ = ["CATEGORIES", "SCENARIOS", "ClutterSpec", "Scenario", "UnstableClutter", "generate_clutter", "get_scenario"]

@@ -1,0 +1,227 @@
+"""The generator: clutters -> observations -> probes -> webdataset shards + manifest.
+
+Record kinds (one shard stream each, ``<kind>-<split>-%06d.tar``):
+
+- ``clutters``   one per scene. ``json``: clutter spec (objects, settled poses, seed), target,
+  visible objects; ``points.npy`` (N,3) f32 m; ``labels.npy`` (N,) i32; ``support.npy`` (n,n) u8
+  ground-truth support graph; ``adjacency.npy`` (n,n) u8 observed adjacency.
+- ``directions`` one per object per scene. ``directions.npy`` (q,3) f32; ``translation.npy`` and
+  ``rotation.npy`` (q,n) f32 (m, rad) of every other object; ``scores.npy`` (q,) f32.
+- ``dynamics``   one per (i, j, d) with j adjacent to i in the observation. ``pts_i.npy``,
+  ``pts_j.npy`` (r,3) f32 farthest-point-sampled particles of the observed clouds;
+  ``direction.npy`` (3,) f32; ``json``: moved label, translation, rotation.
+
+Train and test clutters come from disjoint seed ranges (see :func:`clutter_seed`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..datasets.manifest import MANIFEST, load_manifest, make_manifest, write_json_atomic
+from ..datasets.shards import ShardSetWriter
+from .clutter import UnstableClutter, generate_clutter, get_scenario
+from .observe import Camera, adjacency, farthest_point_sample, observe_raycast
+from .probe import choose_target, hemisphere_directions, sweep
+from .sim import PullConfig, Thresholds
+
+SPLIT_OFFSET = {"train": 0, "test": 500_000}
+KINDS = ("clutters", "directions", "dynamics")
+
+
+@dataclasses.dataclass(frozen=True)
+class GenConfig:
+    scenario: str = "demo"
+    train_clutters: int = 8
+    test_clutters: int = 4
+    seed: int = 0
+    directions: int = 9
+    num_points: int = 4096
+    particles: int = 256
+    shard_size: int = 500
+    adjacency_eps: float = 0.02
+
+    def validate(self) -> None:
+        get_scenario(self.scenario)
+        for name in ("train_clutters", "directions", "num_points", "particles", "shard_size"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
+        if self.test_clutters < 0:
+            raise ValueError(f"test-clutters must be zero or positive, got {self.test_clutters!r}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be zero or positive, got {self.seed!r}")
+        hemisphere_directions(self.directions)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def config_hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_json(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def clutter_seed(seed: int, split: str, index: int) -> int:
+    """Seed of candidate clutter ``index`` of a split: disjoint ranges per split (1e6 per base seed)."""
+    return seed * 1_000_000 + SPLIT_OFFSET[split] + index
+
+
+def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
+    """All records of one clutter, or ``None`` (with the reason) if the pile was unstable."""
+    try:
+        spec = generate_clutter(cfg.scenario, seed)
+    except UnstableClutter as e:
+        return {"rejected": str(e)}
+    geoms = spec.geometries()
+    n = len(geoms)
+    th, pull = Thresholds(), PullConfig()
+    obs = observe_raycast(geoms, spec.poses, camera=Camera(), num_points=cfg.num_points, seed=seed)
+    dirs = hemisphere_directions(cfg.directions)
+    sw = sweep(geoms, spec.poses, dirs, th, pull)
+    support = sw.support_graph()
+    visible = np.zeros(n, bool)
+    visible[obs.visible()] = True
+    target = choose_target(support, visible)
+    adj = adjacency(obs, n, cfg.adjacency_eps)
+    particles = {k: farthest_point_sample(obs.object_points(k), cfg.particles).astype(np.float32) for k in np.flatnonzero(visible)}
+
+    meta = {"clutter": spec.to_json(), "target": target, "visible": np.flatnonzero(visible).tolist(), "n": n}
+    clutter = {"json": meta, "points.npy": obs.points, "labels.npy": obs.labels,
+               "support.npy": support.astype(np.uint8), "adjacency.npy": adj.astype(np.uint8)}
+    directions = []
+    scores = sw.scores
+    for i in range(n):
+        directions.append({"json": {"object": i, "best": int(sw.best_direction[i]), "seed": seed},
+                           "directions.npy": dirs.astype(np.float32),
+                           "translation.npy": sw.translation[i].astype(np.float32),
+                           "rotation.npy": sw.rotation[i].astype(np.float32),
+                           "scores.npy": scores[i].astype(np.float32)})
+    dynamics = []
+    moved = sw.moved
+    for i in particles:
+        for j in np.flatnonzero(adj[i]):
+            for k in range(len(dirs)):
+                dynamics.append(((int(i), int(j), k), {
+                    "json": {"i": int(i), "j": int(j), "direction_index": k, "seed": seed,
+                             "moved": bool(moved[i, k, j]), "translation": float(sw.translation[i, k, j]),
+                             "rotation": float(sw.rotation[i, k, j])},
+                    "pts_i.npy": particles[i], "pts_j.npy": particles[int(j)],
+                    "direction.npy": dirs[k].astype(np.float32)}))
+    return {"clutter": clutter, "directions": directions, "dynamics": dynamics,
+            "stats": {"n": n, "rollouts": n * len(dirs), "pairs": len(dynamics), "positives": int(sum(d[1]["json"]["moved"] for d in dynamics))}}
+
+
+def _candidates(cfg: GenConfig, split: str, count: int):
+    # Rejected seeds are skipped deterministically; 4x headroom bounds the search.
+    for index in range(count * 4 + 8):
+        yield index, clutter_seed(cfg.seed, split, index)
+
+
+def _label_job(args):
+    cfg, seed = args
+    return label_clutter(cfg, seed)
+
+
+def generate_dataset(out: str | os.PathLike, cfg: GenConfig, workers: int = 1, progress: bool = True) -> dict:
+    """Generate (or confirm) the dataset of ``cfg`` in ``out``; returns the manifest.
+
+    An ``out`` that already holds a different dataset, or files that are not a dataset, is refused
+    before anything is written. Shards go to ``out/.partial`` and are moved into place, manifest last.
+    """
+    cfg.validate()
+    if workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    out = Path(out)
+    if out.exists():
+        if not out.is_dir():
+            raise ValueError(f"output {out} exists and is not a directory")
+        if (out / MANIFEST).is_file():
+            m = load_manifest(out)
+            if m["generator"] != cfg.to_json():
+                raise ValueError(f"output directory {out} already holds a different dataset (config {m['generator']}); choose another --out")
+            return m
+        # shard files of an interrupted run (moved into place, manifest not yet written) are redone
+        leftovers = [p.name for p in out.iterdir() if p.name != ".partial" and not _is_shard_name(p.name)]
+        if leftovers:
+            raise ValueError(f"output directory {out} is not empty and holds no clutterbench manifest ({len(leftovers)} entries); choose an empty or new --out")
+    from tqdm import tqdm
+
+    work = out / ".partial"
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    shards, summary = [], {"rejected": [], "splits": {}}
+    try:
+        for split, count in (("train", cfg.train_clutters), ("test", cfg.test_clutters)):
+            if count == 0:
+                continue
+            writers = {k: ShardSetWriter(work, k, split, cfg.shard_size) for k in KINDS}
+            accepted, stats = 0, {"clutters": 0, "objects": 0, "rollouts": 0, "pairs": 0, "positives": 0}
+            bar = tqdm(total=count, desc=f"datagen {cfg.scenario}/{split}", unit="clutter", disable=not progress, file=sys.stderr)
+            pool = ProcessPoolExecutor(workers) if workers > 1 else None
+            candidates = [seed for _, seed in _candidates(cfg, split, count)]
+            pos = 0
+            while accepted < count and pos < len(candidates):
+                # Label the next batch in parallel but consume it in seed order: same bytes for any
+                # worker count. A batch never exceeds what is still needed (plus idle workers).
+                batch = candidates[pos : pos + max(workers, count - accepted)]
+                pos += len(batch)
+                jobs = [(cfg, seed) for seed in batch]
+                results = list(pool.map(_label_job, jobs)) if pool else map(_label_job, jobs)
+                for rec, seed in zip(results, batch):
+                    if accepted == count:
+                        break
+                    if "rejected" in rec:
+                        summary["rejected"].append(rec["rejected"])
+                        continue
+                    key = f"c{seed:09d}"
+                    writers["clutters"].write(key, rec["clutter"])
+                    for d in rec["directions"]:
+                        writers["directions"].write(f"{key}_o{d['json']['object']:02d}", d)
+                    for (i, j, k), d in rec["dynamics"]:
+                        writers["dynamics"].write(f"{key}_o{i:02d}_o{j:02d}_d{k:02d}", d)
+                    stats["clutters"] += 1
+                    stats["objects"] += rec["stats"]["n"]
+                    for f in ("rollouts", "pairs", "positives"):
+                        stats[f] += rec["stats"][f]
+                    accepted += 1
+                    bar.update(1)
+            if pool:
+                pool.shutdown(cancel_futures=True)
+            bar.close()
+            if accepted < count:
+                raise RuntimeError(f"only {accepted} of {count} {split} clutters were stable; see rejections {summary['rejected'][:3]}")
+            for w in writers.values():
+                shards += w.close()
+            summary["splits"][split] = stats
+        for s in shards:
+            os.replace(work / s.file, out / s.file)
+        manifest = make_manifest(
+            cfg.scenario, cfg.to_json(), shards,
+            extra={"code_version": __version__, "sapien_version": _sapien_version(), "config_hash": cfg.config_hash(),
+                   "thresholds": dataclasses.asdict(Thresholds()), "pull": dataclasses.asdict(PullConfig()),
+                   "camera": dataclasses.asdict(Camera()), "summary": summary},
+        )
+        write_json_atomic(out / MANIFEST, manifest)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return manifest
+
+
+def _is_shard_name(name: str) -> bool:
+    return name.endswith(".tar") and name.split("-")[0] in KINDS
+
+
+def _sapien_version() -> str:
+    from importlib.metadata import version
+
+    return version("sapien")

@@ -1,0 +1,133 @@
+"""Physics probes: deterministic what-if retrievals in fresh scenes, and the labels derived from them.
+
+``probe(spec, i, d)`` rebuilds the settled clutter in a fresh SAPIEN scene, retrieves object i
+kinematically along d, and reports every other object's translation (m) and rotation (rad) change.
+From a full sweep of directions we derive direction scores, each object's best direction, the
+ground-truth support graph (i -> j: retrieving i along its best direction moves j) and the target.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .objects import ObjectGeometry
+from .sim import PullConfig, Sim, Thresholds, pose_change
+
+SCORE_SCALE = 0.05  # m of summed displacement at which the direction score falls to 1/e
+
+
+def hemisphere_directions(q: int = 9) -> np.ndarray:
+    """(q,3) unit retrieval directions: straight up first, then rings at 45 deg and horizontal.
+
+    q = 1 + 2k: k azimuths at 45 deg elevation, k azimuths (offset by half a step) horizontal.
+    """
+    if q < 1 or (q - 1) % 2:
+        raise ValueError(f"direction count {q} must be 1 + 2k (up, k tilted, k horizontal)")
+    k = (q - 1) // 2
+    out = [np.array([0.0, 0.0, 1.0])]
+    for ring, (elev, offset) in enumerate([(np.pi / 4, 0.0), (0.0, 0.5)]):
+        for a in range(k):
+            az = 2 * np.pi * (a + offset) / k
+            out.append(np.array([np.cos(elev) * np.cos(az), np.cos(elev) * np.sin(az), np.sin(elev)]))
+    return np.stack(out)
+
+
+@dataclasses.dataclass
+class ProbeResult:
+    """translation / rotation: (n,) change of every object (the pulled one set to 0)."""
+
+    translation: np.ndarray
+    rotation: np.ndarray
+
+
+def probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, direction: np.ndarray,
+          present: np.ndarray | None = None, pull: PullConfig = PullConfig()) -> ProbeResult:
+    sim = Sim.from_poses(geoms, poses, present)
+    before = sim.poses()
+    sim.pull(i, direction, pull)
+    dt, dr = pose_change(before, sim.poses())
+    dt[i] = dr[i] = 0.0
+    if present is not None:
+        dt[~present] = dr[~present] = 0.0
+    return ProbeResult(np.nan_to_num(dt), np.nan_to_num(dr))
+
+
+def null_probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, pull: PullConfig = PullConfig()) -> ProbeResult:
+    """Object i held still for the length of a pull: the noise floor of the measurement."""
+    sim = Sim.from_poses(geoms, poses)
+    before = sim.poses()
+    sim.bodies[i].set_kinematic(True)
+    sim.step(pull.steps + pull.hold)
+    dt, dr = pose_change(before, sim.poses())
+    dt[i] = dr[i] = 0.0
+    return ProbeResult(dt, dr)
+
+
+def direction_score(translation: np.ndarray, th: Thresholds) -> np.ndarray:
+    """Score in (0, 1], higher is safer: exp(-summed displacement above the noise floor / 5 cm).
+
+    translation: (..., n) per-object translations (m).
+    """
+    excess = np.clip(np.asarray(translation) - th.floor, 0.0, None).sum(-1)
+    return np.exp(-excess / SCORE_SCALE)
+
+
+@dataclasses.dataclass
+class SweepResult:
+    """Directions sweep of every object: translation/rotation (n, q, n) [pulled, direction, other]."""
+
+    directions: np.ndarray  # (q,3)
+    translation: np.ndarray
+    rotation: np.ndarray
+    thresholds: Thresholds
+
+    @property
+    def moved(self) -> np.ndarray:
+        return self.thresholds.moved(self.translation, self.rotation)
+
+    @property
+    def scores(self) -> np.ndarray:
+        """(n, q) direction scores."""
+        return direction_score(self.translation, self.thresholds)
+
+    @property
+    def best_direction(self) -> np.ndarray:
+        """(n,) index of the best direction per object (first wins ties, so 'up' is preferred)."""
+        return np.argmax(self.scores, axis=1)
+
+    def support_graph(self) -> np.ndarray:
+        """(n,n) bool, [i, j] = retrieving i along its best direction moves j."""
+        n = self.translation.shape[0]
+        return self.moved[np.arange(n), self.best_direction]
+
+
+def sweep(geoms: list[ObjectGeometry], poses: np.ndarray, directions: np.ndarray,
+          th: Thresholds = Thresholds(), pull: PullConfig = PullConfig(), progress=None) -> SweepResult:
+    n, q = len(geoms), len(directions)
+    tr = np.zeros((n, q, n))
+    ro = np.zeros((n, q, n))
+    for i in range(n):
+        for k, d in enumerate(directions):
+            r = probe(geoms, poses, i, d, pull=pull)
+            tr[i, k], ro[i, k] = r.translation, r.rotation
+            if progress is not None:
+                progress(1)
+    return SweepResult(directions, tr, ro, th)
+
+
+def transitive_closure(adj: np.ndarray) -> np.ndarray:
+    reach = adj.copy().astype(bool)
+    for k in range(len(reach)):
+        reach |= reach[:, [k]] & reach[[k], :]
+    np.fill_diagonal(reach, False)
+    return reach
+
+
+def choose_target(support: np.ndarray, visible: np.ndarray) -> int:
+    """Target rule: the visible object with the largest transitive support set (objects that must
+    go first); ties go to the lowest index."""
+    size = transitive_closure(support).sum(1)
+    size = np.where(visible, size, -1)
+    return int(np.argmax(size))

@@ -1,0 +1,207 @@
+"""SAPIEN CPU physics: tables, objects, settling, and the kinematic retrieval pull.
+
+Poses are stored as 7-vectors ``[x, y, z, qw, qx, qy, qz]`` (metres, SAPIEN's wxyz quaternion).
+Every physics what-if runs in a *fresh* scene rebuilt from poses: SAPIEN's ``pack()/unpack()`` does
+not restore contact caches, so the same pull repeated in one scene differs by centimetres, while a
+fresh scene is bit-identical run to run and across processes (DESIGN.md §2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import numpy as np
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")  # "Failed to find system libvulkan": we never render here
+    import sapien
+    import sapien.physx as physx
+
+from .objects import ObjectGeometry
+
+TIMESTEP = 1.0 / 240.0
+TABLE_HALF = (0.4, 0.4, 0.025)  # table top at z = 0
+GRAVITY = -9.81
+
+
+@dataclasses.dataclass(frozen=True)
+class PullConfig:
+    """Kinematic retrieval: move the object ``distance`` m along d over ``steps``, then hold ``hold`` steps."""
+
+    distance: float = 0.20
+    steps: int = 120
+    hold: int = 60
+
+
+@dataclasses.dataclass(frozen=True)
+class Thresholds:
+    """An object 'moved' when it translated more than ``translation`` m or rotated more than
+    ``rotation`` rad. ``floor`` m is the null-rollout noise under which a translation counts as 0
+    in accumulated displacement."""
+
+    translation: float = 0.01
+    rotation: float = float(np.deg2rad(10.0))
+    floor: float = 0.003
+
+    def moved(self, dt: np.ndarray, dr: np.ndarray) -> np.ndarray:
+        return (np.asarray(dt) > self.translation) | (np.asarray(dr) > self.rotation)
+
+
+def pose_to_vec(p: sapien.Pose) -> np.ndarray:
+    return np.concatenate([np.asarray(p.p, dtype=np.float64), np.asarray(p.q, dtype=np.float64)])
+
+
+def vec_to_pose(v) -> sapien.Pose:
+    v = np.asarray(v, dtype=np.float64)
+    return sapien.Pose(p=v[:3].astype(np.float32), q=v[3:7].astype(np.float32))
+
+
+def quat_angle(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """Rotation angle (rad) between wxyz quaternions, broadcasting over leading axes."""
+    d = np.abs(np.sum(np.asarray(q0) * np.asarray(q1), axis=-1))
+    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+
+
+def pose_change(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(n,7) poses -> translation (n,) m and rotation (n,) rad."""
+    return np.linalg.norm(after[:, :3] - before[:, :3], axis=1), quat_angle(before[:, 3:], after[:, 3:])
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def transform_points(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ quat_to_matrix(pose[3:]).T + pose[:3]
+
+
+class Sim:
+    """A physics-only SAPIEN scene holding a table and a list of objects (index = object id).
+
+    Removed objects stay in ``bodies`` as ``None`` so that ids never shift.
+    """
+
+    def __init__(self) -> None:
+        self.scene = sapien.Scene([physx.PhysxCpuSystem()])
+        self.scene.set_timestep(TIMESTEP)
+        self.bodies: list[physx.PhysxRigidDynamicComponent | None] = []
+        self.entities: list[sapien.Entity | None] = []
+        self._add_table()
+
+    def _add_table(self) -> None:
+        mat = physx.PhysxMaterial(0.6, 0.6, 0.0)
+        body = physx.PhysxRigidStaticComponent()
+        body.attach(physx.PhysxCollisionShapeBox(half_size=np.array(TABLE_HALF, dtype=np.float32), material=mat))
+        ent = sapien.Entity()
+        ent.name = "table"
+        ent.add_component(body)
+        ent.set_pose(sapien.Pose(p=[0.0, 0.0, -TABLE_HALF[2]]))
+        self.scene.add_entity(ent)
+
+    def add_object(self, geom: ObjectGeometry, pose: np.ndarray, name: str = "") -> int:
+        mat = physx.PhysxMaterial(geom.friction, geom.friction, 0.0)
+        body = physx.PhysxRigidDynamicComponent()
+        for part in geom.parts:
+            shape = physx.PhysxCollisionShapeConvexMesh(
+                vertices=np.ascontiguousarray(part, dtype=np.float32), scale=np.ones(3, dtype=np.float32), material=mat
+            )
+            shape.set_density(geom.density)
+            body.attach(shape)
+        if len(body.collision_shapes) != len(geom.parts):  # PhysX silently drops shapes that fail to cook
+            raise RuntimeError(f"{len(geom.parts) - len(body.collision_shapes)} convex parts of a {geom.category} failed to cook")
+        body.set_max_depenetration_velocity(1.0)
+        body.set_angular_damping(0.5)
+        body.set_linear_damping(0.1)
+        ent = sapien.Entity()
+        ent.name = name or f"obj{len(self.bodies)}"
+        ent.add_component(body)
+        ent.set_pose(vec_to_pose(pose))
+        self.scene.add_entity(ent)
+        self.bodies.append(body)
+        self.entities.append(ent)
+        return len(self.bodies) - 1
+
+    @classmethod
+    def from_poses(cls, geoms: list[ObjectGeometry], poses: np.ndarray, present: np.ndarray | None = None) -> "Sim":
+        """Fresh scene with every present object at its pose (velocities zero)."""
+        sim = cls()
+        for k, (g, p) in enumerate(zip(geoms, poses)):
+            sim.add_object(g, p)
+        if present is not None:
+            for k in np.flatnonzero(~np.asarray(present, dtype=bool)):
+                sim.remove(int(k))
+        return sim
+
+    # ------------------------------------------------------------------ state
+    @property
+    def present(self) -> np.ndarray:
+        return np.array([b is not None for b in self.bodies], dtype=bool)
+
+    def poses(self) -> np.ndarray:
+        """(n,7) poses; removed objects get NaN rows."""
+        out = np.full((len(self.bodies), 7), np.nan)
+        for k, b in enumerate(self.bodies):
+            if b is not None:
+                out[k] = pose_to_vec(b.entity_pose)
+        return out
+
+    def max_speed(self) -> float:
+        v = [np.linalg.norm(b.linear_velocity) for b in self.bodies if b is not None]
+        return float(max(v)) if v else 0.0
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.scene.step()
+
+    def settle(self, max_steps: int = 600, speed: float = 0.005, check_every: int = 20) -> int:
+        """Step until every object is slower than ``speed`` m/s; returns steps taken."""
+        taken = 0
+        while taken < max_steps:
+            self.step(check_every)
+            taken += check_every
+            if self.max_speed() < speed:
+                break
+        return taken
+
+    def remove(self, k: int) -> None:
+        ent = self.entities[k]
+        if ent is not None:
+            self.scene.remove_entity(ent)
+        self.bodies[k] = None
+        self.entities[k] = None
+
+    def top_z_over(self, xy: np.ndarray, radius: float) -> float:
+        """Highest AABB top of objects whose AABB comes within ``radius`` of the xy point."""
+        top = 0.0
+        for b in self.bodies:
+            if b is None:
+                continue
+            lo, hi = b.compute_global_aabb_tight()
+            if np.all(xy + radius >= lo[:2]) and np.all(xy - radius <= hi[:2]):
+                top = max(top, float(hi[2]))
+        return top
+
+    # ------------------------------------------------------------------ actions
+    def pull(self, k: int, direction: np.ndarray, cfg: PullConfig = PullConfig(), remove: bool = False) -> None:
+        """Retrieve object k kinematically along unit ``direction``; optionally remove it afterwards."""
+        body = self.bodies[k]
+        d = np.asarray(direction, dtype=np.float64)
+        d = d / np.linalg.norm(d)
+        start = pose_to_vec(body.entity_pose)
+        body.set_kinematic(True)
+        for s in range(1, cfg.steps + 1):
+            target = start.copy()
+            target[:3] += d * cfg.distance * s / cfg.steps
+            body.set_kinematic_target(vec_to_pose(target))
+            self.scene.step()
+        if remove:
+            self.remove(k)
+        self.step(cfg.hold)

@@ -1,0 +1,81 @@
+"""Dataset manifests: what a dataset holds, how it was made, and how to check it.
+
+``manifest.json`` lists every shard with its sha256, size in bytes and sample count, plus the
+generator config that made it. It is written last and atomically (temporary name, then rename),
+so a directory with a manifest is a complete dataset.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from .shards import ShardInfo, sha256_file
+
+FORMAT_VERSION = "0.1.0"
+MANIFEST = "manifest.json"
+
+
+class DatasetError(RuntimeError):
+    """A dataset is missing, incomplete, corrupt or of the wrong format; the message names the fix."""
+
+
+def write_json_atomic(path: str | os.PathLike, obj) -> None:
+    path = Path(path)
+    tmp = path.with_name(path.name + ".partial")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, sort_keys=True)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def make_manifest(name: str, generator: dict, shards: list[ShardInfo], extra: dict | None = None) -> dict:
+    return {
+        "format_version": FORMAT_VERSION,
+        "name": name,
+        "generator": generator,
+        **(extra or {}),
+        "shards": [s.to_json() for s in shards],
+    }
+
+
+def load_manifest(directory: str | os.PathLike) -> dict:
+    path = Path(directory) / MANIFEST
+    if not path.is_file():
+        raise DatasetError(f"{directory} holds no {MANIFEST}; generate it with `clutterbench datagen --out {directory}`")
+    with open(path) as f:
+        m = json.load(f)
+    major = str(m.get("format_version", "?")).split(".")[0]
+    if major != FORMAT_VERSION.split(".")[0]:
+        raise DatasetError(
+            f"{path} has format version {m.get('format_version')!r} but this clutterbench reads {FORMAT_VERSION}; "
+            "regenerate the dataset with this version"
+        )
+    return m
+
+
+def shard_paths(directory: str | os.PathLike, manifest: dict, kind: str, split: str) -> list[Path]:
+    return [Path(directory) / s["file"] for s in manifest["shards"] if s["kind"] == kind and s["split"] == split]
+
+
+def verify(directory: str | os.PathLike) -> list[str]:
+    """Check every shard against the manifest; returns one sentence per problem (empty = verified)."""
+    directory = Path(directory)
+    m = load_manifest(directory)
+    problems = []
+    for s in m["shards"]:
+        p = directory / s["file"]
+        if not p.is_file():
+            problems.append(f"shard {s['file']} is missing")
+            continue
+        size = p.stat().st_size
+        if size != s["bytes"]:
+            problems.append(f"shard {s['file']} has {size} bytes, manifest says {s['bytes']}")
+            continue
+        digest = sha256_file(p)
+        if digest != s["sha256"]:
+            problems.append(f"shard {s['file']} has sha256 {digest}, manifest says {s['sha256']}")
+    return problems

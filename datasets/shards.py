@@ -1,0 +1,113 @@
+"""Byte-deterministic webdataset shards.
+
+A sample is a dict ``{"__key__": key, "<field>.npy": array, "<field>.json": dict}``; keys contain no
+dots (webdataset splits file names at the first dot). Arrays are written with ``np.save`` and JSON
+with sorted keys, tar members with a fixed mtime/owner/mode, so the same samples give the same
+bytes on every run. A shard is written under a temporary name and renamed when closed: a shard file
+with its final name is always complete.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import webdataset as wds
+
+TMP_SUFFIX = ".partial"
+
+
+def encode_field(name: str, value) -> bytes:
+    if name == "npy" or name.endswith(".npy"):
+        buf = io.BytesIO()
+        np.save(buf, np.ascontiguousarray(value), allow_pickle=False)
+        return buf.getvalue()
+    if name == "json" or name.endswith(".json"):
+        return json.dumps(value, sort_keys=True, separators=(",", ":")).encode("utf-8")
+    raise ValueError(f"field {name!r} must end in .npy or .json (no pickles)")
+
+
+def encode_sample(key: str, fields: dict) -> dict:
+    if "." in key or not key:
+        raise ValueError(f"sample key {key!r} must be non-empty and contain no dots")
+    out = {"__key__": key}
+    for name, value in fields.items():
+        out[name] = encode_field(name, value)
+    return out
+
+
+def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclasses.dataclass
+class ShardInfo:
+    file: str
+    kind: str
+    split: str
+    sha256: str
+    bytes: int
+    samples: int
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+class ShardSetWriter:
+    """Writes ``<kind>-<split>-%06d.tar`` shards of at most ``maxcount`` samples into ``directory``."""
+
+    def __init__(self, directory: str | os.PathLike, kind: str, split: str, maxcount: int = 1000):
+        if maxcount < 1:
+            raise ValueError(f"shard size {maxcount} must be a positive number of samples")
+        self.dir = Path(directory)
+        self.kind, self.split, self.maxcount = kind, split, maxcount
+        self.shards: list[ShardInfo] = []
+        self._stream = None
+        self._tar = None
+        self._count = 0
+
+    def _open(self) -> None:
+        name = f"{self.kind}-{self.split}-{len(self.shards):06d}.tar"
+        self._name = name
+        self._stream = open(self.dir / (name + TMP_SUFFIX), "wb")
+        self._tar = wds.TarWriter(self._stream, user="clutterbench", group="clutterbench", mode=0o444, encoder=False, mtime=0.0)
+        self._count = 0
+
+    def _finish(self) -> None:
+        self._tar.close()  # closes the underlying stream too
+        tmp = self.dir / (self._name + TMP_SUFFIX)
+        final = self.dir / self._name
+        os.replace(tmp, final)
+        self.shards.append(ShardInfo(self._name, self.kind, self.split, sha256_file(final), final.stat().st_size, self._count))
+        self._tar = self._stream = None
+
+    def write(self, key: str, fields: dict) -> None:
+        if self._tar is None:
+            self._open()
+        self._tar.write(encode_sample(key, fields))
+        self._count += 1
+        if self._count >= self.maxcount:
+            self._finish()
+
+    def close(self) -> list[ShardInfo]:
+        if self._tar is not None:
+            self._finish()
+        return self.shards
+
+
+def read_samples(paths: list[str | os.PathLike]):
+    """Iterate decoded samples (arrays as numpy, JSON as dicts) from shard files, in order."""
+    urls = [str(p) for p in paths]
+    if not urls:
+        return iter(())
+    ds = wds.WebDataset(urls, shardshuffle=False, empty_check=False).decode()
+    return iter(ds)

@@ -1,0 +1,230 @@
+"""Local Dynamics Predictor (LDP), particle version.
+
+Given object ``O_i`` (being retrieved along unit direction ``d``) and a
+neighbour ``O_j``, each represented by ``r`` particles (farthest-point-sampled
+surface points, metres, world frame), the LDP predicts the logit of
+``P(O_j moves | O_i is retrieved along d)``.
+
+Pipeline: centre both clouds at the centroid of ``O_i`` -> merge into one
+``(B, 2r, 3)`` cloud whose per-point features are ``[d, 1, 0]`` on ``O_i``'s
+points and ``[0, 0, 0, 0, 1]`` on ``O_j``'s -> :class:`PointNet2Seg` per-point
+features -> mean over points -> MLP -> one logit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .pointnet2 import NORMS, PointNet2Seg, farthest_point_sample, index_points
+from .registry import register_model
+
+__all__ = ["LDPParticle", "LDPParticleConfig", "ldp_loss", "ldp_particle"]
+
+# direction (3) + one-hot source flag (is O_i, is O_j)
+IN_CHANNELS = 5
+
+
+def _as_tuple(value, depth: int) -> tuple:
+    """Coerce (nested) lists, e.g. from a JSON round trip, back into tuples."""
+    if depth == 1:
+        return tuple(value)
+    return tuple(_as_tuple(v, depth - 1) for v in value)
+
+
+@dataclass(frozen=True)
+class LDPParticleConfig:
+    """Hyper-parameters of :class:`LDPParticle` (JSON-serialisable via ``dataclasses.asdict``).
+
+    Attributes:
+        num_particles: ``r``, particles per object the data pipeline should
+            sample (see :meth:`LDPParticle.sample_particles`). The network itself
+            accepts any ``r``; SA levels clip their center counts to the cloud size.
+        sa_centers: FPS centers per set-abstraction level (on the ``2r`` cloud).
+        sa_radii: ball radius per level, metres (objects are 3-20 cm).
+        sa_neighbors: ball-query ``k`` per level.
+        sa_mlps: shared-MLP widths per level.
+        global_mlp: shared-MLP widths of the global (group-all) level.
+        fp_mlps: shared-MLP widths per feature-propagation level, coarsest first
+            (``len(sa_centers) + 1`` entries).
+        head_hidden: hidden widths of the MLP mapping the mean feature to the logit.
+        dropout: dropout probability in the head (0 disables it).
+        norm: ``"layer"`` (LayerNorm) or ``"none"`` in the PointNet++ MLPs.
+        normalize_direction: re-normalise ``direction`` to unit length in
+            ``forward`` (guards against slightly non-unit inputs).
+    """
+
+    num_particles: int = 256
+    sa_centers: tuple[int, ...] = (128, 32)
+    sa_radii: tuple[float, ...] = (0.05, 0.15)
+    sa_neighbors: tuple[int, ...] = (32, 32)
+    sa_mlps: tuple[tuple[int, ...], ...] = ((32, 32, 64), (64, 64, 128))
+    global_mlp: tuple[int, ...] = (128, 256)
+    fp_mlps: tuple[tuple[int, ...], ...] = ((128, 128), (128, 128), (128, 128))
+    head_hidden: tuple[int, ...] = (128, 64)
+    dropout: float = 0.0
+    norm: str = "layer"
+    normalize_direction: bool = True
+
+    def __post_init__(self) -> None:
+        # frozen=True forbids normal assignment; coercion happens once, here.
+        for name, depth in [
+            ("sa_centers", 1),
+            ("sa_radii", 1),
+            ("sa_neighbors", 1),
+            ("sa_mlps", 2),
+            ("global_mlp", 1),
+            ("fp_mlps", 2),
+            ("head_hidden", 1),
+        ]:
+            object.__setattr__(self, name, _as_tuple(getattr(self, name), depth))
+        n = len(self.sa_centers)
+        if not (n == len(self.sa_radii) == len(self.sa_neighbors) == len(self.sa_mlps)) or n == 0:
+            raise ValueError("sa_centers, sa_radii, sa_neighbors and sa_mlps must have the same non-zero length")
+        if len(self.fp_mlps) != n + 1:
+            raise ValueError(f"fp_mlps needs len(sa_centers) + 1 = {n + 1} entries, got {len(self.fp_mlps)}")
+        if self.num_particles < 1:
+            raise ValueError(f"num_particles must be positive, got {self.num_particles}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.norm not in NORMS:
+            raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
+
+
+def ldp_loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
+    """Mean binary cross-entropy on logits.
+
+    Args:
+        logits: ``(B,)`` raw scores from :meth:`LDPParticle.forward`.
+        labels: ``(B,)`` 1 if ``O_j`` moved, else 0 (bool, int or float).
+        pos_weight: optional weight of positive samples (e.g. ``#neg / #pos``)
+            to counter class imbalance.
+
+    Returns:
+        Scalar loss.
+    """
+    labels = labels.to(dtype=logits.dtype, device=logits.device)
+    if pos_weight is not None:
+        pos_weight = torch.as_tensor(pos_weight, dtype=logits.dtype, device=logits.device)
+    return F.binary_cross_entropy_with_logits(logits, labels, pos_weight=pos_weight)
+
+
+class LDPParticle(nn.Module):
+    """Particle-based Local Dynamics Predictor (architecture ``"ldp-particle"``).
+
+    Attributes:
+        config: the :class:`LDPParticleConfig` it was built from.
+        arch: registry name, ``"ldp-particle"``.
+    """
+
+    arch: str = "ldp-particle"
+
+    def __init__(self, config: LDPParticleConfig | None = None) -> None:
+        super().__init__()
+        self.config = config = config if config is not None else LDPParticleConfig()
+        self.backbone = PointNet2Seg(
+            in_channels=IN_CHANNELS,
+            sa_centers=config.sa_centers,
+            sa_radii=config.sa_radii,
+            sa_neighbors=config.sa_neighbors,
+            sa_mlps=config.sa_mlps,
+            global_mlp=config.global_mlp,
+            fp_mlps=config.fp_mlps,
+            norm=config.norm,
+        )
+        layers: list[nn.Module] = []
+        width = self.backbone.out_channels
+        for hidden in config.head_hidden:
+            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
+            if config.dropout > 0:
+                layers.append(nn.Dropout(config.dropout))
+            width = hidden
+        layers.append(nn.Linear(width, 1))
+        self.head = nn.Sequential(*layers)
+
+    def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:
+        """Merge the two objects into the network's input cloud.
+
+        Args:
+            pts_i: ``(B, r_i, 3)`` particles of the retrieved object, metres.
+            pts_j: ``(B, r_j, 3)`` particles of the neighbour, metres (same frame).
+            direction: ``(B, 3)`` retrieval direction of ``O_i`` (unit vector).
+
+        Returns:
+            ``xyz (B, r_i + r_j, 3)`` centred at the centroid of ``pts_i``, and
+            ``feats (B, r_i + r_j, 5)`` = ``[d, 1, 0]`` for ``O_i``, ``[0, 0, 0, 0, 1]`` for ``O_j``.
+        """
+        if pts_i.dim() != 3 or pts_i.shape[-1] != 3 or pts_j.dim() != 3 or pts_j.shape[-1] != 3:
+            raise ValueError(f"pts_i, pts_j must be (B, r, 3), got {tuple(pts_i.shape)}, {tuple(pts_j.shape)}")
+        batch, r_i, _ = pts_i.shape
+        r_j = pts_j.shape[1]
+        if pts_j.shape[0] != batch or direction.shape != (batch, 3):
+            raise ValueError(
+                f"batch mismatch: pts_i {tuple(pts_i.shape)}, pts_j {tuple(pts_j.shape)}, "
+                f"direction {tuple(direction.shape)} (expected ({batch}, 3))"
+            )
+        pts_j = pts_j.to(pts_i.dtype)
+        direction = direction.to(pts_i.dtype)
+        if self.config.normalize_direction:
+            direction = F.normalize(direction, dim=-1)
+        # Centring on O_i makes the prediction invariant to a common translation.
+        centroid = pts_i.mean(dim=1, keepdim=True)
+        xyz = torch.cat([pts_i - centroid, pts_j - centroid], dim=1)
+        feat_i = torch.cat([direction, torch.ones_like(direction[:, :1]), torch.zeros_like(direction[:, :1])], -1)
+        feat_j = torch.zeros_like(feat_i)
+        feat_j[:, 4] = 1.0
+        feats = torch.cat([feat_i.unsqueeze(1).expand(-1, r_i, -1), feat_j.unsqueeze(1).expand(-1, r_j, -1)], dim=1)
+        return xyz, feats
+
+    def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
+        """Logit that ``O_j`` moves when ``O_i`` is retrieved along ``direction``.
+
+        Args:
+            pts_i: ``(B, r, 3)`` float32 particles of ``O_i``, metres.
+            pts_j: ``(B, r, 3)`` float32 particles of ``O_j``, metres, same frame.
+            direction: ``(B, 3)`` unit retrieval direction of ``O_i``.
+
+        Returns:
+            ``(B,)`` logits (apply ``sigmoid`` for probabilities).
+        """
+        xyz, feats = self.build_cloud(pts_i, pts_j, direction)
+        per_point = self.backbone(xyz, feats)  # (B, 2r, C)
+        return self.head(per_point.mean(dim=1)).squeeze(-1)
+
+    def predict_proba(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
+        """``(B,)`` probabilities that ``O_j`` moves; eval mode, no grad, training flag restored."""
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.no_grad():
+                return torch.sigmoid(self(pts_i, pts_j, direction))
+        finally:
+            self.train(was_training)
+
+    @staticmethod
+    def loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
+        """BCE-with-logits loss; see :func:`ldp_loss`."""
+        return ldp_loss(logits, labels, pos_weight)
+
+    def sample_particles(self, points: Tensor) -> Tensor:
+        """Farthest-point-sample ``config.num_particles`` particles from each object cloud.
+
+        Args:
+            points: ``(B, N, 3)`` or ``(N, 3)`` surface points, ``N >= num_particles``.
+
+        Returns:
+            ``(B, r, 3)`` or ``(r, 3)`` particles (deterministic: FPS starts at index 0).
+        """
+        squeeze = points.dim() == 2
+        pts = points.unsqueeze(0) if squeeze else points
+        out = index_points(pts, farthest_point_sample(pts, self.config.num_particles))
+        return out.squeeze(0) if squeeze else out
+
+
+@register_model("ldp-particle", config_cls=LDPParticleConfig)
+def ldp_particle(**overrides) -> LDPParticle:
+    """Factory for ``"ldp-particle"``: ``LDPParticle(LDPParticleConfig(**overrides))``."""
+    return LDPParticle(LDPParticleConfig(**overrides))

@@ -1,0 +1,65 @@
+"""Checkpoints: a folder with ``config.json`` (architecture + its config + how it was trained),
+``model.safetensors`` (weights) and ``metrics.json``. Never a pickle.
+
+The folder is written under a temporary name and renamed into place, so a checkpoint folder that
+exists is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from ..models import create_model
+
+CONFIG, WEIGHTS, METRICS = "config.json", "model.safetensors", "metrics.json"
+CHECKPOINT_FORMAT = "0.1.0"
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def save_checkpoint(model: torch.nn.Module, directory: str | os.PathLike, training: dict, metrics: dict) -> Path:
+    directory = Path(directory)
+    tmp = directory.with_name(directory.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    config = {"format_version": CHECKPOINT_FORMAT, "arch": model.arch, "model": asdict(model.config), "training": training}
+    with open(tmp / CONFIG, "w") as f:
+        json.dump(config, f, indent=2, sort_keys=True)
+    with open(tmp / METRICS, "w") as f:
+        json.dump(metrics, f, indent=2, sort_keys=True)
+    save_file({k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}, str(tmp / WEIGHTS))
+    if directory.exists():
+        shutil.rmtree(directory)
+    os.replace(tmp, directory)
+    return directory
+
+
+def load_checkpoint(directory: str | os.PathLike) -> torch.nn.Module:
+    """Rebuild the model from ``config.json`` and load its weights (strict); eval mode."""
+    directory = Path(directory)
+    for name in (CONFIG, WEIGHTS):
+        if not (directory / name).is_file():
+            raise CheckpointError(f"{directory} is not a checkpoint: {name} is missing (train one with `clutterbench train`)")
+    with open(directory / CONFIG) as f:
+        config = json.load(f)
+    if str(config.get("format_version", "")).split(".")[0] != CHECKPOINT_FORMAT.split(".")[0]:
+        raise CheckpointError(f"{directory} has checkpoint format {config.get('format_version')!r}; this clutterbench reads {CHECKPOINT_FORMAT}")
+    model = create_model(config["arch"], **config["model"])
+    state = load_file(str(directory / WEIGHTS))
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        raise CheckpointError(f"weights in {directory} do not fit architecture {config['arch']!r}: {e}") from None
+    model.eval()
+    model.checkpoint_config = config
+    return model
