@@ -16,7 +16,10 @@ from .zoo.checkpoint import CONFIG, load_checkpoint
 from .zoo.train import TrainConfig, train
 
 DEMO_DATA = GenConfig(scenario="demo", train_clutters=40, test_clutters=10, seed=0, directions=9)
-DEMO_TRAIN = TrainConfig(steps=500, batch_size=16, lr=2e-3, seed=0)
+DEMO_TRAIN = TrainConfig(steps=800, batch_size=32, lr=3e-3, seed=0)
+# A compact PointNet++ (about 4x faster than the default) so the demo trains in ~2 min on 2 cores.
+DEMO_MODEL = dict(sa_centers=[64, 16], sa_neighbors=[16, 16], sa_mlps=[[32, 64], [64, 128]], global_mlp=[128],
+                  fp_mlps=[[64], [64], [64]], head_hidden=[64])
 DEMO_METHODS = ["naive", "wo-dp", "oracle-up", "oracle"]
 
 
@@ -33,7 +36,7 @@ def run_demo(out: Path, fresh: bool = False, quiet: bool = False) -> int:
     t = time.perf_counter()
     ckpt = out / "ldp-particle.demo"
     if not (ckpt / CONFIG).is_file():
-        train("ldp-particle", data, ckpt, DEMO_TRAIN, progress=not quiet)
+        train("ldp-particle", data, ckpt, DEMO_TRAIN, overrides=DEMO_MODEL, progress=not quiet)
     model = load_checkpoint(ckpt)
     times["train_s"] = time.perf_counter() - t
     metrics = json.loads((ckpt / "metrics.json").read_text())

@@ -93,10 +93,17 @@ class RetrievalEnv:
         if not self.present[action.obj]:
             raise ValueError(f"object {action.obj} was already retrieved")
         t = time.perf_counter()
+        # Measured like a probe (after the pull and hold, object still held), then the object is
+        # taken away and whatever rode on it falls: both segments count, as path lengths.
         before = self.poses()
-        self.sim.pull(action.obj, action.direction, self.cfg.pull, remove=True)
+        self.sim.pull(action.obj, action.direction, self.cfg.pull)
+        held = self.poses()
+        self.sim.remove(action.obj)
+        self.sim.step(self.cfg.pull.hold)
         after = self.poses()
-        dt, dr = pose_change(before, after)
+        dt1, dr1 = pose_change(before, held)
+        dt2, dr2 = pose_change(held, after)
+        dt, dr = dt1 + dt2, dr1 + dr2
         others = self.present.copy()  # the manipulated object is gone now
         th = self.cfg.thresholds
         moved = np.flatnonzero(others & th.moved(np.nan_to_num(dt), np.nan_to_num(dr))).tolist()

@@ -74,3 +74,11 @@ class EpisodeRecorder:
         self.rec.disconnect()
         self.tmp.replace(self.path)
         return self.path
+
+
+def recording_entities(path: str | Path) -> set[str]:
+    """Entity paths stored in a ``.rrd`` file (read back with rerun's own reader)."""
+    from rerun.chunk import RrdReader
+
+    summary = str(RrdReader(str(path)).store().summary())
+    return {line.split()[0] for line in summary.splitlines() if line.startswith("/")}

@@ -20,8 +20,9 @@ from .checkpoint import save_checkpoint
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """``steps`` optimiser steps of ``batch_size`` pairs drawn by a seeded generator; the positive
-    class is re-weighted by negatives/positives of the training split (``balance``)."""
+    """``steps`` Adam steps of ``batch_size`` pairs drawn by a seeded generator (learning rate
+    ``lr``, cosine-annealed to 0 unless ``schedule='constant'``); the positive class is re-weighted
+    by negatives/positives of the training split (``balance``)."""
 
     steps: int = 200
     batch_size: int = 16
@@ -29,6 +30,7 @@ class TrainConfig:
     weight_decay: float = 0.0
     seed: int = 0
     balance: bool = True
+    schedule: str = "cosine"  # or "constant"
 
     def validate(self) -> None:
         for name in ("steps", "batch_size"):
@@ -37,6 +39,8 @@ class TrainConfig:
                 raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
         if not self.lr > 0:
             raise ValueError(f"lr must be positive, got {self.lr!r}")
+        if self.schedule not in ("cosine", "constant"):
+            raise ValueError(f"schedule must be 'cosine' or 'constant', got {self.schedule!r}")
 
 
 def classification_metrics(prob: np.ndarray, label: np.ndarray, threshold: float = 0.5) -> dict:
@@ -75,6 +79,7 @@ def train(arch: str, data: str | Path, out: str | Path, cfg: TrainConfig = Train
     del model_probe
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps) if cfg.schedule == "cosine" else None
     gen = np.random.default_rng(cfg.seed)
     y = train_set["moved"]
     pos = float(y.sum())
@@ -92,7 +97,9 @@ def train(arch: str, data: str | Path, out: str | Path, cfg: TrainConfig = Train
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        if sched is not None:
+            sched.step()
+        losses.append(loss.item())
         if step % 10 == 0:
             bar.set_postfix(loss=f"{np.mean(losses[-10:]):.3f}")
     wall = time.perf_counter() - t0

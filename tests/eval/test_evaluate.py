@@ -1,0 +1,39 @@
+"""The comparative evaluation writes records, a table and one rerun recording per episode, and resumes."""
+
+import json
+
+import pytest
+
+from clutterbench.eval.runner import evaluate
+from clutterbench.eval.methods import create_method, list_methods
+from clutterbench.eval.rerun_log import recording_entities
+
+
+def test_evaluate_two_methods_with_recordings_and_resume(tiny_dataset, tmp_path):
+    out = tmp_path / "run"
+    r = evaluate(tiny_dataset, ["naive", "oracle-up"], out, progress=False)
+    assert set(r["metrics"]) == {"naive", "oracle-up"}
+    rrds = sorted(out.glob("recordings/*/*.rrd"))
+    assert len(rrds) == 2 and all(p.stat().st_size > 1000 for p in rrds)
+    ents = recording_entities(next(out.glob("recordings/oracle-up/*.rrd")))
+    for e in ("/world/points", "/world/support", "/world/action", "/graph", "/log"):
+        assert e in ents, f"{e} missing from the recording ({sorted(ents)})"
+    assert any(e.startswith("/displacement/obj_") for e in ents)
+    assert not list(out.glob("**/*.partial"))
+    rec = json.loads(next(out.glob("episodes/oracle-up/*.json")).read_text())
+    assert rec["seed"] == rec["clutter_seed"] and rec["step_records"]
+    assert "| naive |" in (out / "results.md").read_text()
+    res = json.loads((out / "results.json").read_text())
+    assert res["config"]["methods"] == ["naive", "oracle-up"]
+    # resume: finished episodes are read back, not rerun
+    mtimes = {p: p.stat().st_mtime_ns for p in out.glob("episodes/*/*.json")}
+    evaluate(tiny_dataset, ["naive", "oracle-up"], out, progress=False)
+    assert {p: p.stat().st_mtime_ns for p in out.glob("episodes/*/*.json")} == mtimes
+
+
+def test_unknown_method_and_missing_checkpoint():
+    with pytest.raises(ValueError, match="unknown method 'magic'; known methods: "):
+        create_method("magic")
+    with pytest.raises(ValueError, match="needs a dynamics checkpoint"):
+        create_method("wo-dp")
+    assert {"naive", "oracle", "wo-dp"} <= set(list_methods())

@@ -1,0 +1,37 @@
+"""The whole path through the command line on tiny inputs: datagen -> verify -> train -> eval."""
+
+import json
+
+import pytest
+
+from clutterbench.cli import main
+
+SMALL = ["--set", "sa_centers=[32,8]", "--set", "sa_neighbors=[16,8]", "--set", "sa_mlps=[[16,32],[32,64]]",
+         "--set", "global_mlp=[64]", "--set", "fp_mlps=[[64],[64],[64]]", "--set", "head_hidden=[32]"]
+
+
+def test_cli_end_to_end(tmp_path, capsys):
+    data, ck, run = tmp_path / "data", tmp_path / "ck", tmp_path / "run"
+    assert main(["datagen", "--out", str(data), "--clutters", "1", "--test-clutters", "1", "--directions", "3",
+                 "--points", "1024", "--particles", "64", "--seed", "5", "--quiet"]) == 0
+    assert main(["data", "verify", str(data)]) == 0
+    assert main(["train", "ldp-particle", "--data", str(data), "--out", str(ck), "--steps", "2", "--batch-size", "4", "--quiet", *SMALL]) == 0
+    assert json.loads((ck / "config.json").read_text())["model"]["head_hidden"] == [32]
+    # an existing checkpoint is not overwritten silently
+    assert main(["train", "ldp-particle", "--data", str(data), "--out", str(ck), "--steps", "2", "--quiet"]) == 2
+    assert main(["eval", "--data", str(data), "--methods", "naive,wo-dp", "--checkpoint", str(ck), "--out", str(run), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "| naive |" in out and "| wo-dp |" in out
+    assert len(list(run.glob("recordings/*/*.rrd"))) == 2
+
+
+@pytest.mark.slow
+def test_demo_runs_and_prints_the_table(tmp_path, capsys):
+    from clutterbench.demo import run_demo
+
+    assert run_demo(tmp_path / "demo", quiet=True) == 0
+    out = capsys.readouterr().out
+    for m in ("naive", "wo-dp", "oracle"):
+        assert f"| {m} |" in out
+    res = json.loads((tmp_path / "demo" / "eval" / "results.json").read_text())
+    assert res["metrics"]["oracle"]["success_rate"] >= res["metrics"]["naive"]["success_rate"]
