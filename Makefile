@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 # then the package itself in editable mode without re-resolving its dependencies.
 $(STAMP): pyproject.toml requirements.lock
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade "pip>=24"
+	$(BIN)/pip install --quiet --upgrade pip==26.3
 	$(BIN)/pip install --quiet -r requirements.lock
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	$(BIN)/python -c "import clutterbench.datagen, clutterbench.models, clutterbench.eval"
