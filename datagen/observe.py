@@ -96,8 +96,12 @@ def observe_raycast(
     return Observation(locs[pick].astype(np.float32), labels[pick].astype(np.int32))
 
 
-def adjacency(obs: Observation, n: int, eps: float = 0.02) -> np.ndarray:
-    """(n,n) bool: objects whose observed points come within ``eps`` m of each other."""
+def adjacency(obs: Observation, n: int, eps: float = 0.04) -> np.ndarray:
+    """(n,n) bool: objects whose observed points come within ``eps`` m of each other.
+
+    4 cm because contacts are mostly hidden in a single view: on the demo piles, 2 cm links only 76%
+    of the direct ground-truth support pairs, 4 cm 88% at a mean degree of 1.7.
+    """
     adj = np.zeros((n, n), dtype=bool)
     ids = [k for k in obs.visible()]
     clouds = {k: obs.object_points(k).astype(np.float64) for k in ids}

@@ -49,7 +49,7 @@ class GenConfig:
     num_points: int = 4096
     particles: int = 256
     shard_size: int = 500
-    adjacency_eps: float = 0.02
+    adjacency_eps: float = 0.04
 
     def validate(self) -> None:
         get_scenario(self.scenario)

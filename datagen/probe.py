@@ -16,6 +16,7 @@ from .objects import ObjectGeometry
 from .sim import PullConfig, Sim, Thresholds, pose_change
 
 SCORE_SCALE = 0.05  # m of summed displacement at which the direction score falls to 1/e
+SCORE_SCALE_ROT = float(np.deg2rad(30.0))  # rad of summed rotation with the same weight
 
 
 def hemisphere_directions(q: int = 9) -> np.ndarray:
@@ -65,13 +66,16 @@ def null_probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, pull: Pul
     return ProbeResult(dt, dr)
 
 
-def direction_score(translation: np.ndarray, th: Thresholds) -> np.ndarray:
-    """Score in (0, 1], higher is safer: exp(-summed displacement above the noise floor / 5 cm).
+def direction_score(translation: np.ndarray, th: Thresholds, rotation: np.ndarray | None = None) -> np.ndarray:
+    """Score in (0, 1], higher is safer: exp(-(summed translation above the noise floor / 5 cm
+    + summed rotation above the rotation floor / 30 deg)).
 
-    translation: (..., n) per-object translations (m).
+    translation, rotation: (..., n) per-object changes (m, rad).
     """
-    excess = np.clip(np.asarray(translation) - th.floor, 0.0, None).sum(-1)
-    return np.exp(-excess / SCORE_SCALE)
+    excess = np.clip(np.asarray(translation) - th.floor, 0.0, None).sum(-1) / SCORE_SCALE
+    if rotation is not None:
+        excess = excess + np.clip(np.asarray(rotation) - th.rotation_floor, 0.0, None).sum(-1) / SCORE_SCALE_ROT
+    return np.exp(-excess)
 
 
 @dataclasses.dataclass
@@ -90,7 +94,7 @@ class SweepResult:
     @property
     def scores(self) -> np.ndarray:
         """(n, q) direction scores."""
-        return direction_score(self.translation, self.thresholds)
+        return direction_score(self.translation, self.thresholds, self.rotation)
 
     @property
     def best_direction(self) -> np.ndarray:

@@ -37,12 +37,13 @@ class PullConfig:
 @dataclasses.dataclass(frozen=True)
 class Thresholds:
     """An object 'moved' when it translated more than ``translation`` m or rotated more than
-    ``rotation`` rad. ``floor`` m is the null-rollout noise under which a translation counts as 0
-    in accumulated displacement."""
+    ``rotation`` rad. ``floor`` m and ``rotation_floor`` rad bound the null-rollout noise: smaller
+    changes count as 0 in accumulated displacement and in direction scores."""
 
     translation: float = 0.01
     rotation: float = float(np.deg2rad(10.0))
     floor: float = 0.003
+    rotation_floor: float = float(np.deg2rad(5.0))
 
     def moved(self, dt: np.ndarray, dr: np.ndarray) -> np.ndarray:
         return (np.asarray(dt) > self.translation) | (np.asarray(dr) > self.rotation)

@@ -20,7 +20,7 @@ class EpisodeConfig:
     max_steps: int = 12
     settle_steps: int = 60
     num_points: int = 4096
-    adjacency_eps: float = 0.02
+    adjacency_eps: float = 0.04
     execution: str = "kinematic"
     pull: PullConfig = PullConfig()
     thresholds: Thresholds = Thresholds()

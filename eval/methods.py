@@ -75,7 +75,7 @@ class OracleDirection:
         scores = []
         for d in self.dirs:
             r = probe(env.geoms, poses, i, d, present, env.cfg.pull)
-            scores.append(direction_score(r.translation, env.cfg.thresholds))
+            scores.append(direction_score(r.translation, env.cfg.thresholds, r.rotation))
             self.rollouts += 1
         return self.dirs[int(np.argmax(scores))].copy()
 
