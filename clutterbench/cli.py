@@ -14,30 +14,28 @@ class UsageError(Exception):
     """Bad input: printed as one sentence, exit status 2."""
 
 
-def _positive(name):
+def _int_arg(name: str, minimum: int):
+    """argparse type: an integer >= ``minimum``, with a one-sentence error naming the option."""
+    kind = "a positive integer" if minimum == 1 else "a non-negative integer"
+
     def conv(s: str) -> int:
         try:
             v = int(s)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {s!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be a positive integer, got {v}")
+            raise argparse.ArgumentTypeError(f"{name} must be {kind}, got {s!r}") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"{name} must be {kind}, got {v}")
         return v
 
     return conv
+
+
+def _positive(name):
+    return _int_arg(name, 1)
 
 
 def _nonnegative(name):
-    def conv(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a non-negative integer, got {s!r}") from None
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"{name} must be a non-negative integer, got {v}")
-        return v
-
-    return conv
+    return _int_arg(name, 0)
 
 
 def _positive_float(name):
