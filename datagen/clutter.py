@@ -38,6 +38,30 @@ SCENARIOS: dict[str, Scenario] = {
             spread=0.07,
             doc="Skeleton mix of boxes, cans and bowls (concave); small piles for the embedded demo.",
         ),
+        Scenario(
+            "kitchen",
+            {"plate": 3, "bowl": 3, "mug": 2, "cup": 2, "glass": 1, "bottle": 1, "can": 1, "jar": 1, "tray": 1},
+            min_objects=10, max_objects=20, spread=0.10,
+            doc="Dishes in a sink-like pile: plates, bowls, mugs, cups, glasses, a bottle, a can, a jar, a board.",
+        ),
+        Scenario(
+            "desk",
+            {"book": 4, "tablet": 2, "pen": 2, "box": 2, "block": 1, "mug": 1, "cup": 1, "tray": 1},
+            min_objects=10, max_objects=20, spread=0.10,
+            doc="Books and notebooks piled with pens, small boxes, a toy block, a mug and a cup.",
+        ),
+        Scenario(
+            "food",
+            {"fruit": 3, "banana": 2, "can": 2, "jar": 2, "box": 2, "bottle": 1, "plate": 1, "bowl": 1},
+            min_objects=10, max_objects=20, spread=0.10,
+            doc="Groceries: fruit, bananas, cans, jars, cereal boxes, a bottle, a plate and a bowl.",
+        ),
+        Scenario(
+            "sundries",
+            {"box": 3, "block": 2, "can": 1, "jar": 1, "book": 1, "pen": 1, "cup": 1, "bottle": 1, "fruit": 1, "tray": 1},
+            min_objects=10, max_objects=20, spread=0.10,
+            doc="A bit of everything: boxes, blocks, a can, a jar, a book, a pen, a cup, a bottle, fruit, a tray.",
+        ),
     ]
 }
 
@@ -46,6 +70,9 @@ def get_scenario(name: str) -> Scenario:
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; expected one of {sorted(SCENARIOS)}")
     return SCENARIOS[name]
+
+
+EXPLODED_SPEED = 5.0  # m/s: nothing dropped from a few cm moves this fast unless PhysX blew up
 
 
 class UnstableClutter(RuntimeError):
@@ -102,34 +129,51 @@ def generate_clutter(scenario: str, seed: int, max_redrops: int = 3) -> ClutterS
     geoms = [build_geometry(o) for o in objects]
 
     sim = Sim()
-    for k, g in enumerate(geoms):
+
+    def drop(k: int, g: ObjectGeometry, first: bool) -> None:
+        """Place object k just above the pile top at a random xy and orientation, then let it fall."""
         radius = float(np.linalg.norm(g.extent()) / 2)
+        xy = rng.uniform(-sc.spread, sc.spread, size=2)
+        z = sim.top_z_over(xy, radius) + radius + 0.005
+        pose = np.concatenate([xy, [z], random_quaternion(rng)])
+        if first:
+            sim.add_object(g, pose)
+        else:
+            sim.bodies[k].set_linear_velocity(np.zeros(3))
+            sim.bodies[k].set_angular_velocity(np.zeros(3))
+            sim.entities[k].set_pose(vec_to_pose(pose))
+        sim.settle(max_steps=240, speed=0.02)
+        if sim.max_speed() > EXPLODED_SPEED:
+            raise UnstableClutter(f"seed {seed}: simulation exploded while dropping object {k} ({g.category})")
+
+    for k, g in enumerate(geoms):
         for attempt in range(max_redrops + 1):
-            xy = rng.uniform(-sc.spread, sc.spread, size=2)
-            z = sim.top_z_over(xy, radius) + radius + 0.005
-            pose = np.concatenate([xy, [z], random_quaternion(rng)])
-            if attempt == 0:
-                sim.add_object(g, pose)
-            else:
-                sim.bodies[k].set_linear_velocity(np.zeros(3))
-                sim.bodies[k].set_angular_velocity(np.zeros(3))
-                sim.entities[k].set_pose(vec_to_pose(pose))
-            sim.settle(max_steps=240, speed=0.02)
+            drop(k, g, first=attempt == 0)
             if not off_table(sim.poses()[k : k + 1])[0]:
                 break
         else:
             raise UnstableClutter(f"seed {seed}: object {k} ({g.category}) rolled off the table {max_redrops + 1} times")
-    sim.settle(max_steps=1200, speed=0.005)
-    poses = sim.poses()
-    if off_table(poses).any():
-        raise UnstableClutter(f"seed {seed}: objects {np.flatnonzero(off_table(poses)).tolist()} left the table")
+    # Later drops knock earlier objects off: re-drop those onto the pile, a bounded number of rounds.
+    for _ in range(max_redrops + 1):
+        sim.settle(max_steps=1200, speed=0.005)
+        off = np.flatnonzero(off_table(sim.poses()))
+        if not len(off):
+            break
+        for k in off:
+            drop(int(k), geoms[k], first=False)
+    else:
+        raise UnstableClutter(f"seed {seed}: objects {off.tolist()} kept leaving the table after {max_redrops + 1} re-drop rounds")
+    if sim.max_speed() > 0.005:
+        raise UnstableClutter(f"seed {seed}: pile did not come to rest (max speed {sim.max_speed():.3f} m/s)")
     # Canonicalise: a scene rebuilt from the recorded poses must itself be at rest, because every
     # probe and episode starts from such a rebuild.
-    re = Sim.from_poses(geoms, poses)
+    re = Sim.from_poses(geoms, sim.poses())
     re.settle(max_steps=1200, speed=0.005)
-    if re.max_speed() > 0.005:
-        raise UnstableClutter(f"seed {seed}: pile did not come to rest (max speed {re.max_speed():.3f} m/s)")
     poses = re.poses()
+    if re.max_speed() > 0.005:
+        raise UnstableClutter(f"seed {seed}: rebuilt pile did not come to rest (max speed {re.max_speed():.3f} m/s)")
+    if off_table(poses).any():
+        raise UnstableClutter(f"seed {seed}: objects {np.flatnonzero(off_table(poses)).tolist()} left the table in the rebuilt pile")
     return ClutterSpec(scenario=scenario, seed=seed, objects=objects, poses=poses)
 
 

@@ -132,6 +132,113 @@ def _bowl(p: dict) -> list[np.ndarray]:
     return [q - np.array([0.0, 0.0, h / 2]) for q in parts]
 
 
+def _ring(r: float, z: float, sides: int, phase: float = 0.0) -> np.ndarray:
+    a = phase + np.arange(sides) * (2 * np.pi / sides)
+    return np.stack([r * np.cos(a), r * np.sin(a), np.full(sides, z)], axis=1)
+
+
+def revolved_solid_parts(profile: np.ndarray, sides: int = PRISM_SIDES) -> list[np.ndarray]:
+    """Solid of revolution about z: one convex frustum per profile segment (exact for a polyline).
+
+    profile: (M, 2) (radius, z) from the bottom up, z increasing.
+    """
+    return [np.concatenate([_ring(r0, z0, sides), _ring(r1, z1, sides)])
+            for (r0, z0), (r1, z1) in zip(profile[:-1], profile[1:])]
+
+
+def _shell(R: float, h: float, t: float, rb: float, bulge: float, bands: int, sectors: int, base_t: float | None = None) -> list[np.ndarray]:
+    """Open vessel: base disc of radius ``rb`` plus a wall from (rb, base) to the rim (R, h).
+
+    ``bulge`` in [0, 1] blends a straight wall (0) with a quarter-ellipse bulging outward (1).
+    Origin at the centre of the bounding box.
+    """
+    base_t = t if base_t is None else base_t
+    s = np.linspace(0.0, 1.0, bands + 1)
+    straight = np.stack([rb + (R - rb) * s, base_t + (h - base_t) * s], axis=1)
+    curved = np.stack([rb + (R - rb) * np.sin(s * np.pi / 2), base_t + (h - base_t) * (1 - np.cos(s * np.pi / 2))], axis=1)
+    prof = (1 - bulge) * straight + bulge * curved
+    walls = revolved_shell_parts(prof, t, sectors=sectors)
+    base = np.concatenate([_ring(rb, 0.0, PRISM_SIDES), _ring(rb, base_t, PRISM_SIDES)])
+    return [q - np.array([0.0, 0.0, h / 2]) for q in [base] + walls]
+
+
+def _plate(p: dict) -> list[np.ndarray]:
+    R, h = float(p["radius"]), float(p["height"])
+    return _shell(R, h, float(p["thickness"]), R * float(p["base_ratio"]), bulge=0.3, bands=2, sectors=16)
+
+
+def _cup(p: dict) -> list[np.ndarray]:
+    R, h = float(p["radius"]), float(p["height"])
+    return _shell(R, h, float(p["thickness"]), R * float(p["base_ratio"]), bulge=0.0, bands=1, sectors=12)
+
+
+def _glass(p: dict) -> list[np.ndarray]:
+    R, h = float(p["radius"]), float(p["height"])
+    return _shell(R, h, float(p["thickness"]), R * float(p["base_ratio"]), bulge=0.0, bands=1, sectors=12, base_t=0.008)
+
+
+def _mug(p: dict) -> list[np.ndarray]:
+    """Straight-walled cup plus a C-shaped handle of three boxes on +x."""
+    R, h, t = float(p["radius"]), float(p["height"]), float(p["thickness"])
+    body = _shell(R, h, t, R, bulge=0.0, bands=1, sectors=12)
+    reach, w, bar = float(p["handle_reach"]), 0.012, 0.008  # handle reach beyond the wall (m), width, bar thickness
+    zt, zb = h / 2 - 0.015, -h / 2 + 0.015
+
+    def slab(x0, x1, z0, z1):
+        return np.array([[x, y, z] for x in (x0, x1) for y in (-w / 2, w / 2) for z in (z0, z1)])
+
+    handle = [slab(R - t / 2, R + reach, zt - bar, zt), slab(R - t / 2, R + reach, zb, zb + bar),
+              slab(R + reach - bar, R + reach, zb + bar, zt - bar)]
+    return body + handle
+
+
+def _bottle(p: dict) -> list[np.ndarray]:
+    R, h, rn = float(p["radius"]), float(p["height"]), float(p["neck_radius"])
+    zs = float(p["shoulder"]) * h
+    prof = np.array([[R * 0.95, 0.0], [R, 0.01], [R, zs], [rn * 1.1, zs + (h - zs) * 0.6], [rn, h]])
+    return [q - np.array([0.0, 0.0, h / 2]) for q in revolved_solid_parts(prof)]
+
+
+def _jar(p: dict) -> list[np.ndarray]:
+    R, h = float(p["radius"]), float(p["height"])
+    lid = 0.015
+    prof = np.array([[R * 0.92, 0.0], [R, 0.006], [R, h - lid - 0.006], [R * 0.9, h - lid], [R * 0.93, h - lid + 0.002], [R * 0.93, h]])
+    return [q - np.array([0.0, 0.0, h / 2]) for q in revolved_solid_parts(prof)]
+
+
+def _pen(p: dict) -> list[np.ndarray]:
+    r, length = float(p["radius"]), float(p["length"])
+    return [np.concatenate([_ring(r, -length / 2, 8), _ring(r, length / 2, 8)])]
+
+
+def _fruit(p: dict) -> list[np.ndarray]:
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    r = float(p["radius"])
+    return [np.asarray(sphere.vertices) * np.array([r, r, r * float(p["squash"])])]
+
+
+def _banana(p: dict) -> list[np.ndarray]:
+    """A tube of radius ``thickness`` bent along an arc of ``arc_radius`` over ``angle`` rad."""
+    Ra, ang, r = float(p["arc_radius"]), float(p["angle"]), float(p["thickness"])
+    segs = 6
+    angles = np.linspace(-ang / 2, ang / 2, segs + 1)
+    taper = 0.55 + 0.45 * np.sin(np.linspace(0, np.pi, segs + 1))  # thinner at both tips
+    rings = []
+    for a, k in zip(angles, taper):
+        centre = np.array([Ra * np.sin(a), 0.0, Ra * (1 - np.cos(a))])
+        tangent = np.array([np.cos(a), 0.0, np.sin(a)])
+        u, v = np.array([0.0, 1.0, 0.0]), np.cross(tangent, [0.0, 1.0, 0.0])
+        phi = np.arange(8) * (2 * np.pi / 8)
+        rings.append(centre + r * k * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v))
+    parts = [np.concatenate([a, b]) for a, b in zip(rings[:-1], rings[1:])]
+    mid = np.concatenate(parts).mean(0)
+    return [q - mid for q in parts]
+
+
+def _block(p: dict) -> list[np.ndarray]:
+    return _box({"size": p["size"]})
+
+
 @dataclasses.dataclass(frozen=True)
 class Category:
     """A procedural category: parameter sampler, part builder, density (kg/m^3), friction."""
@@ -142,42 +249,60 @@ class Category:
     density: float
     friction: float
     concave: bool = False
+    doc: str = ""
 
 
 def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
     return round(float(rng.uniform(lo, hi)), 4)
 
 
+def _shell_params(rng, radius, height, thickness, base_ratio):
+    return {"radius": _u(rng, *radius), "height": _u(rng, *height), "thickness": thickness, "base_ratio": _u(rng, *base_ratio)}
+
+
+def _block_size(rng):
+    s = _u(rng, 0.025, 0.05)
+    return {"size": [round(s * _u(rng, 0.9, 1.1), 4), round(s * _u(rng, 0.9, 1.1), 4), round(s * _u(rng, 0.9, 1.1), 4)]}
+
+
 CATEGORIES: dict[str, Category] = {
     c.name: c
     for c in [
-        Category(
-            "box",
-            lambda rng: {"size": [_u(rng, 0.05, 0.12), _u(rng, 0.05, 0.12), _u(rng, 0.025, 0.07)]},
-            _box,
-            density=400.0,
-            friction=0.6,
-        ),
-        Category(
-            "can",
-            lambda rng: {"radius": _u(rng, 0.025, 0.04), "height": _u(rng, 0.06, 0.11)},
-            _prism,
-            density=500.0,
-            friction=0.5,
-        ),
-        Category(
-            "bowl",
-            lambda rng: {
-                "radius": _u(rng, 0.055, 0.08),
-                "height": _u(rng, 0.035, 0.055),
-                "thickness": 0.006,
-                "base_ratio": _u(rng, 0.45, 0.6),
-            },
-            _bowl,
-            density=900.0,
-            friction=0.5,
-            concave=True,
-        ),
+        # The first three are the skeleton's and keep their samplers byte for byte (the demo depends on them).
+        Category("box", lambda rng: {"size": [_u(rng, 0.05, 0.12), _u(rng, 0.05, 0.12), _u(rng, 0.025, 0.07)]},
+                 _box, density=400.0, friction=0.6, doc="packaging box, 5-12 x 5-12 x 2.5-7 cm"),
+        Category("can", lambda rng: {"radius": _u(rng, 0.025, 0.04), "height": _u(rng, 0.06, 0.11)},
+                 _prism, density=500.0, friction=0.5, doc="16-sided prism, r 2.5-4 cm, h 6-11 cm"),
+        Category("bowl", lambda rng: {"radius": _u(rng, 0.055, 0.08), "height": _u(rng, 0.035, 0.055), "thickness": 0.006,
+                                      "base_ratio": _u(rng, 0.45, 0.6)},
+                 _bowl, density=900.0, friction=0.5, concave=True, doc="revolved shell, r 5.5-8 cm, h 3.5-5.5 cm"),
+        Category("plate", lambda rng: _shell_params(rng, (0.08, 0.12), (0.015, 0.025), 0.005, (0.55, 0.7)),
+                 _plate, density=2200.0, friction=0.4, concave=True, doc="shallow revolved shell, r 8-12 cm"),
+        Category("mug", lambda rng: {"radius": _u(rng, 0.035, 0.045), "height": _u(rng, 0.08, 0.1), "thickness": 0.005,
+                                     "handle_reach": _u(rng, 0.018, 0.025)},
+                 _mug, density=2000.0, friction=0.5, concave=True, doc="straight shell + 3-box handle, r 3.5-4.5 cm"),
+        Category("cup", lambda rng: _shell_params(rng, (0.035, 0.045), (0.08, 0.11), 0.004, (0.7, 0.8)),
+                 _cup, density=800.0, friction=0.5, concave=True, doc="tapered paper/plastic cup"),
+        Category("glass", lambda rng: _shell_params(rng, (0.03, 0.04), (0.09, 0.14), 0.004, (0.85, 0.95)),
+                 _glass, density=2500.0, friction=0.3, concave=True, doc="drinking glass with a thick base"),
+        Category("bottle", lambda rng: {"radius": _u(rng, 0.03, 0.04), "height": _u(rng, 0.18, 0.25),
+                                        "neck_radius": _u(rng, 0.012, 0.015), "shoulder": _u(rng, 0.6, 0.7)},
+                 _bottle, density=500.0, friction=0.4, doc="solid of revolution, body + shoulder + neck"),
+        Category("jar", lambda rng: {"radius": _u(rng, 0.035, 0.05), "height": _u(rng, 0.07, 0.12)},
+                 _jar, density=900.0, friction=0.5, doc="solid of revolution with a lid"),
+        Category("book", lambda rng: {"size": [_u(rng, 0.15, 0.25), _u(rng, 0.10, 0.18), _u(rng, 0.015, 0.04)]},
+                 _box, density=650.0, friction=0.6, doc="15-25 x 10-18 x 1.5-4 cm"),
+        Category("tablet", lambda rng: {"size": [_u(rng, 0.18, 0.26), _u(rng, 0.12, 0.18), _u(rng, 0.006, 0.012)]},
+                 _box, density=1500.0, friction=0.5, doc="tablet / notebook, 6-12 mm thick"),
+        Category("pen", lambda rng: {"radius": _u(rng, 0.005, 0.008), "length": _u(rng, 0.12, 0.15)},
+                 _pen, density=1100.0, friction=0.5, doc="8-sided prism, 12-15 cm"),
+        Category("fruit", lambda rng: {"radius": _u(rng, 0.03, 0.045), "squash": _u(rng, 0.85, 1.0)},
+                 _fruit, density=850.0, friction=0.6, doc="round fruit (apple, orange): squashed icosphere"),
+        Category("banana", lambda rng: {"arc_radius": _u(rng, 0.1, 0.14), "angle": _u(rng, 1.6, 2.1), "thickness": _u(rng, 0.015, 0.019)},
+                 _banana, density=900.0, friction=0.6, concave=True, doc="tapered tube bent along an arc, 6 convex segments"),
+        Category("tray", lambda rng: {"size": [_u(rng, 0.2, 0.3), _u(rng, 0.12, 0.2), _u(rng, 0.01, 0.018)]},
+                 _box, density=700.0, friction=0.5, doc="tray / cutting board"),
+        Category("block", _block_size, _block, density=700.0, friction=0.6, doc="toy block, 2.5-5 cm"),
     ]
 }
 
@@ -191,7 +316,10 @@ def build_geometry(spec: ObjectSpec) -> ObjectGeometry:
     for part in parts:
         if not np.all(np.isfinite(part)) or len(part) < 4:
             raise ValueError(f"object {json.dumps(spec.to_json())} has a degenerate convex part")
-    return ObjectGeometry(category=cat.name, parts=parts, density=cat.density, friction=cat.friction)
+    geom = ObjectGeometry(category=cat.name, parts=parts, density=cat.density, friction=cat.friction)
+    if any(h.volume < 1e-9 for h in geom.hulls):
+        raise ValueError(f"object {json.dumps(spec.to_json())} has a convex part of zero volume")
+    return geom
 
 
 def sample_spec(category: str, rng: np.random.Generator) -> ObjectSpec:

@@ -23,6 +23,7 @@ from .objects import ObjectGeometry
 TIMESTEP = 1.0 / 240.0
 TABLE_HALF = (0.4, 0.4, 0.025)  # table top at z = 0
 GRAVITY = -9.81
+FALLEN_Z = -0.05  # m: below this an object has fallen off the table
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,7 +156,9 @@ class Sim:
         return out
 
     def max_speed(self) -> float:
-        v = [np.linalg.norm(b.linear_velocity) for b in self.bodies if b is not None]
+        """Fastest linear speed (m/s) of the objects still above the table top's level; objects that
+        fell off the table fall forever (there is no floor) and are the caller's to re-drop."""
+        v = [np.linalg.norm(b.linear_velocity) for b in self.bodies if b is not None and b.entity_pose.p[2] > FALLEN_Z]
         return float(max(v)) if v else 0.0
 
     def step(self, n: int = 1) -> None:
