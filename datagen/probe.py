@@ -60,7 +60,7 @@ def null_probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, pull: Pul
     sim = Sim.from_poses(geoms, poses)
     before = sim.poses()
     sim.bodies[i].set_kinematic(True)
-    sim.step(pull.steps + pull.hold)
+    sim.step_awake(pull.steps + pull.hold)
     dt, dr = pose_change(before, sim.poses())
     dt[i] = dr[i] = 0.0
     return ProbeResult(dt, dr)

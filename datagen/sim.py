@@ -205,7 +205,17 @@ class Sim:
             target = start.copy()
             target[:3] += d * cfg.distance * s / cfg.steps
             body.set_kinematic_target(vec_to_pose(target))
-            self.scene.step()
+            self.step_awake()
         if remove:
             self.remove(k)
-        self.step(cfg.hold)
+        self.step_awake(cfg.hold)
+
+    def step_awake(self, n: int = 1) -> None:
+        """Step with every dynamic body woken first. PhysX does not wake a sleeping body when a
+        kinematic neighbour moves away from it: a book leaning on a box stayed leaning on thin air
+        when the box was pulled out sideways. Every what-if (pull, hold, null rollout) steps this way."""
+        for _ in range(n):
+            for b in self.bodies:
+                if b is not None and not b.kinematic:
+                    b.wake_up()
+            self.scene.step()

@@ -99,7 +99,7 @@ class RetrievalEnv:
         self.sim.pull(action.obj, action.direction, self.cfg.pull)
         held = self.poses()
         self.sim.remove(action.obj)
-        self.sim.step(self.cfg.pull.hold)
+        self.sim.step_awake(self.cfg.pull.hold)
         after = self.poses()
         dt1, dr1 = pose_change(before, held)
         dt2, dr2 = pose_change(held, after)
