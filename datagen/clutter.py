@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 from .objects import CATEGORIES, ObjectGeometry, ObjectSpec, build_geometry, sample_spec
-from .sim import TABLE_HALF, Sim, vec_to_pose
+from .sim import TABLE_HALF, Sim, pose_change, vec_to_pose
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +72,10 @@ def get_scenario(name: str) -> Scenario:
     return SCENARIOS[name]
 
 
+REST_ROUNDS = 3
+REST_CHECK_STEPS = 180  # the length of a probe rollout (PullConfig.steps + hold)
+REST_TRANSLATION = 0.002  # m
+REST_ROTATION = float(np.deg2rad(2.0))
 EXPLODED_SPEED = 5.0  # m/s: nothing dropped from a few cm moves this fast unless PhysX blew up
 
 
@@ -163,15 +167,23 @@ def generate_clutter(scenario: str, seed: int, max_redrops: int = 3) -> ClutterS
             drop(int(k), geoms[k], first=False)
     else:
         raise UnstableClutter(f"seed {seed}: objects {off.tolist()} kept leaving the table after {max_redrops + 1} re-drop rounds")
-    if sim.max_speed() > 0.005:
-        raise UnstableClutter(f"seed {seed}: pile did not come to rest (max speed {sim.max_speed():.3f} m/s)")
-    # Canonicalise: a scene rebuilt from the recorded poses must itself be at rest, because every
-    # probe and episode starts from such a rebuild.
-    re = Sim.from_poses(geoms, sim.poses())
-    re.settle(max_steps=1200, speed=0.005)
-    poses = re.poses()
-    if re.max_speed() > 0.005:
-        raise UnstableClutter(f"seed {seed}: rebuilt pile did not come to rest (max speed {re.max_speed():.3f} m/s)")
+    # Canonicalise: every probe and episode starts from a scene rebuilt from the recorded poses and
+    # stepped awake, so the recorded poses are those at which such a rebuild is at rest.
+    # A rebuild is not the scene it was recorded from (contacts are re-made, small penetrations are
+    # pushed apart), so repeat rebuild + settle until a fresh rebuild stays still for a rollout.
+    poses = sim.poses()
+    for _ in range(REST_ROUNDS):
+        re = Sim.from_poses(geoms, poses)
+        re.settle_awake()
+        poses = re.poses()
+        check = Sim.from_poses(geoms, poses)
+        check.step_awake(REST_CHECK_STEPS)
+        dt, dr = pose_change(poses, check.poses())
+        if dt.max() < REST_TRANSLATION and dr.max() < REST_ROTATION:
+            break
+    else:
+        raise UnstableClutter(f"seed {seed}: rebuilt pile does not stay still (object {int(np.argmax(dt))} moved "
+                              f"{dt.max() * 1000:.1f} mm in {REST_CHECK_STEPS} steps after {REST_ROUNDS} rounds)")
     if off_table(poses).any():
         raise UnstableClutter(f"seed {seed}: objects {np.flatnonzero(off_table(poses)).tolist()} left the table in the rebuilt pile")
     return ClutterSpec(scenario=scenario, seed=seed, objects=objects, poses=poses)

@@ -175,6 +175,25 @@ class Sim:
                 break
         return taken
 
+    def settle_awake(self, window: int = 60, translation: float = 0.001, rotation: float = float(np.deg2rad(1.0)),
+                     max_steps: int = 2400) -> bool:
+        """Step awake until no object moves more than ``translation`` m / ``rotation`` rad over a
+        ``window`` of steps; True when that happened within ``max_steps``.
+
+        Awake piles jitter in place at ~1-2 cm/s without going anywhere, so rest is judged by
+        displacement over a window, not by velocity.
+        """
+        taken = 0
+        while taken < max_steps:
+            before = self.poses()
+            self.step_awake(window)
+            taken += window
+            dt, dr = pose_change(before, self.poses())
+            keep = np.isfinite(dt) & (before[:, 2] > FALLEN_Z)
+            if not keep.any() or (dt[keep].max() < translation and dr[keep].max() < rotation):
+                return True
+        return False
+
     def remove(self, k: int) -> None:
         ent = self.entities[k]
         if ent is not None:
