@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test test-slow clean
+.PHONY: setup vulkan demo test test-slow clean
 
 # Virtual environment with the pinned lock (torch 2.13.0 is the CPU build on this machine's disk),
 # then the package itself in editable mode without re-resolving its dependencies.
@@ -16,15 +16,19 @@ $(STAMP): pyproject.toml requirements.lock
 	$(BIN)/python -c "import clutterbench.datagen, clutterbench.models, clutterbench.eval"
 	touch $(STAMP)
 
-setup: $(STAMP)
+setup: $(STAMP) vulkan
+
+# CPU Vulkan (Mesa lavapipe >= 23) for the `sapien` observation backend; a Debian package, needs root.
+vulkan:
+	bash scripts/install-vulkan.sh
 
 demo: $(STAMP)
 	$(BIN)/clutterbench demo --out runs/demo
 
-test: $(STAMP)
+test: $(STAMP) vulkan
 	$(BIN)/python -m pytest -q
 
-test-slow: $(STAMP)
+test-slow: $(STAMP) vulkan
 	$(BIN)/python -m pytest -q -m slow
 
 clean:

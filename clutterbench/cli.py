@@ -57,7 +57,8 @@ def cmd_datagen(a) -> int:
     from .datagen.pipeline import GenConfig, generate_dataset
 
     cfg = GenConfig(scenario=a.scenario, train_clutters=a.clutters, test_clutters=a.test_clutters, seed=a.seed,
-                    directions=a.directions, num_points=a.points, particles=a.particles, shard_size=a.shard_size)
+                    directions=a.directions, num_points=a.points, particles=a.particles, shard_size=a.shard_size,
+                    observation=a.observation)
     m = generate_dataset(a.out, cfg, workers=a.workers, progress=not a.quiet)
     _print_summary(a.out, m)
     return 0
@@ -137,7 +138,7 @@ def cmd_eval(a) -> int:
         checkpoints["dynamics"] = load_checkpoint(a.checkpoint)
     for m in methods:
         create_method(m, checkpoints)  # names and needed checkpoints are checked before any episode
-    cfg = EpisodeConfig(max_steps=a.max_steps)
+    cfg = EpisodeConfig(max_steps=a.max_steps, observation=a.observation)
     r = evaluate(a.data, methods, a.out, episodes=a.episodes, checkpoints=checkpoints, cfg=cfg, rerun=not a.no_rerun,
                  progress=not a.quiet)
     print(r["table"])
@@ -188,6 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--particles", type=_positive("particles"), default=256, help="particles per object in dynamics pairs (default: 256)")
     g.add_argument("--shard-size", type=_positive("shard-size"), default=500, help="samples per shard (default: 500)")
     g.add_argument("--workers", type=_positive("workers"), default=1, help="worker processes (same bytes for any count)")
+    g.add_argument("--observation", default="raycast", help="observation backend: raycast (default) or sapien (needs Vulkan)")
     g.add_argument("--quiet", action="store_true", help="no progress bars")
     g.set_defaults(fn=cmd_datagen)
 
@@ -223,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True, help="run folder (config.json, episodes/, recordings/, results.json)")
     e.add_argument("--episodes", type=_positive("episodes"), help="number of test clutters (default: all)")
     e.add_argument("--max-steps", type=_positive("max-steps"), default=12, help="step limit per episode (default: 12)")
+    e.add_argument("--observation", default="raycast", help="observation backend: raycast (default) or sapien (needs Vulkan)")
     e.add_argument("--no-rerun", action="store_true", help="do not write .rrd recordings")
     e.add_argument("--quiet", action="store_true", help="no progress bars")
     e.set_defaults(fn=cmd_eval)

@@ -2,13 +2,17 @@
 
 Backend ``raycast`` (the default, pip-only): every pixel of a pinhole camera casts one ray against
 the posed object meshes with trimesh + embree; the first hit gives the point and, through the hit
-triangle, the object label. The table is known and left out of the cloud, like a segmentation
-mask would. Objects no ray reaches (fully occluded) get no points.
+triangle, the object label. Backend ``sapien``: SAPIEN's rasteriser ("minimal" shader) renders the
+same meshes from the same camera; labels from its segmentation buffer, points from its depth buffer
+along the same pixel rays. Both give the same format, and on a kitchen pile the same labels for all
+but a pixel or two. The table is known and left out of the cloud, like a segmentation mask would.
+Objects no ray reaches (fully occluded) get no points.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import trimesh
@@ -133,3 +137,122 @@ def farthest_point_sample(points: np.ndarray, m: int) -> np.ndarray:
         dist = np.minimum(dist, ((points - points[cur]) ** 2).sum(1))
         cur = int(np.argmax(dist))
     return points[chosen]
+
+
+NEAR, FAR = 0.01, 10.0  # m, clip planes of the SAPIEN camera
+
+
+def _look_at_quaternion(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """wxyz quaternion of a SAPIEN camera entity (x forward, y left, z up) at eye looking at target."""
+    fwd = (target - eye) / np.linalg.norm(target - eye)
+    left = np.cross([0.0, 0.0, 1.0], fwd)
+    left /= np.linalg.norm(left)
+    up = np.cross(fwd, left)
+    from transforms3d.quaternions import mat2quat  # robust for every rotation (w may be 0)
+
+    return np.asarray(mat2quat(np.stack([fwd, left, up], axis=1)), dtype=np.float64)
+
+
+_RENDER_SCENES: dict = {}
+
+
+def _render_scene(camera: Camera):
+    """One render scene + camera per camera model, kept for the life of the process: destroying
+    the last render scene frees the compiled pipeline, and compiling it again costs ~4 s on lavapipe."""
+    import sapien
+
+    key = (camera.width, camera.height, camera.fov_y)
+    if key not in _RENDER_SCENES:
+        if not _RENDER_SCENES:
+            sapien.render.set_camera_shader_dir("minimal")
+        scene = sapien.Scene([sapien.render.RenderSystem()])
+        cam = scene.add_camera("observer", camera.width, camera.height, np.deg2rad(camera.fov_y), NEAR, FAR)
+        _RENDER_SCENES[key] = (scene, cam)
+    return _RENDER_SCENES[key]
+
+
+@functools.lru_cache(maxsize=1)
+def vulkan_available() -> bool:
+    """True when SAPIEN can open a render device here (e.g. Mesa >= 23 lavapipe on the CPU)."""
+    try:
+        import sapien
+
+        sapien.render.RenderSystem()
+        return True
+    except Exception:
+        return False
+
+
+def observe_sapien(
+    geoms: list[ObjectGeometry],
+    poses: np.ndarray,
+    present: np.ndarray | None = None,
+    camera: Camera = Camera(),
+    num_points: int = 4096,
+    seed: int = 0,
+) -> Observation:
+    """Same contract as :func:`observe_raycast`, rendered by SAPIEN's rasteriser (needs Vulkan)."""
+    import sapien
+
+    present = np.ones(len(geoms), bool) if present is None else np.asarray(present, bool)
+    scene, cam = _render_scene(camera)
+    entity_to_object, added = {}, []
+    try:
+        mat = sapien.render.RenderMaterial(base_color=[0.7, 0.7, 0.7, 1.0])
+        for k, (g, p) in enumerate(zip(geoms, poses)):
+            if not present[k]:
+                continue
+            m = g.mesh()
+            body = sapien.render.RenderBodyComponent()
+            body.attach(sapien.render.RenderShapeTriangleMesh(
+                np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32),
+                np.asarray(m.vertex_normals, np.float32), np.zeros((len(m.vertices), 2), np.float32), mat))
+            ent = sapien.Entity()
+            ent.add_component(body)
+            ent.set_pose(sapien.Pose(p=np.asarray(p[:3], np.float32), q=np.asarray(p[3:7], np.float32)))
+            scene.add_entity(ent)
+            added.append(ent)
+            entity_to_object[ent.per_scene_id] = k
+        eye = np.asarray(camera.eye, float)
+        cam.entity.set_pose(sapien.Pose(p=eye.astype(np.float32), q=_look_at_quaternion(eye, np.asarray(camera.target, float)).astype(np.float32)))
+        scene.update_render()
+        cam.take_picture()
+        # "minimal" shader: PositionSegmentation holds mm-quantised positions and the entity id in
+        # channel 3; positions come from the float depth buffer instead, along the same pixel rays.
+        seg = cam.get_picture("PositionSegmentation")[..., 3].reshape(-1)
+        depth = cam.get_picture("GbufferDepth").reshape(-1).astype(np.float64)
+        near, far = NEAR, FAR
+        z_ndc = 2.0 * depth - 1.0
+        z_eye = 2.0 * far * near / ((far + near) - z_ndc * (far - near))
+        origins, dirs = camera.rays()
+        fwd = np.asarray(camera.target, float) - eye
+        fwd /= np.linalg.norm(fwd)
+        lut = np.full(max(int(seg.max()), max(entity_to_object, default=0)) + 1, -1, dtype=np.int64)
+        for eid, k in entity_to_object.items():
+            lut[eid] = k
+        labels = lut[seg]
+        hit = (labels >= 0) & (depth < 1.0)
+        pts = origins[hit] + dirs[hit] * (z_eye[hit] / (dirs[hit] @ fwd))[:, None]
+        labels = labels[hit]
+    finally:
+        for ent in added:  # the render scene is shared: leave it empty
+            scene.remove_entity(ent)
+    if len(pts) == 0:
+        return Observation(np.zeros((0, 3), np.float32), np.zeros(0, np.int32))
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(pts), size=num_points, replace=len(pts) < num_points)
+    pick.sort()
+    return Observation(pts[pick].astype(np.float32), labels[pick].astype(np.int32))
+
+
+BACKENDS = {"raycast": observe_raycast, "sapien": observe_sapien}
+
+
+def observe(backend: str, geoms, poses, present=None, camera: Camera = Camera(), num_points: int = 4096, seed: int = 0) -> Observation:
+    """Dispatch to an observation backend by name (``raycast`` or ``sapien``)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown observation backend {backend!r}; expected one of {sorted(BACKENDS)}")
+    if backend == "sapien" and not vulkan_available():
+        raise RuntimeError("observation backend 'sapien' needs a Vulkan device; install Mesa >= 23 lavapipe "
+                           "(`make vulkan`) or use --observation raycast")
+    return BACKENDS[backend](geoms, poses, present, camera, num_points, seed)

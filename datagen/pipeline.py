@@ -31,7 +31,7 @@ from .. import __version__
 from ..datasets.manifest import MANIFEST, load_manifest, make_manifest, write_json_atomic
 from ..datasets.shards import ShardSetWriter
 from .clutter import UnstableClutter, generate_clutter, get_scenario
-from .observe import Camera, adjacency, farthest_point_sample, observe_raycast
+from .observe import BACKENDS, Camera, adjacency, farthest_point_sample, observe
 from .probe import choose_target, hemisphere_directions, sweep
 from .sim import PullConfig, Thresholds
 
@@ -50,6 +50,7 @@ class GenConfig:
     particles: int = 256
     shard_size: int = 500
     adjacency_eps: float = 0.04
+    observation: str = "raycast"
 
     def validate(self) -> None:
         get_scenario(self.scenario)
@@ -62,6 +63,8 @@ class GenConfig:
         if self.seed < 0:
             raise ValueError(f"seed must be zero or positive, got {self.seed!r}")
         hemisphere_directions(self.directions)
+        if self.observation not in BACKENDS:
+            raise ValueError(f"unknown observation backend {self.observation!r}; expected one of {sorted(BACKENDS)}")
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -84,7 +87,7 @@ def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
     geoms = spec.geometries()
     n = len(geoms)
     th, pull = Thresholds(), PullConfig()
-    obs = observe_raycast(geoms, spec.poses, camera=Camera(), num_points=cfg.num_points, seed=seed)
+    obs = observe(cfg.observation, geoms, spec.poses, camera=Camera(), num_points=cfg.num_points, seed=seed)
     dirs = hemisphere_directions(cfg.directions)
     sw = sweep(geoms, spec.poses, dirs, th, pull)
     support = sw.support_graph()

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from ..datagen.clutter import ClutterSpec
-from ..datagen.observe import Camera, Observation, adjacency, observe_raycast
+from ..datagen.observe import BACKENDS, Camera, Observation, adjacency, observe
 from ..datagen.sim import PullConfig, Sim, Thresholds, pose_change
 
 
@@ -22,6 +22,7 @@ class EpisodeConfig:
     num_points: int = 4096
     adjacency_eps: float = 0.04
     execution: str = "kinematic"
+    observation: str = "raycast"
     pull: PullConfig = PullConfig()
     thresholds: Thresholds = Thresholds()
     camera: Camera = Camera()
@@ -55,6 +56,8 @@ class RetrievalEnv:
     def __init__(self, spec: ClutterSpec, target: int, cfg: EpisodeConfig = EpisodeConfig(), seed: int = 0):
         if cfg.execution != "kinematic":
             raise ValueError(f"execution mode {cfg.execution!r} is not available yet; expected 'kinematic'")
+        if cfg.observation not in BACKENDS:
+            raise ValueError(f"unknown observation backend {cfg.observation!r}; expected one of {sorted(BACKENDS)}")
         self.spec, self.target, self.cfg, self.seed = spec, int(target), cfg, int(seed)
         self.geoms = spec.geometries()
         self.n = len(self.geoms)
@@ -82,7 +85,7 @@ class RetrievalEnv:
     def observe(self) -> Observation:
         t = time.perf_counter()
         seed = self.seed * 1000 + len(self.steps)
-        self._obs = observe_raycast(self.geoms, self.poses(), self.present, self.cfg.camera, self.cfg.num_points, seed)
+        self._obs = observe(self.cfg.observation, self.geoms, self.poses(), self.present, self.cfg.camera, self.cfg.num_points, seed)
         self.timing["observe"] += time.perf_counter() - t
         return self._obs
 

@@ -1,0 +1,42 @@
+"""The ray-cast and SAPIEN camera backends give the same labelled cloud."""
+
+import numpy as np
+import pytest
+
+from clutterbench.datagen.clutter import generate_clutter
+from clutterbench.datagen.observe import Camera, observe, vulkan_available
+
+
+@pytest.fixture(scope="module")
+def pile():
+    c = generate_clutter("kitchen", 10_003)
+    return c.geometries(), c.poses
+
+
+def test_vulkan_device_is_installed():
+    assert vulkan_available(), "no Vulkan device: `make vulkan` installs Mesa >= 23 lavapipe (scripts/install-vulkan.sh)"
+
+
+@pytest.mark.parametrize("hide_first", [False, True])
+def test_raycast_and_sapien_agree(pile, hide_first):
+    geoms, poses = pile
+    present = np.ones(len(geoms), bool)
+    if hide_first:
+        present[0] = False
+    cam = Camera(width=160, height=120)
+    a = observe("raycast", geoms, poses, present, cam, num_points=2048, seed=4)
+    b = observe("sapien", geoms, poses, present, cam, num_points=2048, seed=4)
+    assert a.points.shape == b.points.shape == (2048, 3) and a.points.dtype == b.points.dtype
+    assert b.labels.dtype == a.labels.dtype
+    assert np.mean(a.labels == b.labels) > 0.99
+    same = a.labels == b.labels
+    err = np.linalg.norm(a.points[same] - b.points[same], axis=1)
+    assert np.median(err) < 1e-4 and np.percentile(err, 99) < 5e-3
+    assert set(a.visible()) == set(b.visible())
+    if hide_first:
+        assert 0 not in b.visible()
+
+
+def test_unknown_backend(pile):
+    with pytest.raises(ValueError, match="unknown observation backend 'lidar'"):
+        observe("lidar", *pile)
