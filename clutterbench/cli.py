@@ -68,7 +68,7 @@ def _print_summary(directory, m) -> None:
     print(f"dataset {m['name']} in {directory} (format {m['format_version']}, config {m.get('config_hash', '?')})")
     for split, s in m.get("summary", {}).get("splits", {}).items():
         print(f"  {split}: {s['clutters']} clutters, {s['objects']} objects, {s['rollouts']} rollouts, "
-              f"{s['pairs']} dynamics pairs ({s['positives']} moved)")
+              f"{s['pairs']} dynamics pairs ({s.get('adjacent_pairs', s['pairs'])} adjacent, {s['positives']} moved)")
     rejected = m.get("summary", {}).get("rejected", [])
     print(f"  rejected piles: {len(rejected)}")
     print(f"  {len(m['shards'])} shards, {sum(s['bytes'] for s in m['shards']) / 1e6:.1f} MB")

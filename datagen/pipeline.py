@@ -7,9 +7,15 @@ Record kinds (one shard stream each, ``<kind>-<split>-%06d.tar``):
   ground-truth support graph; ``adjacency.npy`` (n,n) u8 observed adjacency.
 - ``directions`` one per object per scene. ``directions.npy`` (q,3) f32; ``translation.npy`` and
   ``rotation.npy`` (q,n) f32 (m, rad) of every other object; ``scores.npy`` (q,) f32.
-- ``dynamics``   one per (i, j, d) with j adjacent to i in the observation. ``pts_i.npy``,
-  ``pts_j.npy`` (r,3) f32 farthest-point-sampled particles of the observed clouds;
-  ``direction.npy`` (3,) f32; ``json``: moved label, translation, rotation.
+- ``dynamics``   one per (i, j, d): every direction for j adjacent to i in the observation, i's
+  best direction and "up" for every other visible pair. ``pts_i.npy``, ``pts_j.npy`` (r,3) f32
+  farthest-point-sampled particles of the observed clouds; ``direction.npy`` (3,) f32; ``json``:
+  moved label, translation (m), rotation (rad), ``adjacent``, ``hops`` (observed-adjacency graph
+  distance, -1 if unreachable), ``best_direction``.
+
+Clutter ``json`` also holds the target's transitive ``support_set``, its ``support_depth`` (objects
+on the longest support chain below it), and the largest null-rollout changes (the noise floor);
+``contact.npy`` (n,n) u8 marks objects touching at rest (contact is not support).
 
 Train and test clutters come from disjoint seed ranges (see :func:`clutter_seed`).
 """
@@ -32,8 +38,8 @@ from ..datasets.manifest import MANIFEST, load_manifest, make_manifest, write_js
 from ..datasets.shards import ShardSetWriter
 from .clutter import UnstableClutter, generate_clutter, get_scenario
 from .observe import BACKENDS, Camera, adjacency, farthest_point_sample, observe
-from .probe import choose_target, hemisphere_directions, sweep
-from .sim import PullConfig, Thresholds
+from .probe import choose_target, graph_hops, hemisphere_directions, longest_chain, null_probe, sweep, transitive_closure
+from .sim import PullConfig, Sim, Thresholds
 
 SPLIT_OFFSET = {"train": 0, "test": 500_000}
 KINDS = ("clutters", "directions", "dynamics")
@@ -95,11 +101,20 @@ def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
     visible[obs.visible()] = True
     target = choose_target(support, visible)
     adj = adjacency(obs, n, cfg.adjacency_eps)
-    particles = {k: farthest_point_sample(obs.object_points(k), cfg.particles).astype(np.float32) for k in np.flatnonzero(visible)}
+    particles = {int(k): farthest_point_sample(obs.object_points(k), cfg.particles).astype(np.float32) for k in np.flatnonzero(visible)}
+    rest = Sim.from_poses(geoms, spec.poses)
+    rest.step(1)
+    contact = rest.contacts()
+    # Noise floor: two null rollouts per clutter (objects held still for a pull's length).
+    null = [null_probe(geoms, spec.poses, i, pull) for i in sorted({0, n // 2})]
+    closure = transitive_closure(support)
 
-    meta = {"clutter": spec.to_json(), "target": target, "visible": np.flatnonzero(visible).tolist(), "n": n}
+    meta = {"clutter": spec.to_json(), "target": target, "visible": np.flatnonzero(visible).tolist(), "n": n,
+            "support_set": np.flatnonzero(closure[target]).tolist(), "support_depth": longest_chain(support, target),
+            "null_translation_max": float(max(r.translation.max() for r in null)),
+            "null_rotation_max": float(max(r.rotation.max() for r in null))}
     clutter = {"json": meta, "points.npy": obs.points, "labels.npy": obs.labels,
-               "support.npy": support.astype(np.uint8), "adjacency.npy": adj.astype(np.uint8)}
+               "support.npy": support.astype(np.uint8), "adjacency.npy": adj.astype(np.uint8), "contact.npy": contact.astype(np.uint8)}
     directions = []
     scores = sw.scores
     for i in range(n):
@@ -110,17 +125,29 @@ def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
                            "scores.npy": scores[i].astype(np.float32)})
     dynamics = []
     moved = sw.moved
+    best = sw.best_direction
+    hops = graph_hops(adj)
+    up = 0  # hemisphere_directions puts straight up first
     for i in particles:
-        for j in np.flatnonzero(adj[i]):
-            for k in range(len(dirs)):
+        for j in particles:
+            if i == j:
+                continue
+            # Adjacent pairs under every probed direction (the local dynamics predictor's data);
+            # all other visible pairs under i's best direction and up (for all-pairs models).
+            ks = range(len(dirs)) if adj[i, j] else sorted({int(best[i]), up})
+            for k in ks:
                 dynamics.append(((int(i), int(j), k), {
-                    "json": {"i": int(i), "j": int(j), "direction_index": k, "seed": seed,
+                    "json": {"i": int(i), "j": int(j), "direction_index": k, "seed": seed, "adjacent": bool(adj[i, j]),
+                             "hops": int(hops[i, j]), "best_direction": k == int(best[i]),
                              "moved": bool(moved[i, k, j]), "translation": float(sw.translation[i, k, j]),
                              "rotation": float(sw.rotation[i, k, j])},
-                    "pts_i.npy": particles[i], "pts_j.npy": particles[int(j)],
+                    "pts_i.npy": particles[i], "pts_j.npy": particles[j],
                     "direction.npy": dirs[k].astype(np.float32)}))
     return {"clutter": clutter, "directions": directions, "dynamics": dynamics,
-            "stats": {"n": n, "rollouts": n * len(dirs), "pairs": len(dynamics), "positives": int(sum(d[1]["json"]["moved"] for d in dynamics))}}
+            "stats": {"n": n, "rollouts": n * len(dirs) + len(null), "pairs": len(dynamics),
+                      "adjacent_pairs": sum(d[1]["json"]["adjacent"] for d in dynamics),
+                      "positives": int(sum(d[1]["json"]["moved"] for d in dynamics)),
+                      "null_translation_max": meta["null_translation_max"], "null_rotation_max": meta["null_rotation_max"]}}
 
 
 def _candidates(cfg: GenConfig, split: str, count: int):
@@ -168,7 +195,9 @@ def generate_dataset(out: str | os.PathLike, cfg: GenConfig, workers: int = 1, p
             if count == 0:
                 continue
             writers = {k: ShardSetWriter(work, k, split, cfg.shard_size) for k in KINDS}
-            accepted, stats = 0, {"clutters": 0, "objects": 0, "rollouts": 0, "pairs": 0, "positives": 0}
+            accepted = 0
+            stats = {"clutters": 0, "objects": 0, "rollouts": 0, "pairs": 0, "adjacent_pairs": 0, "positives": 0,
+                     "null_translation_max": 0.0, "null_rotation_max": 0.0}
             bar = tqdm(total=count, desc=f"datagen {cfg.scenario}/{split}", unit="clutter", disable=not progress, file=sys.stderr)
             pool = ProcessPoolExecutor(workers) if workers > 1 else None
             candidates = [seed for _, seed in _candidates(cfg, split, count)]
@@ -194,8 +223,10 @@ def generate_dataset(out: str | os.PathLike, cfg: GenConfig, workers: int = 1, p
                         writers["dynamics"].write(f"{key}_o{i:02d}_o{j:02d}_d{k:02d}", d)
                     stats["clutters"] += 1
                     stats["objects"] += rec["stats"]["n"]
-                    for f in ("rollouts", "pairs", "positives"):
+                    for f in ("rollouts", "pairs", "adjacent_pairs", "positives"):
                         stats[f] += rec["stats"][f]
+                    for f in ("null_translation_max", "null_rotation_max"):
+                        stats[f] = max(stats[f], rec["stats"][f])
                     accepted += 1
                     bar.update(1)
             if pool:

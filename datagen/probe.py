@@ -135,3 +135,46 @@ def choose_target(support: np.ndarray, visible: np.ndarray) -> int:
     size = transitive_closure(support).sum(1)
     size = np.where(visible, size, -1)
     return int(np.argmax(size))
+
+
+def longest_chain(adj: np.ndarray, start: int) -> int:
+    """Objects on the longest support chain below ``start`` (0 when it supports nothing).
+
+    adj[i, j] = i supports j. Mutual supports (cycles) are broken by dropping the edges that close
+    a cycle in a depth-first search from ``start``; the longest path of the rest is memoised.
+    """
+    n = len(adj)
+    state = np.zeros(n, dtype=np.int8)  # 0 unseen, 1 on the DFS stack, 2 done
+    memo = np.zeros(n, dtype=np.int64)
+
+    def visit(u: int) -> int:
+        state[u] = 1
+        best = 0
+        for v in np.flatnonzero(adj[u]):
+            v = int(v)
+            if state[v] == 1:  # back edge: part of a mutual-support cycle
+                continue
+            best = max(best, 1 + (visit(v) if state[v] == 0 else memo[v]))
+        state[u] = 2
+        memo[u] = best
+        return best
+
+    return int(visit(int(start)))
+
+
+def graph_hops(adj: np.ndarray) -> np.ndarray:
+    """(n,n) int breadth-first hop counts over an undirected adjacency; -1 where unreachable."""
+    n = len(adj)
+    hops = np.full((n, n), -1, dtype=np.int64)
+    for s in range(n):
+        hops[s, s] = 0
+        frontier = [s]
+        while frontier:
+            nxt = []
+            for u in frontier:
+                for v in np.flatnonzero(adj[u]):
+                    if hops[s, v] < 0:
+                        hops[s, v] = hops[s, u] + 1
+                        nxt.append(int(v))
+            frontier = nxt
+    return hops

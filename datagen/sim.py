@@ -194,6 +194,16 @@ class Sim:
                 return True
         return False
 
+    def contacts(self, tol: float = 1e-3) -> np.ndarray:
+        """(n,n) bool, symmetric: objects whose shapes touch (separation < ``tol`` m) now."""
+        index = {id(b): k for k, b in enumerate(self.bodies) if b is not None}
+        out = np.zeros((len(self.bodies), len(self.bodies)), dtype=bool)
+        for c in self.scene.get_contacts():
+            a, b = (index.get(id(x)) for x in c.bodies)
+            if a is not None and b is not None and c.points and min(p.separation for p in c.points) < tol:
+                out[a, b] = out[b, a] = True
+        return out
+
     def remove(self, k: int) -> None:
         ent = self.entities[k]
         if ent is not None:

@@ -10,8 +10,9 @@ from .manifest import DatasetError, load_manifest, shard_paths, verify
 from .shards import read_samples
 
 
-def load_pairs(directory: str | os.PathLike, split: str = "train", check: bool = True) -> dict[str, np.ndarray]:
-    """All dynamics samples of a split as arrays.
+def load_pairs(directory: str | os.PathLike, split: str = "train", check: bool = True, adjacent_only: bool = True) -> dict[str, np.ndarray]:
+    """The dynamics samples of a split as arrays (only pairs adjacent in the observation, the local
+    dynamics predictor's view, unless ``adjacent_only`` is False).
 
     Returns ``pts_i``, ``pts_j`` (M,r,3) f32 m, ``direction`` (M,3) f32, ``moved`` (M,) f32 in {0,1},
     and ``keys`` (M,) str. ``check`` verifies every shard's sha256 first.
@@ -24,6 +25,8 @@ def load_pairs(directory: str | os.PathLike, split: str = "train", check: bool =
     paths = shard_paths(directory, m, "dynamics", split)
     cols: dict[str, list] = {"pts_i": [], "pts_j": [], "direction": [], "moved": [], "keys": []}
     for s in read_samples(paths):
+        if adjacent_only and not s["json"].get("adjacent", True):
+            continue
         cols["pts_i"].append(s["pts_i.npy"])
         cols["pts_j"].append(s["pts_j.npy"])
         cols["direction"].append(s["direction.npy"])

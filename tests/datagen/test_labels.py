@@ -1,0 +1,49 @@
+"""Derived labels: chain depth, hop counts, the records' fields."""
+
+import numpy as np
+
+from clutterbench.datagen.probe import choose_target, graph_hops, longest_chain, transitive_closure
+from clutterbench.datasets.loaders import load_clutters, load_pairs
+from clutterbench.datasets.manifest import load_manifest, shard_paths
+from clutterbench.datasets.shards import read_samples
+
+
+def test_longest_chain_and_cycles():
+    a = np.zeros((5, 5), bool)
+    a[0, 1] = a[1, 2] = a[2, 3] = a[0, 3] = True
+    assert longest_chain(a, 0) == 3 and longest_chain(a, 3) == 0
+    a[3, 0] = True  # mutual support closes a cycle
+    assert longest_chain(a, 0) == 3
+    full = np.ones((20, 20), bool)  # dense graphs stay cheap
+    np.fill_diagonal(full, False)
+    assert longest_chain(full, 0) == 19
+
+
+def test_hops_and_target_rule():
+    adj = np.zeros((4, 4), bool)
+    adj[0, 1] = adj[1, 0] = adj[1, 2] = adj[2, 1] = True
+    h = graph_hops(adj)
+    assert h[0, 2] == 2 and h[0, 3] == -1 and h[2, 2] == 0
+    sup = np.zeros((4, 4), bool)
+    sup[1, 2] = sup[2, 3] = True
+    assert transitive_closure(sup)[1].tolist() == [False, False, True, True]
+    assert choose_target(sup, np.array([True, True, True, True])) == 1
+    assert choose_target(sup, np.array([True, False, True, True])) == 2  # only visible objects are targets
+
+
+def test_records_carry_labels(tiny_dataset):
+    for c in load_clutters(tiny_dataset, "train"):
+        meta, n = c["json"], c["json"]["n"]
+        sup = c["support.npy"].astype(bool)
+        assert c["contact.npy"].shape == (n, n) and (c["contact.npy"] == c["contact.npy"].T).all()
+        assert set(meta["support_set"]) == set(np.flatnonzero(transitive_closure(sup)[meta["target"]]))
+        assert meta["support_depth"] == longest_chain(sup, meta["target"])
+        assert meta["null_translation_max"] < 0.01, "null rollouts must stay under the movement threshold"
+    m = load_manifest(tiny_dataset)
+    samples = list(read_samples(shard_paths(tiny_dataset, m, "dynamics", "train")))
+    adjacent = [s for s in samples if s["json"]["adjacent"]]
+    others = [s for s in samples if not s["json"]["adjacent"]]
+    assert adjacent and all(s["json"]["hops"] == 1 for s in adjacent)
+    assert all(s["json"]["hops"] != 1 for s in others)
+    assert len(load_pairs(tiny_dataset, "train")["moved"]) == len(adjacent)
+    assert len(load_pairs(tiny_dataset, "train", adjacent_only=False)["moved"]) == len(samples)
