@@ -9,6 +9,7 @@ fresh scene is bit-identical run to run and across processes (DESIGN.md §2).
 from __future__ import annotations
 
 import dataclasses
+import time
 import warnings
 
 import numpy as np
@@ -23,6 +24,7 @@ from .objects import ObjectGeometry
 TIMESTEP = 1.0 / 240.0
 TABLE_HALF = (0.4, 0.4, 0.025)  # table top at z = 0
 GRAVITY = -9.81
+PHYSX_SECONDS = [0.0]  # wall time spent inside PhysX stepping in this process (read by bench/datagen.py)
 FALLEN_Z = -0.05  # m: below this an object has fallen off the table
 
 
@@ -163,7 +165,9 @@ class Sim:
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):
+            t = time.perf_counter()
             self.scene.step()
+            PHYSX_SECONDS[0] += time.perf_counter() - t
 
     def settle(self, max_steps: int = 600, speed: float = 0.005, check_every: int = 20) -> int:
         """Step until every object is slower than ``speed`` m/s; returns steps taken."""
@@ -247,4 +251,6 @@ class Sim:
             for b in self.bodies:
                 if b is not None and not b.kinematic:
                     b.wake_up()
+            t = time.perf_counter()
             self.scene.step()
+            PHYSX_SECONDS[0] += time.perf_counter() - t
