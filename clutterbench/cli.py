@@ -87,10 +87,17 @@ def cmd_data(a) -> int:
             return 1
         print(f"{a.dir}: all {len(m['shards'])} shards verified ({sum(s['samples'] for s in m['shards'])} samples)")
         return 0
+    from .datasets.datasheet import datasheet
+
     m = load_manifest(a.dir)
     _print_summary(a.dir, m)
     for s in m["shards"]:
         print(f"  {s['file']}: {s['samples']} samples, {s['bytes']} bytes, sha256 {s['sha256'][:16]}…")
+    out = Path(a.out) if a.out else Path(a.dir) / "datasheet.md"
+    tmp = out.with_name(out.name + ".partial")
+    tmp.write_text(datasheet(a.dir))
+    tmp.replace(out)
+    print(f"datasheet: {out}")
     return 0
 
 
@@ -193,9 +200,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true", help="no progress bars")
     g.set_defaults(fn=cmd_datagen)
 
-    d = sub.add_parser("data", help="inspect and verify datasets", description="Inspect (info) or check every shard's sha256 (verify).")
+    d = sub.add_parser("data", help="inspect and verify datasets", description="info: summary, shard list and a markdown datasheet (counts, category and chain-depth "
+                                   "histograms, label balance); verify: every shard's size and sha256 against the manifest.")
     d.add_argument("action", choices=["info", "verify"], help="info: summary and shards; verify: check sizes and sha256")
     d.add_argument("dir", help="dataset directory holding manifest.json")
+    d.add_argument("--out", help="info: where to write the datasheet (default: DIR/datasheet.md)")
     d.set_defaults(fn=cmd_data)
 
     from .models import list_models

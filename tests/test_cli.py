@@ -75,7 +75,11 @@ def test_eval_unknown_method_writes_nothing(tiny_dataset, tmp_path, capsys):
 def test_data_verify_and_info(tiny_dataset, capsys, tmp_path):
     assert main(["data", "verify", str(tiny_dataset)]) == 0
     assert "shards verified" in capsys.readouterr().out
-    assert main(["data", "info", str(tiny_dataset)]) == 0
+    sheet = tmp_path / "sheet.md"
+    assert main(["data", "info", str(tiny_dataset), "--out", str(sheet)]) == 0
+    text = sheet.read_text()
+    for part in ("objects per clutter", "categories", "support-chain depth", "label balance"):
+        assert part in text
     assert main(["data", "verify", str(tmp_path)]) == 2
     assert "holds no manifest.json" in capsys.readouterr().err
 

@@ -16,7 +16,7 @@ def test_manifest_lists_every_shard_and_verifies(tiny_dataset):
     assert verify(tiny_dataset) == []
     kinds = {(s["kind"], s["split"]) for s in m["shards"]}
     assert {("clutters", "train"), ("directions", "train"), ("dynamics", "train"), ("clutters", "test")} <= kinds
-    files = sorted(p.name for p in tiny_dataset.iterdir())
+    files = sorted(p.name for p in tiny_dataset.iterdir() if p.name != "datasheet.md")
     assert files == sorted([s["file"] for s in m["shards"]] + ["manifest.json"])
     for s in m["shards"]:
         n = sum(1 for _ in read_samples([tiny_dataset / s["file"]]))
