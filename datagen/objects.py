@@ -51,6 +51,7 @@ class ObjectGeometry:
     parts: list[np.ndarray]
     density: float
     friction: float
+    visual: trimesh.Trimesh | None = None  # a user mesh's own watertight surface; None = the parts
 
     @functools.cached_property
     def hulls(self) -> list[trimesh.Trimesh]:
@@ -58,7 +59,10 @@ class ObjectGeometry:
 
     @property
     def volume(self) -> float:
-        """Sum of the convex parts' volumes (m^3); parts only share faces, never overlap."""
+        """m^3: the visual mesh's when there is one (convex parts of a decomposition overlap), else
+        the sum of the analytic parts' volumes (they only share faces)."""
+        if self.visual is not None:
+            return float(self.visual.volume)
         return float(sum(h.volume for h in self.hulls))
 
     @property
@@ -66,7 +70,9 @@ class ObjectGeometry:
         return self.density * self.volume
 
     def mesh(self) -> trimesh.Trimesh:
-        """All convex parts as one triangle mesh (for ray casting and particle sampling)."""
+        """The surface cameras see: the visual mesh, else all convex parts as one triangle mesh."""
+        if self.visual is not None:
+            return self.visual
         return trimesh.util.concatenate(self.hulls)
 
     def mesh_hash(self) -> str:
@@ -308,9 +314,15 @@ CATEGORIES: dict[str, Category] = {
 
 
 def build_geometry(spec: ObjectSpec) -> ObjectGeometry:
-    """Turn a spec into geometry; unknown categories fail with the list of known ones."""
+    """Turn a spec into geometry; unknown categories fail with the list of known ones.
+
+    Category ``mesh`` is a user mesh file (see :mod:`clutterbench.datagen.meshes`)."""
+    if spec.category == "mesh":
+        from .meshes import mesh_geometry
+
+        return mesh_geometry(spec.params)
     if spec.category not in CATEGORIES:
-        raise ValueError(f"unknown object category {spec.category!r}; expected one of {sorted(CATEGORIES)}")
+        raise ValueError(f"unknown object category {spec.category!r}; expected one of {sorted(CATEGORIES)} or 'mesh'")
     cat = CATEGORIES[spec.category]
     parts = cat.build(spec.params)
     for part in parts:
