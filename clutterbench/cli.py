@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+
+import numpy as np
 import subprocess
 import sys
 from pathlib import Path
@@ -169,6 +171,34 @@ def cmd_view(a) -> int:
     return subprocess.call(cmd)
 
 
+def cmd_scene(a) -> int:
+    from .datagen.clutter import UnstableClutter, settle_spec, spec_from_user_json
+    from .datagen.sim import pose_change
+
+    path = Path(a.spec)
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UsageError(f"clutter spec {path} does not exist") from None
+    except json.JSONDecodeError as e:
+        raise UsageError(f"clutter spec {path} is not valid JSON ({e.msg} at line {e.lineno})") from None
+    spec = spec_from_user_json(raw, str(path))
+    try:
+        settled = settle_spec(spec, str(path))
+    except UnstableClutter as e:
+        raise UsageError(str(e)) from None
+    dt, dr = pose_change(spec.poses, settled.poses)
+    for k, o in enumerate(spec.objects):
+        print(f"  {k:2d} {o.category:8s} settled {dt[k] * 100:5.1f} cm / {np.rad2deg(dr[k]):5.1f} deg from the written pose")
+    if a.out:
+        out = Path(a.out)
+        tmp = out.with_name(out.name + ".partial")
+        tmp.write_text(json.dumps(settled.to_json(), indent=2) + "\n")
+        tmp.replace(out)
+        print(f"settled spec: {out}")
+    return 0
+
+
 def cmd_demo(a) -> int:
     from .demo import run_demo
 
@@ -245,6 +275,13 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=_positive("port"), default=9090, help="web viewer port (default: 9090)")
     v.add_argument("--print-command", action="store_true", help="print the viewer command instead of running it")
     v.set_defaults(fn=cmd_view)
+
+    s = sub.add_parser("scene", help="check and settle a hand-written clutter spec (JSON)",
+                       description="Validate a clutter spec (docs/clutter-spec.md), settle it in SAPIEN to the poses at "
+                                   "which a rebuilt scene stays still, and print how far each object moved.")
+    s.add_argument("spec", help="clutter spec JSON file")
+    s.add_argument("--out", help="write the settled spec here")
+    s.set_defaults(fn=cmd_scene)
 
     m = sub.add_parser("demo", help="the main job on the embedded default: datagen -> train -> eval, prints the table")
     m.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")

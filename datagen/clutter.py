@@ -121,6 +121,73 @@ def off_table(poses: np.ndarray) -> np.ndarray:
     return (np.abs(poses[:, 0]) > TABLE_HALF[0]) | (np.abs(poses[:, 1]) > TABLE_HALF[1]) | (poses[:, 2] < -0.01)
 
 
+def canonical_rest(geoms: list[ObjectGeometry], poses: np.ndarray, what: str) -> np.ndarray:
+    """Poses at which a scene rebuilt from them stays still for a probe rollout.
+
+    A rebuild is not the scene it was recorded from (contacts are re-made, small penetrations are
+    pushed apart), so rebuild + settle awake repeats until a fresh rebuild moves less than 2 mm /
+    2 deg in ``REST_CHECK_STEPS``; raises :class:`UnstableClutter` naming ``what`` otherwise.
+    """
+    for _ in range(REST_ROUNDS):
+        re = Sim.from_poses(geoms, poses)
+        re.settle_awake()
+        poses = re.poses()
+        check = Sim.from_poses(geoms, poses)
+        check.step_awake(REST_CHECK_STEPS)
+        dt, dr = pose_change(poses, check.poses())
+        if off_table(poses).any():
+            raise UnstableClutter(f"{what}: objects {np.flatnonzero(off_table(poses)).tolist()} left the table while settling")
+        if dt.max() < REST_TRANSLATION and dr.max() < REST_ROTATION:
+            return poses
+    raise UnstableClutter(f"{what}: rebuilt pile does not stay still (object {int(np.argmax(dt))} moved "
+                          f"{dt.max() * 1000:.1f} mm in {REST_CHECK_STEPS} steps after {REST_ROUNDS} rounds)")
+
+
+def spec_from_user_json(d, source: str = "clutter spec") -> ClutterSpec:
+    """Validate a hand-written clutter spec (see docs/clutter-spec.md); errors name the field."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{source} must be a JSON object with 'objects' and 'poses', got {type(d).__name__}")
+    objs, poses = d.get("objects"), d.get("poses")
+    if not isinstance(objs, list) or not objs:
+        raise ValueError(f"{source}: 'objects' must be a non-empty list")
+    if not isinstance(poses, list) or len(poses) != len(objs):
+        raise ValueError(f"{source}: 'poses' must list one pose per object ({len(objs)}), got {poses if not isinstance(poses, list) else len(poses)}")
+    specs, out = [], []
+    for k, (o, p) in enumerate(zip(objs, poses)):
+        if not isinstance(o, dict) or "category" not in o or not isinstance(o.get("params", {}), dict):
+            raise ValueError(f"{source}: object {k} must be {{'category': ..., 'params': {{...}}}}, got {o!r}")
+        spec = ObjectSpec(str(o["category"]), dict(o.get("params", {})))
+        try:
+            build_geometry(spec)
+        except KeyError as e:
+            raise ValueError(f"{source}: object {k} ({spec.category}) is missing parameter {e}") from None
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"{source}: object {k} ({spec.category}): {e}") from None
+        try:
+            v = np.asarray(p, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError(f"{source}: pose {k} must be numbers, got {p!r}") from None
+        if v.shape == (3,):
+            v = np.concatenate([v, [1.0, 0.0, 0.0, 0.0]])
+        if v.shape != (7,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"{source}: pose {k} must be [x, y, z] or [x, y, z, qw, qx, qy, qz] in metres, got {p!r}")
+        qn = np.linalg.norm(v[3:])
+        if abs(qn - 1) > 1e-2:
+            raise ValueError(f"{source}: pose {k} has a quaternion of norm {qn:.3f}; expected a unit quaternion (w, x, y, z)")
+        v[3:] /= qn
+        if off_table(v[None])[0]:
+            raise ValueError(f"{source}: pose {k} at {v[:3].round(3).tolist()} is not above the table "
+                             f"(|x| <= {TABLE_HALF[0]}, |y| <= {TABLE_HALF[1]}, z >= 0)")
+        specs.append(spec)
+        out.append(v)
+    return ClutterSpec(scenario=str(d.get("scenario", "custom")), seed=int(d.get("seed", 0)), objects=specs, poses=np.stack(out))
+
+
+def settle_spec(spec: ClutterSpec, what: str = "clutter spec") -> ClutterSpec:
+    """The spec with its poses replaced by the canonical rest poses (hand-written poses float or overlap)."""
+    return dataclasses.replace(spec, poses=canonical_rest(spec.geometries(), spec.poses, what))
+
+
 def generate_clutter(scenario: str, seed: int, max_redrops: int = 3) -> ClutterSpec:
     """Drop a pile for ``scenario`` from ``seed``; raises :class:`UnstableClutter` with its reason."""
     sc = get_scenario(scenario)
@@ -169,24 +236,9 @@ def generate_clutter(scenario: str, seed: int, max_redrops: int = 3) -> ClutterS
         raise UnstableClutter(f"seed {seed}: objects {off.tolist()} kept leaving the table after {max_redrops + 1} re-drop rounds")
     # Canonicalise: every probe and episode starts from a scene rebuilt from the recorded poses and
     # stepped awake, so the recorded poses are those at which such a rebuild is at rest.
-    # A rebuild is not the scene it was recorded from (contacts are re-made, small penetrations are
-    # pushed apart), so repeat rebuild + settle until a fresh rebuild stays still for a rollout.
-    poses = sim.poses()
-    for _ in range(REST_ROUNDS):
-        re = Sim.from_poses(geoms, poses)
-        re.settle_awake()
-        poses = re.poses()
-        check = Sim.from_poses(geoms, poses)
-        check.step_awake(REST_CHECK_STEPS)
-        dt, dr = pose_change(poses, check.poses())
-        if dt.max() < REST_TRANSLATION and dr.max() < REST_ROTATION:
-            break
-    else:
-        raise UnstableClutter(f"seed {seed}: rebuilt pile does not stay still (object {int(np.argmax(dt))} moved "
-                              f"{dt.max() * 1000:.1f} mm in {REST_CHECK_STEPS} steps after {REST_ROUNDS} rounds)")
-    if off_table(poses).any():
-        raise UnstableClutter(f"seed {seed}: objects {np.flatnonzero(off_table(poses)).tolist()} left the table in the rebuilt pile")
+    poses = canonical_rest(geoms, sim.poses(), f"seed {seed}")
     return ClutterSpec(scenario=scenario, seed=seed, objects=objects, poses=poses)
 
 
-__all__ = ["CATEGORIES", "SCENARIOS", "ClutterSpec", "Scenario", "UnstableClutter", "generate_clutter", "get_scenario"]
+__all__ = ["CATEGORIES", "SCENARIOS", "ClutterSpec", "Scenario", "UnstableClutter", "canonical_rest", "generate_clutter",
+           "get_scenario", "settle_spec", "spec_from_user_json"]

@@ -58,3 +58,36 @@ def test_farthest_point_sample_spreads_and_tiles():
     s = farthest_point_sample(pts, 3)
     assert {tuple(p) for p in s} == {(0, 0, 0), (1, 0, 0), (0, 1, 0)}
     assert farthest_point_sample(pts[:2], 5).shape == (5, 3)
+
+
+def test_hand_written_spec_validates_and_settles(tmp_path):
+    import json
+    from pathlib import Path
+
+    from clutterbench.datagen.clutter import settle_spec, spec_from_user_json
+
+    raw = json.loads((Path(__file__).parents[2] / "examples" / "three-box-stack.json").read_text())
+    spec = spec_from_user_json(raw, "example")
+    settled = settle_spec(spec)
+    dt, _ = pose_change(spec.poses, settled.poses)
+    assert dt.max() < 0.01
+    assert np.array_equal(ClutterSpec.from_json(settled.to_json()).poses, settled.poses)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["poses"].pop(), "one pose per object"),
+    (lambda d: d["objects"][0].update(category="spoon"), "unknown object category 'spoon'"),
+    (lambda d: d["objects"][2]["params"].pop("height"), "object 2 (bowl) is missing parameter 'height'"),
+    (lambda d: d["poses"].__setitem__(1, [0, 0, 0.06, 2, 0, 0, 0]), "quaternion of norm 2.000"),
+    (lambda d: d["poses"].__setitem__(0, [0.9, 0, 0.02]), "pose 0 at [0.9, 0.0, 0.02] is not above the table"),
+])
+def test_hand_written_spec_errors_name_the_field(edit, message):
+    import json
+    from pathlib import Path
+
+    from clutterbench.datagen.clutter import spec_from_user_json
+
+    raw = json.loads((Path(__file__).parents[2] / "examples" / "three-box-stack.json").read_text())
+    edit(raw)
+    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]").replace("(", r"\(").replace(")", r"\)")):
+        spec_from_user_json(raw, "mine.json")
