@@ -60,7 +60,7 @@ def cmd_datagen(a) -> int:
 
     cfg = GenConfig(scenario=a.scenario, train_clutters=a.clutters, test_clutters=a.test_clutters, seed=a.seed,
                     directions=a.directions, num_points=a.points, particles=a.particles, shard_size=a.shard_size,
-                    observation=a.observation)
+                    observation=a.observation, grasps=a.grasps)
     m = generate_dataset(a.out, cfg, workers=a.workers, progress=not a.quiet)
     _print_summary(a.out, m)
     return 0
@@ -70,7 +70,8 @@ def _print_summary(directory, m) -> None:
     print(f"dataset {m['name']} in {directory} (format {m['format_version']}, config {m.get('config_hash', '?')})")
     for split, s in m.get("summary", {}).get("splits", {}).items():
         print(f"  {split}: {s['clutters']} clutters, {s['objects']} objects, {s['rollouts']} rollouts, "
-              f"{s['pairs']} dynamics pairs ({s.get('adjacent_pairs', s['pairs'])} adjacent, {s['positives']} moved)")
+              f"{s['pairs']} dynamics pairs ({s.get('adjacent_pairs', s['pairs'])} adjacent, {s['positives']} moved)"
+              + (f", {s['grasps']} grasps ({s['grasp_successes']} held, {s['safe_grasps']} safe)" if s.get("grasps") else ""))
     rejected = m.get("summary", {}).get("rejected", [])
     print(f"  rejected piles: {len(rejected)}")
     print(f"  {len(m['shards'])} shards, {sum(s['bytes'] for s in m['shards']) / 1e6:.1f} MB")
@@ -226,6 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--particles", type=_positive("particles"), default=256, help="particles per object in dynamics pairs (default: 256)")
     g.add_argument("--shard-size", type=_positive("shard-size"), default=500, help="samples per shard (default: 500)")
     g.add_argument("--workers", type=_positive("workers"), default=1, help="worker processes (same bytes for any count)")
+    g.add_argument("--grasps", type=_nonnegative("grasps"), default=4, help="candidate gripper grasps per visible object (default: 4; 0 = none)")
     g.add_argument("--observation", default="raycast", help="observation backend: raycast (default) or sapien (needs Vulkan)")
     g.add_argument("--quiet", action="store_true", help="no progress bars")
     g.set_defaults(fn=cmd_datagen)

@@ -13,6 +13,12 @@ Record kinds (one shard stream each, ``<kind>-<split>-%06d.tar``):
   moved label, translation (m), rotation (rad), ``adjacent``, ``hops`` (observed-adjacency graph
   distance, -1 if unreachable), ``best_direction``.
 
+- ``grasps``     one per candidate grasp of a visible object (``GenConfig.grasps`` per object) with
+  the floating gripper: ``point.npy`` (3,) f32 surface point, ``rotation.npy`` (3,3) f32 gripper
+  rotation (z = approach, y = opening); ``json``: success (the object followed a 20 cm lift),
+  ``moved`` (other objects that moved), ``disturbance`` (m, summed translation of the others above
+  the noise floor), ``safe`` (success and nothing else moved), reason.
+
 Clutter ``json`` also holds the target's transitive ``support_set``, its ``support_depth`` (objects
 on the longest support chain below it), and the largest null-rollout changes (the noise floor);
 ``contact.npy`` (n,n) u8 marks objects touching at rest (contact is not support).
@@ -37,12 +43,13 @@ from .. import __version__
 from ..datasets.manifest import MANIFEST, load_manifest, make_manifest, write_json_atomic
 from ..datasets.shards import ShardSetWriter
 from .clutter import UnstableClutter, generate_clutter, get_scenario
+from .gripper import grasp_rollout, sample_grasps
 from .observe import BACKENDS, Camera, adjacency, farthest_point_sample, observe
 from .probe import choose_target, graph_hops, hemisphere_directions, longest_chain, null_probe, sweep, transitive_closure
 from .sim import PullConfig, Sim, Thresholds
 
 SPLIT_OFFSET = {"train": 0, "test": 500_000}
-KINDS = ("clutters", "directions", "dynamics")
+KINDS = ("clutters", "directions", "dynamics", "grasps")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +64,7 @@ class GenConfig:
     shard_size: int = 500
     adjacency_eps: float = 0.04
     observation: str = "raycast"
+    grasps: int = 4  # candidate grasps per visible object (0: no grasp records)
 
     def validate(self) -> None:
         get_scenario(self.scenario)
@@ -64,6 +72,8 @@ class GenConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
+        if not isinstance(self.grasps, int) or self.grasps < 0:
+            raise ValueError(f"grasps must be zero or a positive integer, got {self.grasps!r}")
         if self.test_clutters < 0:
             raise ValueError(f"test-clutters must be zero or positive, got {self.test_clutters!r}")
         if self.seed < 0:
@@ -143,11 +153,25 @@ def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
                              "rotation": float(sw.rotation[i, k, j])},
                     "pts_i.npy": particles[i], "pts_j.npy": particles[j],
                     "direction.npy": dirs[k].astype(np.float32)}))
-    return {"clutter": clutter, "directions": directions, "dynamics": dynamics,
+    grasps = []
+    grng = np.random.default_rng([seed, 7])
+    for i in particles if cfg.grasps else ():
+        for gi, (point, rot) in enumerate(sample_grasps(obs.object_points(i).astype(np.float64), cfg.grasps, grng)):
+            r = grasp_rollout(geoms, spec.poses, i, point, rot, th=th)
+            others = np.ones(n, bool)
+            others[i] = False
+            disturbance = float(np.clip(r.translation[others] - th.floor, 0, None).sum())
+            grasps.append(((i, gi), {"json": {"object": i, "index": gi, "seed": seed, "success": r.success, "reason": r.reason,
+                                              "lifted": r.lifted, "moved": np.flatnonzero(r.moved).tolist(),
+                                              "disturbance": disturbance, "safe": bool(r.success and not r.moved.any())},
+                                     "point.npy": point.astype(np.float32), "rotation.npy": rot.astype(np.float32)}))
+    return {"clutter": clutter, "directions": directions, "dynamics": dynamics, "grasps": grasps,
             "stats": {"n": n, "rollouts": n * len(dirs) + len(null), "pairs": len(dynamics),
                       "adjacent_pairs": sum(d[1]["json"]["adjacent"] for d in dynamics),
                       "positives": int(sum(d[1]["json"]["moved"] for d in dynamics)),
-                      "null_translation_max": meta["null_translation_max"], "null_rotation_max": meta["null_rotation_max"]}}
+                      "null_translation_max": meta["null_translation_max"], "null_rotation_max": meta["null_rotation_max"],
+                      "grasps": len(grasps), "grasp_successes": sum(g[1]["json"]["success"] for g in grasps),
+                      "safe_grasps": sum(g[1]["json"]["safe"] for g in grasps)}}
 
 
 def _candidates(cfg: GenConfig, split: str, count: int):
@@ -197,6 +221,7 @@ def generate_dataset(out: str | os.PathLike, cfg: GenConfig, workers: int = 1, p
             writers = {k: ShardSetWriter(work, k, split, cfg.shard_size) for k in KINDS}
             accepted = 0
             stats = {"clutters": 0, "objects": 0, "rollouts": 0, "pairs": 0, "adjacent_pairs": 0, "positives": 0,
+                     "grasps": 0, "grasp_successes": 0, "safe_grasps": 0,
                      "null_translation_max": 0.0, "null_rotation_max": 0.0}
             bar = tqdm(total=count, desc=f"datagen {cfg.scenario}/{split}", unit="clutter", disable=not progress, file=sys.stderr)
             pool = ProcessPoolExecutor(workers) if workers > 1 else None
@@ -221,9 +246,11 @@ def generate_dataset(out: str | os.PathLike, cfg: GenConfig, workers: int = 1, p
                         writers["directions"].write(f"{key}_o{d['json']['object']:02d}", d)
                     for (i, j, k), d in rec["dynamics"]:
                         writers["dynamics"].write(f"{key}_o{i:02d}_o{j:02d}_d{k:02d}", d)
+                    for (i, gi), d in rec["grasps"]:
+                        writers["grasps"].write(f"{key}_o{i:02d}_g{gi:02d}", d)
                     stats["clutters"] += 1
                     stats["objects"] += rec["stats"]["n"]
-                    for f in ("rollouts", "pairs", "adjacent_pairs", "positives"):
+                    for f in ("rollouts", "pairs", "adjacent_pairs", "positives", "grasps", "grasp_successes", "safe_grasps"):
                         stats[f] += rec["stats"][f]
                     for f in ("null_translation_max", "null_rotation_max"):
                         stats[f] = max(stats[f], rec["stats"][f])

@@ -200,10 +200,11 @@ class Sim:
 
     def contacts(self, tol: float = 1e-3) -> np.ndarray:
         """(n,n) bool, symmetric: objects whose shapes touch (separation < ``tol`` m) now."""
-        index = {id(b): k for k, b in enumerate(self.bodies) if b is not None}
+        # match by entity name: the Python wrappers of contact bodies are not the stored ones
+        index = {e.name: k for k, e in enumerate(self.entities) if e is not None}
         out = np.zeros((len(self.bodies), len(self.bodies)), dtype=bool)
         for c in self.scene.get_contacts():
-            a, b = (index.get(id(x)) for x in c.bodies)
+            a, b = (index.get(x.entity.name) for x in c.bodies)
             if a is not None and b is not None and c.points and min(p.separation for p in c.points) < tol:
                 out[a, b] = out[b, a] = True
         return out

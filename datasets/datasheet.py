@@ -85,6 +85,13 @@ def datasheet(directory: str | os.PathLike) -> str:
                     + (f", {np.mean([d['moved'] for d in dyn if not d.get('adjacent', True)]):.0%} of non-adjacent pairs" if len(adj) < len(dyn) else "") + ".",
                     "", "| direction index | adjacent pairs | moved |", "|---|---|---|"]
             out += [f"| {k} | {len(v)} | {np.mean(v):.0%} |" for k, v in sorted(by_dir.items())]
+        grasps = list(_json_members(shard_paths(directory, m, "grasps", split)))
+        if grasps:
+            reasons = collections.Counter(g["reason"].split(" (")[0] for g in grasps)
+            out += ["", "### grasps (floating gripper)", "",
+                    f"{len(grasps)} candidate grasps: {np.mean([g['success'] for g in grasps]):.0%} held, "
+                    f"{np.mean([g['safe'] for g in grasps]):.0%} safe (held and nothing else moved); outcomes: "
+                    + ", ".join(f"{k} {v}" for k, v in reasons.most_common()) + "."]
     return "\n".join(out) + "\n"
 
 

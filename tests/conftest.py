@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-TINY = dict(scenario="demo", train_clutters=2, test_clutters=1, seed=3, directions=3, num_points=1024, particles=64, shard_size=50)
+TINY = dict(scenario="demo", train_clutters=2, test_clutters=1, seed=3, directions=3, num_points=1024, particles=64, shard_size=50, grasps=2)
 
 
 @pytest.fixture(scope="session")

@@ -47,3 +47,16 @@ def test_records_carry_labels(tiny_dataset):
     assert all(s["json"]["hops"] != 1 for s in others)
     assert len(load_pairs(tiny_dataset, "train")["moved"]) == len(adjacent)
     assert len(load_pairs(tiny_dataset, "train", adjacent_only=False)["moved"]) == len(samples)
+
+
+def test_grasp_records(tiny_dataset, tiny_cfg):
+    m = load_manifest(tiny_dataset)
+    grasps = list(read_samples(shard_paths(tiny_dataset, m, "grasps", "train")))
+    clutters = load_clutters(tiny_dataset, "train")
+    assert len(grasps) == tiny_cfg.grasps * sum(len(c["json"]["visible"]) for c in clutters)
+    for g in grasps:
+        r = g["rotation.npy"].astype(np.float64)
+        assert np.allclose(r.T @ r, np.eye(3), atol=1e-5)
+        j = g["json"]
+        assert j["safe"] == (j["success"] and not j["moved"])
+    assert m["summary"]["splits"]["train"]["grasps"] == len(grasps)

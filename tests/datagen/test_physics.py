@@ -60,3 +60,14 @@ def test_probe_is_deterministic_in_fresh_scenes():
     a = probe(geoms, spec.poses, 0, SIDE)
     b = probe(geoms, spec.poses, 0, SIDE)
     assert np.array_equal(a.translation, b.translation) and np.array_equal(a.rotation, b.rotation)
+
+
+def test_contacts_are_the_touching_pairs():
+    from clutterbench.datagen.sim import Sim
+
+    spec = settled_spec(*stack_of_boxes())
+    sim = Sim.from_poses(spec.geometries(), spec.poses)
+    sim.step(1)
+    c = sim.contacts()
+    assert c[0, 1] and c[1, 2] and c[1, 0]
+    assert not c[0, 2] and not c[3].any()

@@ -1,0 +1,209 @@
+"""A floating parallel-jaw gripper in SAPIEN: a fixed root, prismatic x/y/z and revolute z-y-x
+joints (the wrist pose), a palm and two PD-driven prismatic fingers. Its contacts are real physics.
+
+Gripper frame: fingers extend along +z (the approach axis, pointing into the object) and open along
+±y. A grasp is (point p, rotation r): the finger pads' centre goes to p with the gripper frame's
+rotation r. :func:`grasp_rollout` approaches, closes, retrieves along d and reports the outcome.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import sapien
+import sapien.physx as physx
+from transforms3d.euler import mat2euler
+
+from .objects import ObjectGeometry
+from .sim import PullConfig, Sim, Thresholds, pose_change
+
+PALM_HALF = (0.012, 0.045, 0.01)  # m
+FINGER_HALF = (0.01, 0.006, 0.025)
+FINGER_OFFSET = 0.035  # palm centre -> finger-pad centre along +z
+MAX_OPENING = 0.09  # m between the pads
+_X_TO_Y = [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]  # joint frames: PhysX joints act along/about x
+_X_TO_NEG_Y = [np.cos(-np.pi / 4), 0.0, 0.0, np.sin(-np.pi / 4)]
+_X_TO_Z = [np.cos(-np.pi / 4), 0.0, np.sin(-np.pi / 4), 0.0]
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspConfig:
+    """Durations in steps (1/240 s), distances in m, force in N."""
+
+    pregrasp: float = 0.06  # start this far back along the approach axis
+    depth: float = 0.015  # the pads' centre goes this far beyond the grasp point (a surface point)
+    approach_steps: int = 60
+    close_steps: int = 60
+    grip_force: float = 20.0
+    retrieve: PullConfig = PullConfig()
+    success_fraction: float = 0.75  # the object must follow the gripper this fraction of the retrieval
+
+
+def grasp_frame(approach: np.ndarray, yaw: float) -> np.ndarray:
+    """Rotation (3,3) whose z axis is ``approach`` and whose y (opening) axis is turned by ``yaw``."""
+    z = np.asarray(approach, float) / np.linalg.norm(approach)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x0 = np.cross(ref, z)
+    x0 /= np.linalg.norm(x0)
+    y0 = np.cross(z, x0)
+    x = np.cos(yaw) * x0 + np.sin(yaw) * y0
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=1)
+
+
+class Gripper:
+    """The articulation plus helpers to command the wrist pose and the opening."""
+
+    def __init__(self, sim: Sim):
+        scene = sim.scene
+        b = scene.create_articulation_builder()
+        mat = physx.PhysxMaterial(1.0, 1.0, 0.0)
+        root = b.create_link_builder()
+        root.set_name("root")
+        parent = root
+        chain = [("x", "prismatic", [1, 0, 0, 0]), ("y", "prismatic", _X_TO_Y), ("z", "prismatic", _X_TO_Z),
+                 ("rz", "revolute", _X_TO_Z), ("ry", "revolute", _X_TO_Y), ("rx", "revolute", [1, 0, 0, 0])]
+        for name, kind, q in chain:
+            link = b.create_link_builder(parent)
+            link.set_name(name)
+            limits = [[-2.0, 2.0]] if kind == "prismatic" else [[-4 * np.pi, 4 * np.pi]]
+            pose = sapien.Pose(q=np.asarray(q, np.float32))
+            link.set_joint_properties(kind, limits, pose, pose)
+            parent = link
+        # the last wrist link carries the palm
+        parent.add_box_collision(half_size=PALM_HALF, material=mat, density=500)
+        for name, q, side in (("finger_l", _X_TO_Y, 1), ("finger_r", _X_TO_NEG_Y, -1)):
+            f = b.create_link_builder(parent)
+            f.set_name(name)
+            f.add_box_collision(pose=sapien.Pose(p=[0, side * FINGER_HALF[1], 0]), half_size=FINGER_HALF, material=mat, density=500)
+            f.set_joint_properties("prismatic", [[0.0, MAX_OPENING / 2]], sapien.Pose(p=[0, 0, FINGER_OFFSET], q=q),
+                                   sapien.Pose(q=q))
+        self.art = b.build(fix_root_link=True)
+        for link in self.art.links:
+            link.set_disable_gravity(True)
+        self.joints = self.art.active_joints
+        for j in self.joints[:3]:
+            j.set_drive_property(stiffness=2e4, damping=2e3, force_limit=500)
+        for j in self.joints[3:6]:
+            j.set_drive_property(stiffness=2e3, damping=2e2, force_limit=200)
+        for j in self.joints[6:]:
+            j.set_drive_property(stiffness=2e3, damping=1e2, force_limit=20)
+        self.sim = sim
+
+    @staticmethod
+    def wrist_q(point: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """Joint values placing the finger-pad centre at ``point`` with gripper rotation ``rot``."""
+        wrist = np.asarray(point, float) - rot[:, 2] * FINGER_OFFSET
+        az, ay, ax = mat2euler(rot, axes="rzyx")
+        return np.array([*wrist, az, ay, ax])
+
+    def set_wrist(self, q6: np.ndarray, opening: float, teleport: bool = False) -> None:
+        targets = np.concatenate([q6, [opening / 2, opening / 2]]).astype(np.float32)
+        if teleport:
+            self.art.set_qpos(targets)
+            self.art.set_qvel(np.zeros_like(targets))
+        for j, t in zip(self.joints, targets):
+            j.set_drive_target(float(t))
+
+    def close(self, force: float) -> None:
+        for j in self.joints[6:]:
+            j.set_drive_property(stiffness=2e3, damping=1e2, force_limit=force)
+            j.set_drive_target(0.0)
+
+    def opening(self) -> float:
+        return float(self.art.qpos[6] + self.art.qpos[7])
+
+    LINK_NAMES = frozenset(["root", "x", "y", "z", "rz", "ry", "rx", "finger_l", "finger_r"])
+
+    def touching(self) -> set[str]:
+        """Names of the entities (objects, table) the gripper touches now."""
+        out = set()
+        for c in self.sim.scene.get_contacts():
+            names = [x.entity.name for x in c.bodies]
+            if c.points and min(p.separation for p in c.points) < 1e-3 and any(n in self.LINK_NAMES for n in names):
+                out |= {n for n in names if n not in self.LINK_NAMES}
+        return out
+
+
+@dataclasses.dataclass
+class GraspResult:
+    success: bool
+    lifted: float  # m the object followed the gripper along d
+    opening: float  # m between the pads after closing
+    translation: np.ndarray  # (n,) every object's change (the grasped one included)
+    rotation: np.ndarray
+    moved: np.ndarray  # (n,) bool, non-grasped objects that moved
+    reason: str
+
+
+def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, point: np.ndarray, rot: np.ndarray,
+                  direction: np.ndarray = np.array([0.0, 0.0, 1.0]), cfg: GraspConfig = GraspConfig(),
+                  th: Thresholds = Thresholds(), present: np.ndarray | None = None) -> GraspResult:
+    """Approach along rot's z axis to ``point`` on object ``obj``, close, retrieve along ``direction``."""
+    sim = Sim.from_poses(geoms, poses, present)
+    before = sim.poses()
+    g = Gripper(sim)
+    approach = rot[:, 2]
+    pads = np.asarray(point, float) + approach * cfg.depth
+    start = g.wrist_q(pads - approach * cfg.pregrasp, rot)
+    goal = g.wrist_q(pads, rot)
+    g.set_wrist(start, MAX_OPENING, teleport=True)
+    sim.step_awake(2)
+    n = len(geoms)
+    if g.touching():
+        dt, dr = pose_change(before, sim.poses())
+        return GraspResult(False, 0.0, MAX_OPENING, np.nan_to_num(dt), np.nan_to_num(dr), np.zeros(n, bool), "pre-grasp pose in collision")
+    for s in range(1, cfg.approach_steps + 1):
+        g.set_wrist(start + (goal - start) * s / cfg.approach_steps, MAX_OPENING)
+        sim.step_awake()
+    g.close(cfg.grip_force)
+    sim.step_awake(cfg.close_steps)
+    held = g.opening()
+    obj_start = sim.poses()[obj, :3].copy()
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    r = cfg.retrieve
+    wrist0 = goal.copy()
+    for s in range(1, r.steps + 1):
+        q = wrist0.copy()
+        q[:3] += d * r.distance * s / r.steps
+        for j, t in zip(g.joints[:6], q):
+            j.set_drive_target(float(t))
+        sim.step_awake()
+    sim.step_awake(r.hold)
+    after = sim.poses()
+    dt, dr = pose_change(before, after)
+    dt, dr = np.nan_to_num(dt), np.nan_to_num(dr)
+    lifted = float(np.dot(after[obj, :3] - obj_start, d))
+    others = np.ones(n, bool)
+    others[obj] = False
+    if present is not None:
+        others &= np.asarray(present, bool)
+    moved = others & th.moved(dt, dr)
+    ok = lifted >= cfg.success_fraction * r.distance and held > 0.002
+    reason = "held" if ok else ("fingers closed on nothing" if held <= 0.002 else f"object slipped (followed {lifted * 100:.1f} cm)")
+    return GraspResult(bool(ok), lifted, held, dt, dr, moved, reason)
+
+
+def sample_grasps(points: np.ndarray, count: int, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``count`` candidate grasps on an object's observed points: (surface point, rotation).
+
+    Points are spread by farthest-point sampling over the upper part of the object (a top-down
+    hand cannot reach below its widest part); approaches are straight down or tilted up to 45 deg,
+    with a random yaw.
+    """
+    from .observe import farthest_point_sample
+
+    z = points[:, 2]
+    upper = points[z >= np.quantile(z, 0.5)]
+    picks = farthest_point_sample(upper[rng.permutation(len(upper))], count)
+    out = []
+    for p in picks:
+        tilt = rng.uniform(0.0, np.pi / 4)
+        az = rng.uniform(0.0, 2 * np.pi)
+        approach = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
+        out.append((p.astype(np.float64), grasp_frame(approach, rng.uniform(0.0, np.pi))))
+    return out
+
+
+__all__ = ["GraspConfig", "GraspResult", "Gripper", "grasp_frame", "grasp_rollout", "sample_grasps"]

@@ -1,0 +1,45 @@
+"""The floating gripper grasps and lifts with real contacts, and its disturbances are real."""
+
+import numpy as np
+
+from clutterbench.datagen.gripper import grasp_frame, grasp_rollout, sample_grasps
+
+from scenes import box, settled_spec, stack_of_boxes
+
+DOWN = np.array([0.0, 0.0, -1.0])
+
+
+def top_point(spec, k):
+    half_height = spec.objects[k].params["size"][2] / 2
+    return spec.poses[k, :3] + [0.0, 0.0, half_height]
+
+
+def test_grasp_lifts_the_top_box_and_leaves_the_rest():
+    spec = settled_spec(*stack_of_boxes())
+    r = grasp_rollout(spec.geometries(), spec.poses, 2, top_point(spec, 2), grasp_frame(DOWN, 0.0))
+    assert r.success and r.lifted > 0.15 and not r.moved.any(), r.reason
+
+
+def test_grasping_a_covered_box_fails_and_disturbs_the_one_on_top():
+    spec = settled_spec(*stack_of_boxes())
+    r = grasp_rollout(spec.geometries(), spec.poses, 1, top_point(spec, 1), grasp_frame(DOWN, 0.0))
+    assert not r.success or r.moved[2], "fingers cannot reach the middle box's sides without touching the top box"
+
+
+def test_lone_box_side_grasp_and_yaw():
+    objs, poses = zip(*[box(0, 0, 0.025, (0.05, 0.05, 0.05))])
+    spec = settled_spec(objs, np.stack(poses))
+    g = spec.geometries()
+    for yaw in (0.0, np.pi / 4, np.pi / 2):
+        r = grasp_rollout(g, spec.poses, 0, top_point(spec, 0), grasp_frame(DOWN, yaw))
+        assert r.success, f"top-down grasp with yaw {yaw:.2f} failed: {r.reason}"
+
+
+def test_sampled_grasps_are_deterministic_and_on_the_object():
+    pts = np.random.default_rng(0).uniform(-0.03, 0.03, size=(500, 3))
+    a = sample_grasps(pts, 5, np.random.default_rng(1))
+    b = sample_grasps(pts, 5, np.random.default_rng(1))
+    assert all(np.array_equal(p, q) and np.array_equal(r, s) for (p, r), (q, s) in zip(a, b))
+    for p, r in a:
+        assert any(np.allclose(p, x) for x in pts)
+        assert np.allclose(r.T @ r, np.eye(3), atol=1e-9) and r[2, 2] < -0.7  # approach from above
