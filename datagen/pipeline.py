@@ -109,7 +109,7 @@ def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
     support = sw.support_graph()
     visible = np.zeros(n, bool)
     visible[obs.visible()] = True
-    target = choose_target(support, visible)
+    target = choose_target(support, visible, seed)
     adj = adjacency(obs, n, cfg.adjacency_eps)
     particles = {int(k): farthest_point_sample(obs.object_points(k), cfg.particles).astype(np.float32) for k in np.flatnonzero(visible)}
     rest = Sim.from_poses(geoms, spec.poses)

@@ -129,11 +129,19 @@ def transitive_closure(adj: np.ndarray) -> np.ndarray:
     return reach
 
 
-def choose_target(support: np.ndarray, visible: np.ndarray) -> int:
-    """Target rule: the visible object with the largest transitive support set (objects that must
-    go first); ties go to the lowest index."""
+def choose_target(support: np.ndarray, visible: np.ndarray, seed: int = 0, min_support: int = 2) -> int:
+    """Target rule: a visible object whose transitive support set (objects that must go first)
+    holds at least ``min_support`` objects, drawn uniformly with ``seed``; when no object qualifies,
+    the visible object with the largest support set (ties: lowest id).
+
+    Drawing among the qualifying objects, rather than taking the largest set, keeps targets spread
+    over the pile: the largest set is nearly always the bottom tray or book under everything.
+    """
     size = transitive_closure(support).sum(1)
     size = np.where(visible, size, -1)
+    candidates = np.flatnonzero(size >= min_support)
+    if len(candidates):
+        return int(np.random.default_rng([seed, 11]).choice(candidates))
     return int(np.argmax(size))
 
 

@@ -27,8 +27,12 @@ def test_hops_and_target_rule():
     sup = np.zeros((4, 4), bool)
     sup[1, 2] = sup[2, 3] = True
     assert transitive_closure(sup)[1].tolist() == [False, False, True, True]
-    assert choose_target(sup, np.array([True, True, True, True])) == 1
-    assert choose_target(sup, np.array([True, False, True, True])) == 2  # only visible objects are targets
+    assert choose_target(sup, np.array([True, True, True, True])) == 1  # the only object supporting 2
+    assert choose_target(sup, np.array([True, False, True, True])) == 2  # only visible objects; none supports 2
+    wide = np.zeros((6, 6), bool)
+    wide[0, [1, 2]] = wide[3, [4, 5]] = True
+    picks = {choose_target(wide, np.ones(6, bool), seed) for seed in range(20)}
+    assert picks == {0, 3}, "qualifying targets are drawn by seed"
 
 
 def test_records_carry_labels(tiny_dataset):
