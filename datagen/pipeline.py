@@ -103,6 +103,15 @@ def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
     geoms = spec.geometries()
     n = len(geoms)
     th, pull = Thresholds(), PullConfig()
+    # Noise floor: two null rollouts per clutter (an object held still for a pull's length). Holding
+    # an object makes it immovable, and in rare piles that alone topples a neighbour; such a pile's
+    # labels would not be about retrieval, so it is rejected.
+    null = [null_probe(geoms, spec.poses, i, pull) for i in sorted({0, n // 2})]
+    for i, r in zip(sorted({0, n // 2}), null):
+        if r.translation.max() > th.translation / 2 or r.rotation.max() > th.rotation / 2:
+            j = int(np.argmax(r.translation))
+            return {"rejected": f"seed {seed}: holding object {i} still moved object {j} by {r.translation[j] * 1000:.1f} mm / "
+                                f"{np.rad2deg(r.rotation[j]):.1f} deg (null rollout above half the movement threshold)"}
     obs = observe(cfg.observation, geoms, spec.poses, camera=Camera(), num_points=cfg.num_points, seed=seed)
     dirs = hemisphere_directions(cfg.directions)
     sw = sweep(geoms, spec.poses, dirs, th, pull)
@@ -115,8 +124,6 @@ def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
     rest = Sim.from_poses(geoms, spec.poses)
     rest.step(1)
     contact = rest.contacts()
-    # Noise floor: two null rollouts per clutter (objects held still for a pull's length).
-    null = [null_probe(geoms, spec.poses, i, pull) for i in sorted({0, n // 2})]
     closure = transitive_closure(support)
 
     meta = {"clutter": spec.to_json(), "target": target, "visible": np.flatnonzero(visible).tolist(), "n": n,
