@@ -1,6 +1,6 @@
 """Generator throughput: clutters/min, rollouts/s, share of wall time inside PhysX, paper-scale cost.
 
-    .venv/bin/python bench/datagen.py [--scenarios kitchen,desk,food,sundries] [--clutters 2] [--directions 17]
+    .venv/bin/python bench/datagen.py [--scenarios kitchen,desk,food,sundries] [--clutters 2] [--directions 17] [--grasps 4]
 
 One process, one core; every figure comes from the same run.
 """
@@ -21,10 +21,11 @@ def main() -> None:
     p.add_argument("--scenarios", default="kitchen,desk,food,sundries")
     p.add_argument("--clutters", type=int, default=2, help="clutters per scenario")
     p.add_argument("--directions", type=int, default=17)
+    p.add_argument("--grasps", type=int, default=4, help="candidate grasps per visible object")
     a = p.parse_args()
     rows = []
     for sc in a.scenarios.split(","):
-        cfg = GenConfig(scenario=sc, directions=a.directions)
+        cfg = GenConfig(scenario=sc, directions=a.directions, grasps=a.grasps)
         sim.PHYSX_SECONDS[0] = 0.0
         t0 = time.perf_counter()
         n_ok = rollouts = objects = 0
@@ -44,7 +45,7 @@ def main() -> None:
     for sc, n, obj, wall, ro, px in rows:
         print(f"| {sc} | {n} | {obj:.1f} | {60 * n / wall:.2f} | {ro / wall:.1f} | {px / wall:.0%} | {wall / n:.1f} |")
     per_clutter = np.mean([w / n for _, n, _, w, _, _ in rows])
-    print(f"\npaper scale (5,000 training clutters x 4 scenarios, {a.directions} directions): "
+    print(f"\npaper scale (5,000 training clutters x 4 scenarios, {a.directions} directions, {a.grasps} grasps/object): "
           f"{20000 * per_clutter / 3600:.0f} core-hours at the measured {per_clutter:.1f} s/clutter")
 
 
