@@ -248,11 +248,24 @@ def observe_sapien(
 BACKENDS = {"raycast": observe_raycast, "sapien": observe_sapien}
 
 
-def observe(backend: str, geoms, poses, present=None, camera: Camera = Camera(), num_points: int = 4096, seed: int = 0) -> Observation:
-    """Dispatch to an observation backend by name (``raycast`` or ``sapien``)."""
+def observe(backend: str, geoms, poses, present=None, camera: Camera = Camera(), num_points: int = 4096, seed: int = 0,
+            depth_noise: float = 0.0) -> Observation:
+    """Dispatch to an observation backend by name (``raycast`` or ``sapien``).
+
+    ``depth_noise`` (m): std of Gaussian noise added to every point along its viewing ray, seeded
+    by ``seed`` (a depth camera's dominant error).
+    """
     if backend not in BACKENDS:
         raise ValueError(f"unknown observation backend {backend!r}; expected one of {sorted(BACKENDS)}")
+    if depth_noise < 0:
+        raise ValueError(f"depth noise must be zero or positive (m), got {depth_noise!r}")
     if backend == "sapien" and not vulkan_available():
         raise RuntimeError("observation backend 'sapien' needs a Vulkan device; install Mesa >= 23 lavapipe "
                            "(`make vulkan`) or use --observation raycast")
-    return BACKENDS[backend](geoms, poses, present, camera, num_points, seed)
+    obs = BACKENDS[backend](geoms, poses, present, camera, num_points, seed)
+    if depth_noise > 0 and len(obs.points):
+        ray = obs.points.astype(np.float64) - np.asarray(camera.eye, float)
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        noise = np.random.default_rng([seed, 3]).normal(0.0, depth_noise, size=len(ray))
+        obs = Observation((obs.points + ray * noise[:, None]).astype(np.float32), obs.labels)
+    return obs

@@ -65,6 +65,7 @@ class GenConfig:
     adjacency_eps: float = 0.04
     observation: str = "raycast"
     grasps: int = 4  # candidate grasps per visible object (0: no grasp records)
+    depth_noise: float = 0.0  # m, std along the viewing ray
 
     def validate(self) -> None:
         get_scenario(self.scenario)
@@ -72,6 +73,8 @@ class GenConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
+        if not self.depth_noise >= 0:
+            raise ValueError(f"depth-noise must be zero or positive (m), got {self.depth_noise!r}")
         if not isinstance(self.grasps, int) or self.grasps < 0:
             raise ValueError(f"grasps must be zero or a positive integer, got {self.grasps!r}")
         if self.test_clutters < 0:
@@ -112,7 +115,7 @@ def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
             j = int(np.argmax(r.translation))
             return {"rejected": f"seed {seed}: holding object {i} still moved object {j} by {r.translation[j] * 1000:.1f} mm / "
                                 f"{np.rad2deg(r.rotation[j]):.1f} deg (null rollout above half the movement threshold)"}
-    obs = observe(cfg.observation, geoms, spec.poses, camera=Camera(), num_points=cfg.num_points, seed=seed)
+    obs = observe(cfg.observation, geoms, spec.poses, camera=Camera(), num_points=cfg.num_points, seed=seed, depth_noise=cfg.depth_noise)
     dirs = hemisphere_directions(cfg.directions)
     sw = sweep(geoms, spec.poses, dirs, th, pull)
     support = sw.support_graph()

@@ -23,6 +23,7 @@ class EpisodeConfig:
     adjacency_eps: float = 0.04
     execution: str = "kinematic"
     observation: str = "raycast"
+    depth_noise: float = 0.0  # m
     pull: PullConfig = PullConfig()
     thresholds: Thresholds = Thresholds()
     camera: Camera = Camera()
@@ -85,7 +86,8 @@ class RetrievalEnv:
     def observe(self) -> Observation:
         t = time.perf_counter()
         seed = self.seed * 1000 + len(self.steps)
-        self._obs = observe(self.cfg.observation, self.geoms, self.poses(), self.present, self.cfg.camera, self.cfg.num_points, seed)
+        self._obs = observe(self.cfg.observation, self.geoms, self.poses(), self.present, self.cfg.camera, self.cfg.num_points, seed,
+                            self.cfg.depth_noise)
         self.timing["observe"] += time.perf_counter() - t
         return self._obs
 

@@ -40,3 +40,19 @@ def test_raycast_and_sapien_agree(pile, hide_first):
 def test_unknown_backend(pile):
     with pytest.raises(ValueError, match="unknown observation backend 'lidar'"):
         observe("lidar", *pile)
+
+
+def test_depth_noise_moves_points_along_the_ray_only(pile):
+    geoms, poses = pile
+    cam = Camera(width=120, height=90)
+    clean = observe("raycast", geoms, poses, None, cam, num_points=1000, seed=2)
+    noisy = observe("raycast", geoms, poses, None, cam, num_points=1000, seed=2, depth_noise=0.002)
+    assert np.array_equal(clean.labels, noisy.labels)
+    d = noisy.points.astype(float) - clean.points
+    ray = clean.points - np.asarray(cam.eye)
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    along = (d * ray).sum(1)
+    assert 0.0015 < along.std() < 0.0025
+    assert np.abs(d - along[:, None] * ray).max() < 1e-5
+    again = observe("raycast", geoms, poses, None, cam, num_points=1000, seed=2, depth_noise=0.002)
+    assert np.array_equal(noisy.points, again.points)
