@@ -92,12 +92,16 @@ def observe_raycast(
     order = np.argsort(ray_idx, kind="stable")  # embree returns hits in no fixed order
     locs, tri_idx = locs[order], tri_idx[order]
     labels = owner[tri_idx]
-    rng = np.random.default_rng(seed)
-    if len(locs) == 0:
+    return _fixed_count(locs, labels, num_points, seed)
+
+
+def _fixed_count(points: np.ndarray, labels: np.ndarray, num_points: int, seed: int) -> Observation:
+    """Exactly ``num_points`` of the hit pixels, drawn by ``seed`` and kept in pixel order."""
+    if len(points) == 0:
         return Observation(np.zeros((0, 3), np.float32), np.zeros(0, np.int32))
-    pick = rng.choice(len(locs), size=num_points, replace=len(locs) < num_points)
+    pick = np.random.default_rng(seed).choice(len(points), size=num_points, replace=len(points) < num_points)
     pick.sort()
-    return Observation(locs[pick].astype(np.float32), labels[pick].astype(np.int32))
+    return Observation(points[pick].astype(np.float32), labels[pick].astype(np.int32))
 
 
 def adjacency(obs: Observation, n: int, eps: float = 0.04) -> np.ndarray:
@@ -237,12 +241,7 @@ def observe_sapien(
     finally:
         for ent in added:  # the render scene is shared: leave it empty
             scene.remove_entity(ent)
-    if len(pts) == 0:
-        return Observation(np.zeros((0, 3), np.float32), np.zeros(0, np.int32))
-    rng = np.random.default_rng(seed)
-    pick = rng.choice(len(pts), size=num_points, replace=len(pts) < num_points)
-    pick.sort()
-    return Observation(pts[pick].astype(np.float32), labels[pick].astype(np.int32))
+    return _fixed_count(pts, labels, num_points, seed)
 
 
 BACKENDS = {"raycast": observe_raycast, "sapien": observe_sapien}
