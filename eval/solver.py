@@ -63,7 +63,7 @@ class SupportGraph:
             c.discard(k)
 
     def edges(self) -> list[tuple[int, int]]:
-        return sorted((i, j) for i, c in self.children.items() for j in c)
+        return sorted((int(i), int(j)) for i, c in self.children.items() for j in c)
 
     def to_json(self) -> dict:
         return {"target": self.target, "edges": [list(e) for e in self.edges()], "queries": self.queries,
@@ -105,7 +105,7 @@ def broadcast(
             if d is None:
                 d = graph.directions[i] = np.asarray(direction(i), dtype=np.float64)
             skip = graph.parents(i)
-            for j in sorted(set(neighbours(i))):
+            for j in sorted({int(x) for x in neighbours(i)}):
                 if j != i and j not in skip and present(j):
                     queries.append((i, j, d))
         if not queries:
