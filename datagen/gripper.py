@@ -185,25 +185,49 @@ def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, poin
     return GraspResult(bool(ok), lifted, held, dt, dr, moved, reason)
 
 
+def frame_with_opening(approach: np.ndarray, opening: np.ndarray) -> np.ndarray:
+    """Rotation (3,3) with z = ``approach`` and y (the opening axis) as close to ``opening`` as
+    orthogonality allows."""
+    z = np.asarray(approach, float) / np.linalg.norm(approach)
+    y = np.asarray(opening, float) - np.dot(opening, z) * z
+    if np.linalg.norm(y) < 1e-6:
+        return grasp_frame(z, 0.0)
+    y /= np.linalg.norm(y)
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
 def sample_grasps(points: np.ndarray, count: int, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
     """``count`` candidate grasps on an object's observed points: (surface point, rotation).
 
-    Points are spread by farthest-point sampling over the upper part of the object (a top-down
-    hand cannot reach below its widest part); approaches are straight down or tilted up to 45 deg,
-    with a random yaw.
+    Points are spread by farthest-point sampling over the upper half of the object (a top-down hand
+    cannot reach below its widest part); approaches are straight down or tilted up to 45 deg. Every
+    other candidate closes across the object's narrowest horizontal axis (principal axes of the
+    observed points, +-15 deg), the rest at a random yaw, so labels hold both likely and unlikely
+    grasps.
     """
     from .observe import farthest_point_sample
 
     z = points[:, 2]
     upper = points[z >= np.quantile(z, 0.5)]
     picks = farthest_point_sample(upper[rng.permutation(len(upper))], count)
+    xy = points[:, :2] - points[:, :2].mean(0)
+    _, vecs = np.linalg.eigh(xy.T @ xy if len(xy) > 2 else np.eye(2))
+    minor = vecs[:, 0]  # eigh sorts ascending: the narrowest spread first
     out = []
-    for p in picks:
+    for k, p in enumerate(picks):
         tilt = rng.uniform(0.0, np.pi / 4)
         az = rng.uniform(0.0, 2 * np.pi)
         approach = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
-        out.append((p.astype(np.float64), grasp_frame(approach, rng.uniform(0.0, np.pi))))
+        jitter = rng.normal(0.0, np.deg2rad(15.0))
+        random_yaw = rng.uniform(0.0, np.pi)
+        if k % 2 == 0:
+            c, s = np.cos(jitter), np.sin(jitter)
+            u = np.array([c * minor[0] - s * minor[1], s * minor[0] + c * minor[1], 0.0])
+            rot = frame_with_opening(approach, u)
+        else:
+            rot = grasp_frame(approach, random_yaw)
+        out.append((p.astype(np.float64), rot))
     return out
 
 
-__all__ = ["GraspConfig", "GraspResult", "Gripper", "grasp_frame", "grasp_rollout", "sample_grasps"]
+__all__ = ["GraspConfig", "GraspResult", "Gripper", "frame_with_opening", "grasp_frame", "grasp_rollout", "sample_grasps"]

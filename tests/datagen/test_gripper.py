@@ -43,3 +43,13 @@ def test_sampled_grasps_are_deterministic_and_on_the_object():
     for p, r in a:
         assert any(np.allclose(p, x) for x in pts)
         assert np.allclose(r.T @ r, np.eye(3), atol=1e-9) and r[2, 2] < -0.7  # approach from above
+
+
+def test_aligned_candidates_close_across_the_narrow_axis():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-0.1, -0.02, 0.0], [0.1, 0.02, 0.03], size=(800, 3))  # long along x, narrow along y
+    grasps = sample_grasps(pts, 6, np.random.default_rng(3))
+    for k, (_, r) in enumerate(grasps):
+        if k % 2 == 0:
+            opening = r[:, 1]
+            assert abs(opening[1]) > 0.8, f"candidate {k} opens along {np.round(opening, 2)}, not across y"
