@@ -10,6 +10,7 @@ without touching the runner::
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from typing import Callable
 
@@ -23,14 +24,17 @@ from .solver import SolverConfig, SupportGraph, broadcast, next_to_retrieve
 UP = np.array([0.0, 0.0, 1.0])
 
 
-class Policy:
+class Policy(abc.ABC):
+    """A retrieval method: sees the world through ``reset`` (the episode's env) and ``act``."""
+
     name = "policy"
 
     def reset(self, env: RetrievalEnv) -> None:
         self.env = env
 
-    def act(self, obs: Observation) -> Action:  # pragma: no cover - interface
-        raise NotImplementedError
+    @abc.abstractmethod
+    def act(self, obs: Observation) -> Action:
+        """The next retrieval given the current observation."""
 
     @property
     def queries(self) -> int:
