@@ -60,7 +60,7 @@ def cmd_datagen(a) -> int:
 
     cfg = GenConfig(scenario=a.scenario, train_clutters=a.clutters, test_clutters=a.test_clutters, seed=a.seed,
                     directions=a.directions, num_points=a.points, particles=a.particles, shard_size=a.shard_size,
-                    observation=a.observation, grasps=a.grasps, depth_noise=a.depth_noise)
+                    observation=a.observation, grasps=a.grasps, depth_noise=a.depth_noise, views=a.views)
     m = generate_dataset(a.out, cfg, workers=a.workers, progress=not a.quiet)
     _print_summary(a.out, m)
     return 0
@@ -228,6 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--shard-size", type=_positive("shard-size"), default=500, help="samples per shard (default: 500)")
     g.add_argument("--workers", type=_positive("workers"), default=1, help="worker processes (same bytes for any count)")
     g.add_argument("--grasps", type=_nonnegative("grasps"), default=4, help="candidate gripper grasps per visible object (default: 4; 0 = none)")
+    g.add_argument("--views", type=_positive("views"), default=1, help="cameras on a ring around the pile (default: 1)")
     g.add_argument("--depth-noise", type=float, default=0.0, help="std (m) of noise along each viewing ray (default: 0)")
     g.add_argument("--observation", default="raycast", help="observation backend: raycast (default) or sapien (needs Vulkan)")
     g.add_argument("--quiet", action="store_true", help="no progress bars")

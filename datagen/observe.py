@@ -247,12 +247,28 @@ def observe_sapien(
 BACKENDS = {"raycast": observe_raycast, "sapien": observe_sapien}
 
 
+def ring_cameras(views: int, base: Camera = Camera()) -> list[Camera]:
+    """``views`` cameras like ``base``, turned about the vertical axis through its target by 360/views deg."""
+    if views < 1:
+        raise ValueError(f"views must be a positive integer, got {views!r}")
+    eye, tgt = np.asarray(base.eye, float), np.asarray(base.target, float)
+    out = []
+    for k in range(views):
+        a = 2 * np.pi * k / views
+        c, s = np.cos(a), np.sin(a)
+        rel = eye - tgt
+        e = tgt + np.array([c * rel[0] - s * rel[1], s * rel[0] + c * rel[1], rel[2]])
+        out.append(dataclasses.replace(base, eye=tuple(float(x) for x in e)))
+    return out
+
+
 def observe(backend: str, geoms, poses, present=None, camera: Camera = Camera(), num_points: int = 4096, seed: int = 0,
-            depth_noise: float = 0.0) -> Observation:
+            depth_noise: float = 0.0, views: int = 1) -> Observation:
     """Dispatch to an observation backend by name (``raycast`` or ``sapien``).
 
     ``depth_noise`` (m): std of Gaussian noise added to every point along its viewing ray, seeded
-    by ``seed`` (a depth camera's dominant error).
+    by ``seed`` (a depth camera's dominant error). ``views`` > 1 merges that many cameras on a ring
+    around the pile (:func:`ring_cameras`), ``num_points`` in all, split evenly between the views.
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown observation backend {backend!r}; expected one of {sorted(BACKENDS)}")
@@ -261,10 +277,18 @@ def observe(backend: str, geoms, poses, present=None, camera: Camera = Camera(),
     if backend == "sapien" and not vulkan_available():
         raise RuntimeError("observation backend 'sapien' needs a Vulkan device; install Mesa >= 23 lavapipe "
                            "(`make vulkan`) or use --observation raycast")
-    obs = BACKENDS[backend](geoms, poses, present, camera, num_points, seed)
-    if depth_noise > 0 and len(obs.points):
-        ray = obs.points.astype(np.float64) - np.asarray(camera.eye, float)
-        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-        noise = np.random.default_rng([seed, 3]).normal(0.0, depth_noise, size=len(ray))
-        obs = Observation((obs.points + ray * noise[:, None]).astype(np.float32), obs.labels)
-    return obs
+    cams = ring_cameras(views, camera)
+    counts = [num_points // views + (1 if k < num_points % views else 0) for k in range(views)]
+    parts = []
+    for k, (cam, count) in enumerate(zip(cams, counts)):
+        view_seed = seed if views == 1 else seed * 64 + k
+        obs = BACKENDS[backend](geoms, poses, present, cam, count, view_seed)
+        if depth_noise > 0 and len(obs.points):
+            ray = obs.points.astype(np.float64) - np.asarray(cam.eye, float)
+            ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+            noise = np.random.default_rng([view_seed, 3]).normal(0.0, depth_noise, size=len(ray))
+            obs = Observation((obs.points + ray * noise[:, None]).astype(np.float32), obs.labels)
+        parts.append(obs)
+    if len(parts) == 1:
+        return parts[0]
+    return Observation(np.concatenate([p.points for p in parts]), np.concatenate([p.labels for p in parts]))

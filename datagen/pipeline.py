@@ -66,6 +66,7 @@ class GenConfig:
     observation: str = "raycast"
     grasps: int = 4  # candidate grasps per visible object (0: no grasp records)
     depth_noise: float = 0.0  # m, std along the viewing ray
+    views: int = 1  # cameras on a ring around the pile
 
     def validate(self) -> None:
         get_scenario(self.scenario)
@@ -73,6 +74,8 @@ class GenConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
+        if not isinstance(self.views, int) or self.views < 1:
+            raise ValueError(f"views must be a positive integer, got {self.views!r}")
         if not self.depth_noise >= 0:
             raise ValueError(f"depth-noise must be zero or positive (m), got {self.depth_noise!r}")
         if not isinstance(self.grasps, int) or self.grasps < 0:
@@ -115,7 +118,8 @@ def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
             j = int(np.argmax(r.translation))
             return {"rejected": f"seed {seed}: holding object {i} still moved object {j} by {r.translation[j] * 1000:.1f} mm / "
                                 f"{np.rad2deg(r.rotation[j]):.1f} deg (null rollout above half the movement threshold)"}
-    obs = observe(cfg.observation, geoms, spec.poses, camera=Camera(), num_points=cfg.num_points, seed=seed, depth_noise=cfg.depth_noise)
+    obs = observe(cfg.observation, geoms, spec.poses, camera=Camera(), num_points=cfg.num_points, seed=seed, depth_noise=cfg.depth_noise,
+                  views=cfg.views)
     dirs = hemisphere_directions(cfg.directions)
     sw = sweep(geoms, spec.poses, dirs, th, pull)
     support = sw.support_graph()

@@ -24,6 +24,7 @@ class EpisodeConfig:
     execution: str = "kinematic"
     observation: str = "raycast"
     depth_noise: float = 0.0  # m
+    views: int = 1
     pull: PullConfig = PullConfig()
     thresholds: Thresholds = Thresholds()
     camera: Camera = Camera()
@@ -87,7 +88,7 @@ class RetrievalEnv:
         t = time.perf_counter()
         seed = self.seed * 1000 + len(self.steps)
         self._obs = observe(self.cfg.observation, self.geoms, self.poses(), self.present, self.cfg.camera, self.cfg.num_points, seed,
-                            self.cfg.depth_noise)
+                            self.cfg.depth_noise, self.cfg.views)
         self.timing["observe"] += time.perf_counter() - t
         return self._obs
 

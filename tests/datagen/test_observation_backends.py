@@ -56,3 +56,16 @@ def test_depth_noise_moves_points_along_the_ray_only(pile):
     assert np.abs(d - along[:, None] * ray).max() < 1e-5
     again = observe("raycast", geoms, poses, None, cam, num_points=1000, seed=2, depth_noise=0.002)
     assert np.array_equal(noisy.points, again.points)
+
+
+def test_multi_view_sees_what_one_view_hides():
+    from clutterbench.datagen.objects import ObjectSpec, build_geometry
+
+    # a small box right behind a tall one, as seen from the default camera (which looks along -x)
+    objs = [ObjectSpec("box", {"size": [0.04, 0.2, 0.2]}), ObjectSpec("box", {"size": [0.03, 0.03, 0.03]})]
+    poses = np.array([[0.0, 0, 0.1, 1, 0, 0, 0], [-0.05, 0, 0.015, 1, 0, 0, 0]], float)
+    geoms = [build_geometry(o) for o in objs]
+    one = observe("raycast", geoms, poses, num_points=2000, seed=1)
+    two = observe("raycast", geoms, poses, num_points=2000, seed=1, views=2)
+    assert 1 not in one.visible(), "the small box is hidden from the single view"
+    assert 1 in two.visible() and len(two.points) == 2000
