@@ -90,3 +90,20 @@ def test_view_command(tmp_path, capsys):
     f.write_bytes(b"x")
     assert main(["view", str(f), "--web", "--print-command"]) == 0
     assert "--bind 127.0.0.1" in capsys.readouterr().out
+
+
+def test_scene_settles_example_and_refuses_bad_json(tmp_path, capsys):
+    from pathlib import Path
+
+    example = Path(__file__).parents[1] / "examples" / "three-box-stack.json"
+    out = tmp_path / "settled.json"
+    assert main(["scene", str(example), "--out", str(out)]) == 0
+    import json
+
+    settled = json.loads(out.read_text())
+    assert len(settled["poses"]) == 3 and len(settled["poses"][0]) == 7
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert main(["scene", str(bad), "--out", str(tmp_path / "x.json")]) == 2
+    assert "is not valid JSON" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()

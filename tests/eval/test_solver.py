@@ -92,3 +92,11 @@ def test_real_three_box_stack_is_solved_top_first():
     naive = run_episode(create_method("naive"), spec, target=0, cfg=EpisodeConfig(), seed=1, episode="stack")
     assert not naive["success"] and naive["steps"] == 1 and {1, 2} <= set(naive["moved_objects"])
     assert naive["displacement_cm"] > 10
+
+
+def test_stack_episode_with_the_sapien_camera():
+    objects, poses = stack_of_boxes()
+    spec = settled_spec(objects, poses)
+    cfg = EpisodeConfig(observation="sapien")
+    rec = run_episode(create_method("oracle-up"), spec, target=0, cfg=cfg, seed=1, episode="stack")
+    assert [s["obj"] for s in rec["step_records"]] == [2, 1, 0] and rec["success"]
