@@ -40,7 +40,7 @@ def main() -> None:
             objects += rec["stats"]["n"]
         wall = time.perf_counter() - t0
         rows.append((sc, n_ok, objects / max(n_ok, 1), wall, rollouts, sim.PHYSX_SECONDS[0]))
-    print(f"| scenario | clutters | objects/clutter | clutters/min | rollouts/s | PhysX share of wall | s/clutter |")
+    print("| scenario | clutters | objects/clutter | clutters/min | rollouts/s | PhysX share of wall | s/clutter |")
     print("|---|---|---|---|---|---|---|")
     for sc, n, obj, wall, ro, px in rows:
         print(f"| {sc} | {n} | {obj:.1f} | {60 * n / wall:.2f} | {ro / wall:.1f} | {px / wall:.0%} | {wall / n:.1f} |")

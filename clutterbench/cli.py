@@ -90,17 +90,13 @@ def cmd_data(a) -> int:
             return 1
         print(f"{a.dir}: all {len(m['shards'])} shards verified ({sum(s['samples'] for s in m['shards'])} samples)")
         return 0
-    from .datasets.datasheet import datasheet
+    from .datasets.datasheet import write_datasheet
 
     m = load_manifest(a.dir)
     _print_summary(a.dir, m)
     for s in m["shards"]:
         print(f"  {s['file']}: {s['samples']} samples, {s['bytes']} bytes, sha256 {s['sha256'][:16]}…")
-    out = Path(a.out) if a.out else Path(a.dir) / "datasheet.md"
-    tmp = out.with_name(out.name + ".partial")
-    tmp.write_text(datasheet(a.dir))
-    tmp.replace(out)
-    print(f"datasheet: {out}")
+    print(f"datasheet: {write_datasheet(a.dir, a.out)}")
     return 0
 
 
@@ -192,11 +188,10 @@ def cmd_scene(a) -> int:
     for k, o in enumerate(spec.objects):
         print(f"  {k:2d} {o.category:8s} settled {dt[k] * 100:5.1f} cm / {np.rad2deg(dr[k]):5.1f} deg from the written pose")
     if a.out:
-        out = Path(a.out)
-        tmp = out.with_name(out.name + ".partial")
-        tmp.write_text(json.dumps(settled.to_json(), indent=2) + "\n")
-        tmp.replace(out)
-        print(f"settled spec: {out}")
+        from .datasets.manifest import write_json_atomic
+
+        write_json_atomic(a.out, settled.to_json())
+        print(f"settled spec: {a.out}")
     return 0
 
 

@@ -25,6 +25,9 @@ MAX_OPENING = 0.09  # m between the pads
 _X_TO_Y = [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]  # joint frames: PhysX joints act along/about x
 _X_TO_NEG_Y = [np.cos(-np.pi / 4), 0.0, 0.0, np.sin(-np.pi / 4)]
 _X_TO_Z = [np.cos(-np.pi / 4), 0.0, np.sin(-np.pi / 4), 0.0]
+# wrist joints root -> palm: (link name, joint type, joint-frame quaternion); z-y-x Euler for rotation
+_WRIST_CHAIN = [("x", "prismatic", [1, 0, 0, 0]), ("y", "prismatic", _X_TO_Y), ("z", "prismatic", _X_TO_Z),
+                ("rz", "revolute", _X_TO_Z), ("ry", "revolute", _X_TO_Y), ("rx", "revolute", [1, 0, 0, 0])]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,9 +65,7 @@ class Gripper:
         root = b.create_link_builder()
         root.set_name("root")
         parent = root
-        chain = [("x", "prismatic", [1, 0, 0, 0]), ("y", "prismatic", _X_TO_Y), ("z", "prismatic", _X_TO_Z),
-                 ("rz", "revolute", _X_TO_Z), ("ry", "revolute", _X_TO_Y), ("rx", "revolute", [1, 0, 0, 0])]
-        for name, kind, q in chain:
+        for name, kind, q in _WRIST_CHAIN:
             link = b.create_link_builder(parent)
             link.set_name(name)
             limits = [[-2.0, 2.0]] if kind == "prismatic" else [[-4 * np.pi, 4 * np.pi]]
@@ -114,7 +115,7 @@ class Gripper:
     def opening(self) -> float:
         return float(self.art.qpos[6] + self.art.qpos[7])
 
-    LINK_NAMES = frozenset(["root", "x", "y", "z", "rz", "ry", "rx", "finger_l", "finger_r"])
+    LINK_NAMES = frozenset(["root", *(name for name, _, _ in _WRIST_CHAIN), "finger_l", "finger_r"])
 
     def touching(self) -> set[str]:
         """Names of the entities (objects, table) the gripper touches now."""

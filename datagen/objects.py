@@ -70,9 +70,14 @@ class ObjectGeometry:
         return self.density * self.volume
 
     def mesh(self) -> trimesh.Trimesh:
-        """The surface cameras see: the visual mesh, else all convex parts as one triangle mesh."""
+        """The surface cameras see: the visual mesh, else all convex parts as one triangle mesh
+        (built once; callers must not modify it)."""
         if self.visual is not None:
             return self.visual
+        return self._parts_mesh
+
+    @functools.cached_property
+    def _parts_mesh(self) -> trimesh.Trimesh:
         return trimesh.util.concatenate(self.hulls)
 
     def mesh_hash(self) -> str:

@@ -188,10 +188,9 @@ def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
                       "safe_grasps": sum(g[1]["json"]["safe"] for g in grasps)}}
 
 
-def _candidates(cfg: GenConfig, split: str, count: int):
-    # Rejected seeds are skipped deterministically; 4x headroom bounds the search.
-    for index in range(count * 4 + 8):
-        yield index, clutter_seed(cfg.seed, split, index)
+def _candidates(cfg: GenConfig, split: str, count: int) -> list[int]:
+    """Candidate seeds in order; rejected ones are skipped deterministically, 4x headroom bounds the search."""
+    return [clutter_seed(cfg.seed, split, index) for index in range(count * 4 + 8)]
 
 
 def _label_job(args):
@@ -239,7 +238,7 @@ def generate_dataset(out: str | os.PathLike, cfg: GenConfig, workers: int = 1, p
                      "null_translation_max": 0.0, "null_rotation_max": 0.0}
             bar = tqdm(total=count, desc=f"datagen {cfg.scenario}/{split}", unit="clutter", disable=not progress, file=sys.stderr)
             pool = ProcessPoolExecutor(workers) if workers > 1 else None
-            candidates = [seed for _, seed in _candidates(cfg, split, count)]
+            candidates = _candidates(cfg, split, count)
             pos = 0
             while accepted < count and pos < len(candidates):
                 # Label the next batch in parallel but consume it in seed order: same bytes for any

@@ -95,8 +95,9 @@ def datasheet(directory: str | os.PathLike) -> str:
     return "\n".join(out) + "\n"
 
 
-def write_datasheet(directory: str | os.PathLike) -> Path:
-    path = Path(directory) / "datasheet.md"
+def write_datasheet(directory: str | os.PathLike, out: str | os.PathLike | None = None) -> Path:
+    """Write the datasheet atomically to ``out`` (default ``<directory>/datasheet.md``)."""
+    path = Path(out) if out else Path(directory) / "datasheet.md"
     tmp = path.with_name(path.name + ".partial")
     tmp.write_text(datasheet(directory))
     os.replace(tmp, path)

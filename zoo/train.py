@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -69,14 +68,11 @@ def train(arch: str, data: str | Path, out: str | Path, cfg: TrainConfig = Train
     cfg.validate()
     data = Path(data)
     manifest = load_manifest(data)
-    model_probe = create_model(arch, **(overrides or {}))  # fail on bad names before reading data
+    torch.manual_seed(cfg.seed)
+    model = create_model(arch, **(overrides or {}))  # bad names fail before any data is read
     train_set = load_pairs(data, "train")
     has_test = any(s["kind"] == "dynamics" and s["split"] == "test" for s in manifest["shards"])
     test_set = load_pairs(data, "test", check=False) if has_test else None
-
-    torch.manual_seed(cfg.seed)
-    model = create_model(arch, **(overrides or {}))
-    del model_probe
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps) if cfg.schedule == "cosine" else None

@@ -1,7 +1,6 @@
 """Labels must say what physics says on scenes whose answer is known."""
 
 import numpy as np
-import pytest
 
 from clutterbench.datagen.probe import hemisphere_directions, sweep
 

@@ -5,7 +5,7 @@ import shutil
 import numpy as np
 import pytest
 
-from clutterbench.datagen.pipeline import GenConfig, generate_dataset
+from clutterbench.datagen.pipeline import generate_dataset
 from clutterbench.datasets.loaders import load_pairs
 from clutterbench.datasets.manifest import DatasetError, load_manifest, verify
 from clutterbench.datasets.shards import ShardSetWriter, read_samples
