@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 
 import numpy as np
@@ -55,48 +56,192 @@ def _positive_float(name):
 
 # ----------------------------------------------------------------------------- commands
 
-def cmd_datagen(a) -> int:
-    from .datagen.pipeline import GenConfig, generate_dataset
+def _gen_config(a, **extra):
+    from .datagen.pipeline import GenConfig
 
-    cfg = GenConfig(scenario=a.scenario, train_clutters=a.clutters, test_clutters=a.test_clutters, seed=a.seed,
-                    directions=a.directions, num_points=a.points, particles=a.particles, shard_size=a.shard_size,
-                    observation=a.observation, grasps=a.grasps, depth_noise=a.depth_noise, views=a.views)
-    m = generate_dataset(a.out, cfg, workers=a.workers, progress=not a.quiet)
-    _print_summary(a.out, m)
+    fields = {}
+    for name, attr in (("scenario", "scenario"), ("train_clutters", "clutters"), ("test_clutters", "test_clutters"),
+                       ("seed", "seed"), ("directions", "directions"), ("num_points", "points"), ("particles", "particles"),
+                       ("shard_size", "shard_size"), ("observation", "observation"), ("grasps", "grasps"),
+                       ("depth_noise", "depth_noise"), ("views", "views")):
+        if getattr(a, attr, None) is not None:
+            fields[name] = getattr(a, attr)
+    fields.update(extra)
+    return GenConfig(**fields)
+
+
+def _open(ref, store):
+    from .datasets.registry import open_dataset
+
+    return open_dataset(ref, store=store)
+
+
+def cmd_datagen(a) -> int:
+    from .datagen.pipeline import PARENTS, generate_all, generate_stage, regenerate, compare_manifests
+    from .datasets.registry import committed_manifest_path, open_dataset, parse_ref
+
+    run = dict(workers=a.workers, executor=a.executor, progress=not a.quiet)
+    if a.stage == "all":
+        cfg = _gen_config(a)
+        stages = tuple(s for s in ("clutters", "directions", "dynamics", "grasps") if not (s == "grasps" and a.grasps == 0))
+        if a.grasps == 0:
+            cfg = _gen_config(a, grasps=1)
+        out = generate_all(cfg, a.version, a.store, stages=stages, **run)
+        for ds in out.values():
+            _print_summary(ds)
+        return 0
+    if a.stage == "regenerate":
+        name, version = parse_ref(a.ref)
+        src = committed_manifest_path(name, version)
+        if a.manifest:
+            src = Path(a.manifest)
+        if not src.is_file():
+            raise UsageError(f"no committed manifest for {a.ref} at {src}; pass --manifest FILE")
+        expected = json.loads(src.read_text())
+        ds = regenerate(a.ref, expected, a.store, **run)
+        problems = compare_manifests(ds.manifest, expected)
+        _print_summary(ds)
+        for p in problems:
+            print(f"DIFF {p}", file=sys.stderr)
+        if problems:
+            print(f"{a.ref}: the rebuild differs from {src} in {len(problems)} places", file=sys.stderr)
+            return 1
+        print(f"{a.ref}: rebuilt byte for byte ({len(expected['shards'])} shards match {src})")
+        return 0
+    if a.stage == "clutters":
+        cfg = _gen_config(a)
+        parents = {}
+    else:
+        src = _open(a.source, a.store)
+        parents = {src.kind: src}
+        for k in PARENTS[a.stage]:
+            if k not in parents:
+                parents[k] = src.parent(k, a.store) if src.kind != "clutters" else None
+        if any(v is None for v in parents.values()) or set(parents) != set(PARENTS[a.stage]):
+            raise UsageError(f"stage {a.stage} reads from a {' and '.join(PARENTS[a.stage])} dataset, "
+                             f"got {src.ref} ({src.kind}); pass --from <scenario>-{PARENTS[a.stage][-1]}@VERSION")
+        cfg = _gen_config(a, scenario=src.manifest["scenario"])
+    ds = generate_stage(a.stage, cfg, a.version, a.store, parents, **run)
+    _print_summary(ds)
     return 0
 
 
-def _print_summary(directory, m) -> None:
-    print(f"dataset {m['name']} in {directory} (format {m['format_version']}, config {m.get('config_hash', '?')})")
-    for split, s in m.get("summary", {}).get("splits", {}).items():
-        print(f"  {split}: {s['clutters']} clutters, {s['objects']} objects, {s['rollouts']} rollouts, "
-              f"{s['pairs']} dynamics pairs ({s.get('adjacent_pairs', s['pairs'])} adjacent, {s['positives']} moved)"
-              + (f", {s['grasps']} grasps ({s['grasp_successes']} held, {s['safe_grasps']} safe)" if s.get("grasps") else ""))
-    rejected = m.get("summary", {}).get("rejected", [])
-    print(f"  rejected piles: {len(rejected)}")
-    print(f"  {len(m['shards'])} shards, {sum(s['bytes'] for s in m['shards']) / 1e6:.1f} MB")
+def _print_summary(ds) -> None:
+    m = ds.manifest
+    print(f"{ds.ref} in {ds.dir} ({m['kind']}, format {m['format_version']}, "
+          f"{len(m['shards'])} shards, {sum(s['bytes'] for s in m['shards']) / 1e6:.1f} MB)")
+    for split, s in m.get("splits", {}).items():
+        if m["kind"] == "clutters":
+            line = (f"{s['clutters']} clutters, {s['objects']} objects ({s['visible']} visible), "
+                    f"{len(s['rejected'])} piles rejected, null rollouts max {s['null_translation_max'] * 1000:.2f} mm / "
+                    f"{np.rad2deg(s['null_rotation_max']):.2f} deg")
+        elif m["kind"] == "directions":
+            line = (f"{s['clutters']} clutters, {s['objects']} objects, {s['rollouts']} rollouts, {s['support_edges']} support edges, "
+                    f"{s['offers_target_2']} clutters offer a target with support set >= 2; target chain depth "
+                    + " ".join(f"{k}:{v}" for k, v in s["support_depth_hist"].items()))
+        elif m["kind"] == "dynamics":
+            line = f"{s['pairs']} pairs ({s['adjacent_pairs']} adjacent, {s['positives']} moved)"
+        else:
+            line = f"{s['grasps']} grasps ({s['grasp_successes']} held, {s['safe_grasps']} safe)"
+        print(f"  {split}: {line}")
 
 
 def cmd_data(a) -> int:
-    from .datasets.manifest import load_manifest, verify
+    from .datasets import registry
+    from .datasets.manifest import MANIFEST, verify
 
+    if a.action == "list":
+        return _data_list(a)
+    if a.action == "download":
+        from .datasets.store import download_dataset
+
+        name, version = registry.parse_ref(a.ref)
+        base = a.base_url or os.environ.get("CLUTTERBENCH_REMOTE")
+        if not base:
+            raise UsageError("no remote given; pass --from URL (http(s)://, file://, a path) or set CLUTTERBENCH_REMOTE")
+        cm = registry.committed_manifest_path(name, version)
+        manifest = json.loads(cm.read_text()) if cm.is_file() else None
+        d = download_dataset(base, name, version, a.store or registry.default_store(), manifest=manifest, progress=not a.quiet)
+        ds = _open(a.ref, a.store)
+        print(f"{a.ref}: {len(ds.manifest['shards'])} shards downloaded and verified into {d}"
+              + ("" if manifest else " (not committed in this repository; hashes from the remote manifest)"))
+        return 0
+    if a.action == "serve":
+        from .datasets.store import serve
+
+        root = Path(a.store or registry.default_store())
+        server = serve(root, host=a.host, port=a.port)
+        print(f"serving {root} on http://{a.host}:{server.server_address[1]}/ (Ctrl-C stops it)", flush=True)
+        try:
+            server.serve_forever()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.server_close()
+        return 0
+    if not a.ref:
+        raise UsageError(f"data {a.action} needs a dataset NAME@VERSION or directory")
+    if a.action == "commit":
+        name, version = registry.parse_ref(a.ref)
+        ds = _open(a.ref, a.store)
+        problems = verify(ds.dir)
+        if problems:
+            raise UsageError(f"{a.ref} does not verify ({problems[0]}); regenerate it before committing")
+        dest = registry.committed_manifest_path(name, version)
+        data = (ds.dir / MANIFEST).read_bytes()
+        if dest.is_file() and dest.read_bytes() != data:
+            raise UsageError(f"{a.ref} is already committed at {dest} with other contents; bump the version instead of rewriting it")
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        from .datasets.manifest import write_json_atomic
+
+        write_json_atomic(dest, json.loads(data))
+        print(f"committed {dest} (add it to git)")
+        return 0
+    ds = _open(a.ref, a.store)
     if a.action == "verify":
-        m = load_manifest(a.dir)
-        problems = verify(a.dir)
+        problems = verify(ds.dir)
         for p in problems:
             print(f"FAIL {p}", file=sys.stderr)
         if problems:
-            print(f"{a.dir}: {len(problems)} of {len(m['shards'])} shards failed verification", file=sys.stderr)
+            print(f"{ds.ref}: {len(problems)} of {len(ds.manifest['shards'])} shards failed verification", file=sys.stderr)
             return 1
-        print(f"{a.dir}: all {len(m['shards'])} shards verified ({sum(s['samples'] for s in m['shards'])} samples)")
+        print(f"{ds.ref}: all {len(ds.manifest['shards'])} shards verified ({sum(s['samples'] for s in ds.manifest['shards'])} samples)")
         return 0
     from .datasets.datasheet import write_datasheet
 
-    m = load_manifest(a.dir)
-    _print_summary(a.dir, m)
-    for s in m["shards"]:
+    _print_summary(ds)
+    for p in ds.manifest.get("lineage", []):
+        print(f"  parent {p['name']}@{p['version']} (manifest sha256 {p['manifest_sha256'][:16]}…)")
+    for s in ds.manifest["shards"]:
         print(f"  {s['file']}: {s['samples']} samples, {s['bytes']} bytes, sha256 {s['sha256'][:16]}…")
-    print(f"datasheet: {write_datasheet(a.dir, a.out)}")
+    print(f"datasheet: {write_datasheet(ds.dir, a.out)}")
+    return 0
+
+
+def _data_list(a) -> int:
+    from .datasets import registry
+    from .datasets.manifest import MANIFEST, verify
+
+    store = Path(a.store) if a.store else registry.default_store()
+    names = sorted(set(registry.committed()) | set(registry.in_store(store)))
+    if not names:
+        print(f"no datasets committed in {registry.REGISTRY_DIR} or present in the store {store}")
+        return 0
+    rows = ["| dataset | kind | committed | in store | verified | shards | MB |", "|---|---|---|---|---|---|---|"]
+    for name, version in names:
+        cm = registry.committed_manifest_path(name, version)
+        sd = registry.store_dir(store, name, version)
+        m = json.loads((cm if cm.is_file() else sd / MANIFEST).read_text())
+        here = (sd / MANIFEST).is_file()
+        if here and cm.is_file() and (sd / MANIFEST).read_bytes() != cm.read_bytes():
+            stored = "other build"
+        else:
+            stored = "yes" if here else "no"
+        verified = ("yes" if not verify(sd) else "FAILED") if (here and a.verify) else ("-" if not here else "not checked")
+        rows.append(f"| {name}@{version} | {m.get('kind', '?')} | {'yes' if cm.is_file() else 'no'} | {stored} | {verified} | "
+                    f"{len(m['shards'])} | {sum(s['bytes'] for s in m['shards']) / 1e6:.1f} |")
+    print("\n".join(rows))
+    print(f"store: {store}" + ("" if a.verify else " (pass --verify to check every shard's sha256)"))
     return 0
 
 
@@ -123,7 +268,7 @@ def cmd_train(a) -> int:
     if out.exists() and any(out.iterdir()) and not a.force:
         raise UsageError(f"checkpoint folder {out} already exists; pass --force to replace it or choose another --out")
     cfg = TrainConfig(steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed)
-    m = train(a.arch, a.data, out, cfg, overrides, progress=not a.quiet)
+    m = train(a.arch, a.data, out, cfg, overrides, progress=not a.quiet, store=a.store)
     print(f"checkpoint {out}: train loss {m['train_loss_first10']:.3f} -> {m['train_loss_last10']:.3f}, "
           f"train acc {m['train']['accuracy']:.3f}" + (f", test acc {m['test']['accuracy']:.3f} (n={m['test']['samples']})" if "test" in m else ""))
     return 0
@@ -146,7 +291,7 @@ def cmd_eval(a) -> int:
         create_method(m, checkpoints)  # names and needed checkpoints are checked before any episode
     cfg = EpisodeConfig(max_steps=a.max_steps, observation=a.observation)
     r = evaluate(a.data, methods, a.out, episodes=a.episodes, checkpoints=checkpoints, cfg=cfg, rerun=not a.no_rerun,
-                 progress=not a.quiet)
+                 progress=not a.quiet, store=a.store)
     print(r["table"])
     print(f"results: {Path(a.out) / 'results.json'}" + ("" if a.no_rerun else f", recordings: {Path(a.out) / 'recordings'}"))
     return 0
@@ -209,31 +354,84 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    g = sub.add_parser("datagen", help="generate clutters, probes and dynamics pairs as webdataset shards",
-                       description="Drop piles in SAPIEN, observe them, probe every object along q directions in fresh scenes, "
-                                   "and write clutters/directions/dynamics shards plus manifest.json.")
-    g.add_argument("--out", required=True, help="dataset directory (new or empty; an identical dataset there is kept)")
-    g.add_argument("--scenario", default="demo", help="scenario name (default: demo)")
-    g.add_argument("--clutters", type=_positive("clutters"), default=8, help="training clutters (default: 8)")
-    g.add_argument("--test-clutters", type=_nonnegative("test-clutters"), default=4, help="held-out clutters (default: 4)")
-    g.add_argument("--seed", type=_nonnegative("seed"), default=0, help="base seed (default: 0)")
-    g.add_argument("--directions", type=_positive("directions"), default=9, help="probe directions per object, 1+2k (default: 9)")
-    g.add_argument("--points", type=_positive("points"), default=4096, help="points per observation (default: 4096)")
-    g.add_argument("--particles", type=_positive("particles"), default=256, help="particles per object in dynamics pairs (default: 256)")
-    g.add_argument("--shard-size", type=_positive("shard-size"), default=500, help="samples per shard (default: 500)")
-    g.add_argument("--workers", type=_positive("workers"), default=1, help="worker processes (same bytes for any count)")
-    g.add_argument("--grasps", type=_nonnegative("grasps"), default=4, help="candidate gripper grasps per visible object (default: 4; 0 = none)")
-    g.add_argument("--views", type=_positive("views"), default=1, help="cameras on a ring around the pile (default: 1)")
-    g.add_argument("--depth-noise", type=float, default=0.0, help="std (m) of noise along each viewing ray (default: 0)")
-    g.add_argument("--observation", default="raycast", help="observation backend: raycast (default) or sapien (needs Vulkan)")
-    g.add_argument("--quiet", action="store_true", help="no progress bars")
-    g.set_defaults(fn=cmd_datagen)
+    g = sub.add_parser("datagen", help="generate versioned datasets: clutters, directions, dynamics, grasps",
+                       description="One stage per record kind, each writing <scenario>-<kind>@VERSION into the store: "
+                                   "clutters (piles dropped in SAPIEN, observed), directions (every object pulled along q "
+                                   "directions in fresh scenes: scores and the support graph), dynamics (pairwise samples "
+                                   "with particles, no physics), grasps (floating-gripper rollouts). `all` runs the four; "
+                                   "`regenerate` rebuilds a committed dataset and checks it byte for byte. Interrupted runs "
+                                   "resume where they stopped.")
+    gsub = g.add_subparsers(dest="stage", metavar="STAGE")
+    gsub.required = True
 
-    d = sub.add_parser("data", help="inspect and verify datasets", description="info: summary, shard list and a markdown datasheet (counts, category and chain-depth "
-                                   "histograms, label balance); verify: every shard's size and sha256 against the manifest.")
-    d.add_argument("action", choices=["info", "verify"], help="info: summary and shards; verify: check sizes and sha256")
-    d.add_argument("dir", help="dataset directory holding manifest.json")
-    d.add_argument("--out", help="info: where to write the datasheet (default: DIR/datasheet.md)")
+    def common(x, shard=True):
+        x.add_argument("--version", default="0.1.0", help="dataset version, MAJOR.MINOR.PATCH (default: 0.1.0)")
+        x.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
+        x.add_argument("--workers", type=_positive("workers"), default=1, help="parallel workers (same bytes for any count)")
+        x.add_argument("--executor", default="local", choices=["local", "ray"],
+                       help="local process pool (default) or Ray (pip install 'clutterbench[ray]'; RAY_ADDRESS for a cluster)")
+        if shard:
+            x.add_argument("--shard-size", type=_positive("shard-size"), default=500, help="samples per shard (default: 500)")
+        x.add_argument("--quiet", action="store_true", help="no progress bars")
+        x.set_defaults(fn=cmd_datagen)
+
+    def clutter_opts(x):
+        x.add_argument("--scenario", default="demo", help="scenario: demo, kitchen, desk, food, sundries (default: demo)")
+        x.add_argument("--clutters", type=_positive("clutters"), default=8, help="training clutters (default: 8)")
+        x.add_argument("--test-clutters", type=_nonnegative("test-clutters"), default=4, help="held-out clutters (default: 4)")
+        x.add_argument("--seed", type=_nonnegative("seed"), default=0, help="base seed; train and test seeds are disjoint (default: 0)")
+        x.add_argument("--points", type=_positive("points"), default=4096, help="points per observation (default: 4096)")
+        x.add_argument("--views", type=_positive("views"), default=1, help="cameras on a ring around the pile (default: 1)")
+        x.add_argument("--depth-noise", type=float, default=0.0, help="std (m) of noise along each viewing ray (default: 0)")
+        x.add_argument("--observation", default="raycast", help="observation backend: raycast (default) or sapien (needs Vulkan)")
+
+    def dir_opts(x):
+        x.add_argument("--directions", type=_positive("directions"), default=17,
+                       help="probe directions per object over the upper hemisphere, 1+2k (default: 17)")
+
+    def dyn_opts(x):
+        x.add_argument("--particles", type=_positive("particles"), default=256, help="particles per object (default: 256)")
+
+    def grasp_opts(x, zero_ok=False):
+        x.add_argument("--grasps", type=(_nonnegative if zero_ok else _positive)("grasps"), default=4,
+                       help="candidate gripper grasps per visible object (default: 4" + ("; 0 skips the grasps stage)" if zero_ok else ")"))
+
+    x = gsub.add_parser("clutters", help="drop and observe piles -> <scenario>-clutters@VERSION")
+    clutter_opts(x)
+    common(x)
+    for stage, parent, opts, what in (("directions", "clutters", dir_opts, "probe sweeps and support graphs"),
+                                      ("dynamics", "directions", dyn_opts, "pairwise dynamics samples"),
+                                      ("grasps", "clutters", grasp_opts, "floating-gripper grasp rollouts")):
+        x = gsub.add_parser(stage, help=f"{what} -> <scenario>-{stage}@VERSION")
+        x.add_argument("--from", dest="source", required=True, metavar="DATASET",
+                       help=f"parent dataset, <scenario>-{parent}@VERSION or a directory")
+        opts(x)
+        common(x)
+    x = gsub.add_parser("all", help="every stage in order, all at --version")
+    clutter_opts(x)
+    dir_opts(x)
+    dyn_opts(x)
+    grasp_opts(x, zero_ok=True)
+    common(x)
+    x = gsub.add_parser("regenerate", help="rebuild a committed dataset from its manifest and compare byte for byte")
+    x.add_argument("ref", help="NAME@VERSION (its parents must be in the store; regenerate them first)")
+    x.add_argument("--manifest", help="manifest to rebuild (default: the one committed in this repository)")
+    common(x, shard=False)
+
+    d = sub.add_parser("data", help="list, inspect, verify, download, serve and commit datasets",
+                       description="list: committed datasets and what the store holds; info: summary, shards and a markdown "
+                                   "datasheet; verify: every shard's size and sha256 against the manifest; download: fetch "
+                                   "shards from a remote store (resumable, every sha256 checked); serve: share a store over "
+                                   "HTTP; commit: copy a dataset's manifest into this repository's registry.")
+    d.add_argument("action", choices=["list", "info", "verify", "download", "serve", "commit"])
+    d.add_argument("ref", nargs="?", help="dataset NAME@VERSION (or, for info/verify, a dataset directory)")
+    d.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
+    d.add_argument("--out", help="info: where to write the datasheet (default: <dataset>/datasheet.md)")
+    d.add_argument("--from", dest="base_url", metavar="URL", help="download: remote store base URL (default: $CLUTTERBENCH_REMOTE)")
+    d.add_argument("--verify", action="store_true", help="list: check every shard of the datasets in the store")
+    d.add_argument("--host", default="127.0.0.1", help="serve: address to bind (default: 127.0.0.1)")
+    d.add_argument("--port", type=_nonnegative("port"), default=8765, help="serve: port (default: 8765; 0 picks a free one)")
+    d.add_argument("--quiet", action="store_true", help="no progress bars")
     d.set_defaults(fn=cmd_data)
 
     from .models import list_models
@@ -241,7 +439,8 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train a registered model on a dataset into a checkpoint folder",
                        description=f"Train a model from the registry. Architectures: {', '.join(list_models())}.")
     t.add_argument("arch", help="architecture name (see `clutterbench train --help`)")
-    t.add_argument("--data", required=True, help="dataset directory")
+    t.add_argument("--data", required=True, help="dynamics dataset, <scenario>-dynamics@VERSION or a directory")
+    t.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
     t.add_argument("--out", required=True, help="checkpoint folder to write (config.json, model.safetensors, metrics.json)")
     t.add_argument("--steps", type=_positive("steps"), default=200, help="optimiser steps (default: 200)")
     t.add_argument("--batch-size", type=_positive("batch-size"), default=16, help="pairs per step (default: 16)")
@@ -257,7 +456,9 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="run retrieval episodes for several methods and compare them",
                        description="Methods: " + "; ".join(f"{k}: {v.doc.rstrip('.')}" for k, v in sorted(METHODS.items())),
                        epilog="An existing --out is resumed: finished episodes are read back, not rerun.")
-    e.add_argument("--data", required=True, help="dataset directory (its test clutters are the episodes)")
+    e.add_argument("--data", required=True, help="directions dataset, <scenario>-directions@VERSION or a directory "
+                                                 "(its test clutters and targets are the episodes)")
+    e.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
     e.add_argument("--methods", default="naive,wo-dp,oracle", help="comma-separated method names (default: naive,wo-dp,oracle)")
     e.add_argument("--checkpoint", help="dynamics predictor checkpoint folder (needed by wo-dp)")
     e.add_argument("--out", required=True, help="run folder (config.json, episodes/, recordings/, results.json)")

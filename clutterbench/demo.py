@@ -9,13 +9,15 @@ import shutil
 import time
 from pathlib import Path
 
-from .datagen.pipeline import GenConfig, generate_dataset
+from .datagen.pipeline import GenConfig, generate_all
 from .eval.env import EpisodeConfig
 from .eval.runner import evaluate
 from .zoo.checkpoint import CONFIG, load_checkpoint
 from .zoo.train import TrainConfig, train
 
-DEMO_DATA = GenConfig(scenario="demo", train_clutters=40, test_clutters=10, seed=0, directions=9, grasps=0)
+DEMO_DATA = GenConfig(scenario="demo", train_clutters=40, test_clutters=10, seed=0, directions=9)
+DEMO_VERSION = "0.1.0"
+DEMO_STAGES = ("clutters", "directions", "dynamics")  # the demo does not train the affordance model
 DEMO_TRAIN = TrainConfig(steps=800, batch_size=32, lr=3e-3, seed=0)
 # A compact PointNet++ (about 4x faster than the default) so the demo trains in ~2 min on 2 cores.
 DEMO_MODEL = dict(sa_centers=[64, 16], sa_neighbors=[16, 16], sa_mlps=[[32, 64], [64, 128]], global_mlp=[128],
@@ -29,20 +31,21 @@ def run_demo(out: Path, fresh: bool = False, quiet: bool = False) -> int:
     out.mkdir(parents=True, exist_ok=True)
     times = {}
     t = time.perf_counter()
-    data = out / "data"
-    generate_dataset(data, DEMO_DATA, workers=min(2, os.cpu_count() or 1), progress=not quiet)
+    store = out / "store"
+    data = generate_all(DEMO_DATA, DEMO_VERSION, store, workers=min(2, os.cpu_count() or 1), progress=not quiet, stages=DEMO_STAGES)
     times["datagen_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
     ckpt = out / "ldp-particle.demo"
     if not (ckpt / CONFIG).is_file():
-        train("ldp-particle", data, ckpt, DEMO_TRAIN, overrides=DEMO_MODEL, progress=not quiet)
+        train("ldp-particle", data["dynamics"], ckpt, DEMO_TRAIN, overrides=DEMO_MODEL, progress=not quiet)
     model = load_checkpoint(ckpt)
     times["train_s"] = time.perf_counter() - t
     metrics = json.loads((ckpt / "metrics.json").read_text())
 
     t = time.perf_counter()
-    r = evaluate(data, DEMO_METHODS, out / "eval", checkpoints={"dynamics": model}, cfg=EpisodeConfig(), progress=not quiet)
+    r = evaluate(data["directions"], DEMO_METHODS, out / "eval", checkpoints={"dynamics": model}, cfg=EpisodeConfig(),
+                 progress=not quiet, store=store)
     times["eval_s"] = time.perf_counter() - t
 
     print()
@@ -53,6 +56,6 @@ def run_demo(out: Path, fresh: bool = False, quiet: bool = False) -> int:
     print(r["table"])
     print()
     print("stage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))
-    print(f"outputs: {out} (data/, ldp-particle.demo/, eval/results.json, eval/recordings/*/*.rrd)")
+    print(f"outputs: {out} (store/demo-*/{DEMO_VERSION}/, ldp-particle.demo/, eval/results.json, eval/recordings/*/*.rrd)")
     (out / "demo_times.json").write_text(json.dumps(times, indent=2) + "\n")
     return 0

@@ -1,76 +1,97 @@
-"""The generator: clutters -> observations -> probes -> webdataset shards + manifest.
+"""The generators: one stage per record kind, each writing a versioned dataset ``<scenario>-<kind>``.
 
-Record kinds (one shard stream each, ``<kind>-<split>-%06d.tar``):
+Stages and their parents (lineage):
 
-- ``clutters``   one per scene. ``json``: clutter spec (objects, settled poses, seed), target,
-  visible objects; ``points.npy`` (N,3) f32 m; ``labels.npy`` (N,) i32; ``support.npy`` (n,n) u8
-  ground-truth support graph; ``adjacency.npy`` (n,n) u8 observed adjacency.
-- ``directions`` one per object per scene. ``directions.npy`` (q,3) f32; ``translation.npy`` and
-  ``rotation.npy`` (q,n) f32 (m, rad) of every other object; ``scores.npy`` (q,) f32.
-- ``dynamics``   one per (i, j, d): every direction for j adjacent to i in the observation, i's
-  best direction and "up" for every other visible pair. ``pts_i.npy``, ``pts_j.npy`` (r,3) f32
-  farthest-point-sampled particles of the observed clouds; ``direction.npy`` (3,) f32; ``json``:
-  moved label, translation (m), rotation (rad), ``adjacent``, ``hops`` (observed-adjacency graph
-  distance, -1 if unreachable), ``best_direction``.
+- ``clutters``   (no parent) one record per scene, key ``c<seed:09d>``. ``json``: clutter spec
+  (objects, settled poses, seed), ``n``, ``visible`` objects, the largest null-rollout changes
+  (the noise floor); ``points.npy`` (N,3) f32 m; ``labels.npy`` (N,) i32; ``adjacency.npy`` (n,n)
+  u8 observed adjacency; ``contact.npy`` (n,n) u8 objects touching at rest (contact is not support).
+- ``directions`` (parent clutters) the probe sweep. Stream ``directions``, one record per object,
+  key ``c<seed>_o<i:02d>``: ``directions.npy`` (q,3) f32, ``translation.npy``/``rotation.npy`` (q,n)
+  f32 (m, rad) of every object when i is pulled along each direction, ``moved.npy`` (q,n) u8,
+  ``scores.npy`` (q,) f32. Stream ``graphs``, one per clutter, key ``c<seed>``: ``support.npy``
+  (n,n) u8 ground-truth support graph ([i, j] = retrieving i along its best direction moves j);
+  ``json``: target, its transitive ``support_set`` and ``support_depth`` (longest support chain).
+- ``dynamics``   (parents clutters, directions) one record per (i, j, d), key
+  ``c<seed>_o<i>_o<j>_d<k>``: every direction for j adjacent to i in the observation, i's best
+  direction and "up" for every other visible pair. ``pts_i.npy``, ``pts_j.npy`` (r,3) f32
+  farthest-point-sampled particles; ``direction.npy`` (3,) f32; ``json``: moved, translation (m),
+  rotation (rad), adjacent, hops (observed-adjacency graph distance, -1 if unreachable),
+  best_direction. No physics: labels come from the directions records.
+- ``grasps``     (parent clutters) one record per candidate grasp of a visible object with the
+  floating gripper, key ``c<seed>_o<i>_g<g:02d>``: ``point.npy`` (3,), ``rotation.npy`` (3,3) (z =
+  approach, y = opening); ``json``: success (held through a 20 cm lift), moved (others that moved),
+  disturbance (m), safe (held and nothing else moved), reason.
 
-- ``grasps``     one per candidate grasp of a visible object (``GenConfig.grasps`` per object) with
-  the floating gripper: ``point.npy`` (3,) f32 surface point, ``rotation.npy`` (3,3) f32 gripper
-  rotation (z = approach, y = opening); ``json``: success (the object followed a 20 cm lift),
-  ``moved`` (other objects that moved), ``disturbance`` (m, summed translation of the others above
-  the noise floor), ``safe`` (success and nothing else moved), reason.
+Train and test clutters come from disjoint seed ranges (:func:`clutter_seed`).
 
-Clutter ``json`` also holds the target's transitive ``support_set``, its ``support_depth`` (objects
-on the longest support chain below it), and the largest null-rollout changes (the noise floor);
-``contact.npy`` (n,n) u8 marks objects touching at rest (contact is not support).
-
-Train and test clutters come from disjoint seed ranges (see :func:`clutter_seed`).
+Crash safety: every clutter is a *work unit*. A finished unit is written to
+``<out>.partial/units/<split>/`` (its tar files first, then a JSON marker, each atomically), so a
+killed run restarts where it stopped. Shards are assembled from the units in seed order only when
+all are done, moved into place, and the manifest is written last. The bytes do not depend on the
+number of workers, the executor, or how many times the run was interrupted.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 import json
 import os
 import shutil
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Callable, Iterator
 
 import numpy as np
 
 from .. import __version__
-from ..datasets.manifest import MANIFEST, load_manifest, make_manifest, write_json_atomic
-from ..datasets.shards import ShardSetWriter
-from .clutter import UnstableClutter, generate_clutter, get_scenario
-from .gripper import grasp_rollout, sample_grasps
-from .observe import BACKENDS, Camera, adjacency, farthest_point_sample, observe
+from ..datasets.manifest import FORMAT_VERSION, MANIFEST, DatasetError, load_manifest, write_json_atomic
+from ..datasets.registry import Dataset, check_version, dataset_name, lineage_entry, open_dataset, store_dir
+from ..datasets.shards import ShardSetWriter, encode_tar, iter_raw, read_samples
+from .clutter import ClutterSpec, UnstableClutter, generate_clutter, get_scenario
+from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe
 from .probe import choose_target, graph_hops, hemisphere_directions, longest_chain, null_probe, sweep, transitive_closure
 from .sim import PullConfig, Sim, Thresholds
 
 SPLIT_OFFSET = {"train": 0, "test": 500_000}
-KINDS = ("clutters", "directions", "dynamics", "grasps")
+SPLITS = ("train", "test")
+STAGES = ("clutters", "directions", "dynamics", "grasps")
+STREAMS = {"clutters": ("clutters",), "directions": ("directions", "graphs"), "dynamics": ("dynamics",), "grasps": ("grasps",)}
+PARENTS = {"clutters": (), "directions": ("clutters",), "dynamics": ("clutters", "directions"), "grasps": ("clutters",)}
+STAGE_FIELDS = {
+    "clutters": ("scenario", "train_clutters", "test_clutters", "seed", "num_points", "adjacency_eps", "observation",
+                 "depth_noise", "views", "shard_size"),
+    "directions": ("directions", "shard_size"),
+    "dynamics": ("particles", "shard_size"),
+    "grasps": ("grasps", "shard_size"),
+}
+# kept for readers of older code: the record kinds are the stage names
+KINDS = STAGES
 
 
 @dataclasses.dataclass(frozen=True)
 class GenConfig:
+    """Every generator setting; each stage records the fields it uses (:data:`STAGE_FIELDS`)."""
+
     scenario: str = "demo"
     train_clutters: int = 8
     test_clutters: int = 4
     seed: int = 0
-    directions: int = 9
+    directions: int = 17
     num_points: int = 4096
     particles: int = 256
     shard_size: int = 500
     adjacency_eps: float = 0.04
     observation: str = "raycast"
-    grasps: int = 4  # candidate grasps per visible object (0: no grasp records)
+    grasps: int = 4  # candidate grasps per visible object
     depth_noise: float = 0.0  # m, std along the viewing ray
     views: int = 1  # cameras on a ring around the pile
 
     def validate(self) -> None:
         get_scenario(self.scenario)
-        for name in ("train_clutters", "directions", "num_points", "particles", "shard_size"):
+        for name in ("train_clutters", "directions", "num_points", "particles", "shard_size", "grasps"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
@@ -78,21 +99,28 @@ class GenConfig:
             raise ValueError(f"views must be a positive integer, got {self.views!r}")
         if not self.depth_noise >= 0:
             raise ValueError(f"depth-noise must be zero or positive (m), got {self.depth_noise!r}")
-        if not isinstance(self.grasps, int) or self.grasps < 0:
-            raise ValueError(f"grasps must be zero or a positive integer, got {self.grasps!r}")
-        if self.test_clutters < 0:
+        if not isinstance(self.test_clutters, int) or self.test_clutters < 0:
             raise ValueError(f"test-clutters must be zero or positive, got {self.test_clutters!r}")
-        if self.seed < 0:
+        if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be zero or positive, got {self.seed!r}")
         hemisphere_directions(self.directions)
         if self.observation not in BACKENDS:
             raise ValueError(f"unknown observation backend {self.observation!r}; expected one of {sorted(BACKENDS)}")
 
+    def stage_config(self, stage: str) -> dict:
+        return {f: getattr(self, f) for f in STAGE_FIELDS[stage]}
+
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
 
-    def config_hash(self) -> str:
-        return hashlib.sha256(json.dumps(self.to_json(), sort_keys=True).encode()).hexdigest()[:16]
+    @staticmethod
+    def from_manifests(*manifests: dict) -> "GenConfig":
+        """The config that made a dataset, from its manifest and its parents' manifests."""
+        fields = {}
+        for m in manifests:
+            fields.update(m["generator"])
+        known = {f.name for f in dataclasses.fields(GenConfig)}
+        return GenConfig(**{k: v for k, v in fields.items() if k in known})
 
 
 def clutter_seed(seed: int, split: str, index: int) -> int:
@@ -100,202 +128,526 @@ def clutter_seed(seed: int, split: str, index: int) -> int:
     return seed * 1_000_000 + SPLIT_OFFSET[split] + index
 
 
-def label_clutter(cfg: GenConfig, seed: int) -> dict | None:
-    """All records of one clutter, or ``None`` (with the reason) if the pile was unstable."""
+def _candidates(cfg: GenConfig, split: str, count: int) -> list[int]:
+    """Candidate seeds in order; rejected ones are skipped deterministically, 4x headroom bounds the search."""
+    return [clutter_seed(cfg.seed, split, index) for index in range(count * 4 + 8)]
+
+
+def _key(seed: int) -> str:
+    return f"c{seed:09d}"
+
+
+# ----------------------------------------------------------------------------- work units (run in workers)
+# Each returns {"status": "accepted", "tars": {stream: bytes}, "stats": {...}} or {"status": "rejected", "reason": str}.
+
+def clutters_unit(cfg: GenConfig, seed: int) -> dict:
+    """Drop a pile, reject it if unstable, observe it."""
     try:
         spec = generate_clutter(cfg.scenario, seed)
     except UnstableClutter as e:
-        return {"rejected": str(e)}
+        return {"status": "rejected", "reason": str(e)}
     geoms = spec.geometries()
     n = len(geoms)
     th, pull = Thresholds(), PullConfig()
     # Noise floor: two null rollouts per clutter (an object held still for a pull's length). Holding
     # an object makes it immovable, and in rare piles that alone topples a neighbour; such a pile's
     # labels would not be about retrieval, so it is rejected.
-    null = [null_probe(geoms, spec.poses, i, pull) for i in sorted({0, n // 2})]
-    for i, r in zip(sorted({0, n // 2}), null):
+    held = sorted({0, n // 2})
+    null = [null_probe(geoms, spec.poses, i, pull) for i in held]
+    for i, r in zip(held, null):
         if r.translation.max() > th.translation / 2 or r.rotation.max() > th.rotation / 2:
             j = int(np.argmax(r.translation))
-            return {"rejected": f"seed {seed}: holding object {i} still moved object {j} by {r.translation[j] * 1000:.1f} mm / "
-                                f"{np.rad2deg(r.rotation[j]):.1f} deg (null rollout above half the movement threshold)"}
-    obs = observe(cfg.observation, geoms, spec.poses, camera=Camera(), num_points=cfg.num_points, seed=seed, depth_noise=cfg.depth_noise,
-                  views=cfg.views)
-    dirs = hemisphere_directions(cfg.directions)
-    sw = sweep(geoms, spec.poses, dirs, th, pull)
-    support = sw.support_graph()
-    visible = np.zeros(n, bool)
-    visible[obs.visible()] = True
-    target = choose_target(support, visible, seed)
+            return {"status": "rejected",
+                    "reason": f"seed {seed}: holding object {i} still moved object {j} by {r.translation[j] * 1000:.1f} mm / "
+                              f"{np.rad2deg(r.rotation[j]):.1f} deg (null rollout above half the movement threshold)"}
+    obs = observe(cfg.observation, geoms, spec.poses, camera=Camera(), num_points=cfg.num_points, seed=seed,
+                  depth_noise=cfg.depth_noise, views=cfg.views)
     adj = adjacency(obs, n, cfg.adjacency_eps)
-    particles = {int(k): farthest_point_sample(obs.object_points(k), cfg.particles).astype(np.float32) for k in np.flatnonzero(visible)}
     rest = Sim.from_poses(geoms, spec.poses)
     rest.step(1)
     contact = rest.contacts()
-    closure = transitive_closure(support)
-
-    meta = {"clutter": spec.to_json(), "target": target, "visible": np.flatnonzero(visible).tolist(), "n": n,
-            "support_set": np.flatnonzero(closure[target]).tolist(), "support_depth": longest_chain(support, target),
+    visible = obs.visible().tolist()
+    meta = {"clutter": spec.to_json(), "n": n, "seed": seed, "visible": [int(v) for v in visible],
             "null_translation_max": float(max(r.translation.max() for r in null)),
             "null_rotation_max": float(max(r.rotation.max() for r in null))}
-    clutter = {"json": meta, "points.npy": obs.points, "labels.npy": obs.labels,
-               "support.npy": support.astype(np.uint8), "adjacency.npy": adj.astype(np.uint8), "contact.npy": contact.astype(np.uint8)}
-    directions = []
-    scores = sw.scores
-    for i in range(n):
-        directions.append({"json": {"object": i, "best": int(sw.best_direction[i]), "seed": seed},
-                           "directions.npy": dirs.astype(np.float32),
-                           "translation.npy": sw.translation[i].astype(np.float32),
-                           "rotation.npy": sw.rotation[i].astype(np.float32),
-                           "scores.npy": scores[i].astype(np.float32)})
-    dynamics = []
-    moved = sw.moved
-    best = sw.best_direction
+    rec = {"json": meta, "points.npy": obs.points, "labels.npy": obs.labels, "adjacency.npy": adj.astype(np.uint8),
+           "contact.npy": contact.astype(np.uint8)}
+    return {"status": "accepted", "tars": {"clutters": encode_tar([(_key(seed), rec)])},
+            "stats": {"clutters": 1, "objects": n, "visible": len(visible), "rollouts": len(null),
+                      "null_translation_max": meta["null_translation_max"], "null_rotation_max": meta["null_rotation_max"]}}
+
+
+def directions_unit(cfg: GenConfig, clutter: dict) -> dict:
+    """Pull every object along every direction in fresh scenes: direction scores and support graph."""
+    meta = clutter["json"]
+    spec = ClutterSpec.from_json(meta["clutter"])
+    seed, n, key = meta["seed"], meta["n"], clutter["__key__"]
+    geoms = spec.geometries()
+    dirs = hemisphere_directions(cfg.directions)
+    sw = sweep(geoms, spec.poses, dirs, Thresholds(), PullConfig())
+    support = sw.support_graph()
+    visible = np.zeros(n, bool)
+    visible[meta["visible"]] = True
+    target = choose_target(support, visible, seed)
+    closure = transitive_closure(support)
+    moved, scores = sw.moved, sw.scores
+    recs = [(f"{key}_o{i:02d}", {"json": {"object": i, "best": int(sw.best_direction[i]), "seed": seed},
+                                 "directions.npy": dirs.astype(np.float32),
+                                 "translation.npy": sw.translation[i].astype(np.float32),
+                                 "rotation.npy": sw.rotation[i].astype(np.float32),
+                                 "moved.npy": moved[i].astype(np.uint8),
+                                 "scores.npy": scores[i].astype(np.float32)}) for i in range(n)]
+    sizes = np.where(visible, closure.sum(1), -1)
+    graph = {"json": {"seed": seed, "target": target, "support_set": np.flatnonzero(closure[target]).tolist(),
+                      "support_depth": longest_chain(support, target), "visible": meta["visible"],
+                      "best": sw.best_direction.tolist()},
+             "support.npy": support.astype(np.uint8)}
+    return {"status": "accepted", "tars": {"directions": encode_tar(recs), "graphs": encode_tar([(key, graph)])},
+            "stats": {"clutters": 1, "objects": n, "rollouts": n * len(dirs), "support_edges": int(support.sum()),
+                      "offers_target_2": int((sizes >= 2).any()), "target_support_set": len(graph["json"]["support_set"]),
+                      "support_depth": graph["json"]["support_depth"]}}
+
+
+def dynamics_unit(cfg: GenConfig, clutter: dict, directions: list[dict]) -> dict:
+    """Pairwise dynamics samples from the observation and the directions sweep (no physics)."""
+    meta = clutter["json"]
+    key, seed = clutter["__key__"], meta["seed"]
+    obs = Observation(clutter["points.npy"], clutter["labels.npy"])
+    adj = clutter["adjacency.npy"].astype(bool)
     hops = graph_hops(adj)
+    by_obj = {d["json"]["object"]: d for d in directions}
+    if sorted(by_obj) != list(range(meta["n"])):
+        raise DatasetError(f"clutter {key}: directions records cover objects {sorted(by_obj)}, expected 0..{meta['n'] - 1}")
+    dirs = by_obj[0]["directions.npy"]
+    particles = {int(k): farthest_point_sample(obs.object_points(k), cfg.particles).astype(np.float32) for k in meta["visible"]}
     up = 0  # hemisphere_directions puts straight up first
+    recs = []
     for i in particles:
+        d = by_obj[i]
+        best = int(d["json"]["best"])
         for j in particles:
             if i == j:
                 continue
             # Adjacent pairs under every probed direction (the local dynamics predictor's data);
             # all other visible pairs under i's best direction and up (for all-pairs models).
-            ks = range(len(dirs)) if adj[i, j] else sorted({int(best[i]), up})
-            for k in ks:
-                dynamics.append(((int(i), int(j), k), {
-                    "json": {"i": int(i), "j": int(j), "direction_index": k, "seed": seed, "adjacent": bool(adj[i, j]),
-                             "hops": int(hops[i, j]), "best_direction": k == int(best[i]),
-                             "moved": bool(moved[i, k, j]), "translation": float(sw.translation[i, k, j]),
-                             "rotation": float(sw.rotation[i, k, j])},
-                    "pts_i.npy": particles[i], "pts_j.npy": particles[j],
-                    "direction.npy": dirs[k].astype(np.float32)}))
-    grasps = []
-    grng = np.random.default_rng([seed, 7])
-    for i in particles if cfg.grasps else ():
-        for gi, (point, rot) in enumerate(sample_grasps(obs.object_points(i).astype(np.float64), cfg.grasps, grng)):
+            for k in (range(len(dirs)) if adj[i, j] else sorted({best, up})):
+                recs.append((f"{key}_o{i:02d}_o{j:02d}_d{k:02d}", {
+                    "json": {"i": i, "j": j, "direction_index": k, "seed": seed, "adjacent": bool(adj[i, j]),
+                             "hops": int(hops[i, j]), "best_direction": k == best, "moved": bool(d["moved.npy"][k, j]),
+                             "translation": float(d["translation.npy"][k, j]), "rotation": float(d["rotation.npy"][k, j])},
+                    "pts_i.npy": particles[i], "pts_j.npy": particles[j], "direction.npy": dirs[k].astype(np.float32)}))
+    adjacent = sum(r[1]["json"]["adjacent"] for r in recs)
+    return {"status": "accepted", "tars": {"dynamics": encode_tar(recs)},
+            "stats": {"clutters": 1, "pairs": len(recs), "adjacent_pairs": adjacent,
+                      "positives": sum(r[1]["json"]["moved"] for r in recs),
+                      "adjacent_positives": sum(r[1]["json"]["moved"] for r in recs if r[1]["json"]["adjacent"])}}
+
+
+def grasps_unit(cfg: GenConfig, clutter: dict) -> dict:
+    """Candidate grasps of every visible object, executed with the floating gripper."""
+    from .gripper import grasp_rollout, sample_grasps
+
+    meta = clutter["json"]
+    key, seed, n = clutter["__key__"], meta["seed"], meta["n"]
+    spec = ClutterSpec.from_json(meta["clutter"])
+    geoms = spec.geometries()
+    obs = Observation(clutter["points.npy"], clutter["labels.npy"])
+    th = Thresholds()
+    rng = np.random.default_rng([seed, 7])
+    recs = []
+    for i in meta["visible"]:
+        for gi, (point, rot) in enumerate(sample_grasps(obs.object_points(i).astype(np.float64), cfg.grasps, rng)):
             r = grasp_rollout(geoms, spec.poses, i, point, rot, th=th)
             others = np.ones(n, bool)
             others[i] = False
             disturbance = float(np.clip(r.translation[others] - th.floor, 0, None).sum())
-            grasps.append(((i, gi), {"json": {"object": i, "index": gi, "seed": seed, "success": r.success, "reason": r.reason,
-                                              "lifted": r.lifted, "moved": np.flatnonzero(r.moved).tolist(),
-                                              "disturbance": disturbance, "safe": bool(r.success and not r.moved.any())},
-                                     "point.npy": point.astype(np.float32), "rotation.npy": rot.astype(np.float32)}))
-    return {"clutter": clutter, "directions": directions, "dynamics": dynamics, "grasps": grasps,
-            "stats": {"n": n, "rollouts": n * len(dirs) + len(null), "pairs": len(dynamics),
-                      "adjacent_pairs": sum(d[1]["json"]["adjacent"] for d in dynamics),
-                      "positives": int(sum(d[1]["json"]["moved"] for d in dynamics)),
-                      "null_translation_max": meta["null_translation_max"], "null_rotation_max": meta["null_rotation_max"],
-                      "grasps": len(grasps), "grasp_successes": sum(g[1]["json"]["success"] for g in grasps),
-                      "safe_grasps": sum(g[1]["json"]["safe"] for g in grasps)}}
+            recs.append((f"{key}_o{i:02d}_g{gi:02d}", {
+                "json": {"object": i, "index": gi, "seed": seed, "success": r.success, "reason": r.reason, "lifted": r.lifted,
+                         "moved": np.flatnonzero(r.moved).tolist(), "disturbance": disturbance,
+                         "safe": bool(r.success and not r.moved.any())},
+                "point.npy": point.astype(np.float32), "rotation.npy": rot.astype(np.float32)}))
+    return {"status": "accepted", "tars": {"grasps": encode_tar(recs)},
+            "stats": {"clutters": 1, "grasps": len(recs), "grasp_successes": sum(r[1]["json"]["success"] for r in recs),
+                      "safe_grasps": sum(r[1]["json"]["safe"] for r in recs)}}
 
 
-def _candidates(cfg: GenConfig, split: str, count: int) -> list[int]:
-    """Candidate seeds in order; rejected ones are skipped deterministically, 4x headroom bounds the search."""
-    return [clutter_seed(cfg.seed, split, index) for index in range(count * 4 + 8)]
+UNITS: dict[str, Callable[..., dict]] = {"clutters": clutters_unit, "directions": directions_unit,
+                                         "dynamics": dynamics_unit, "grasps": grasps_unit}
 
 
-def _label_job(args):
-    cfg, seed = args
-    return label_clutter(cfg, seed)
+def _run_unit(stage: str, cfg: GenConfig, args: tuple) -> dict:
+    return UNITS[stage](cfg, *args)
 
 
-def generate_dataset(out: str | os.PathLike, cfg: GenConfig, workers: int = 1, progress: bool = True) -> dict:
-    """Generate (or confirm) the dataset of ``cfg`` in ``out``; returns the manifest.
+# ----------------------------------------------------------------------------- executors
 
-    An ``out`` that already holds a different dataset, or files that are not a dataset, is refused
-    before anything is written. Shards go to ``out/.partial`` and are moved into place, manifest last.
+class SerialExecutor:
+    def submit(self, fn, *args):
+        return (fn, args)
+
+    def result(self, handle):
+        fn, args = handle
+        return fn(*args)
+
+    def shutdown(self):
+        pass
+
+
+class PoolExecutor:
+    """A local process pool (the default for ``workers > 1``)."""
+
+    def __init__(self, workers: int):
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.pool = ProcessPoolExecutor(workers)
+
+    def submit(self, fn, *args):
+        return self.pool.submit(fn, *args)
+
+    def result(self, handle):
+        return handle.result()
+
+    def shutdown(self):
+        self.pool.shutdown(cancel_futures=True)
+
+
+class RayExecutor:
+    """Ray tasks (``--executor ray``): a running cluster if ``RAY_ADDRESS`` is set, else a local one.
+
+    Workers return each unit's bytes to the driver, so no shared file system is needed.
     """
-    cfg.validate()
-    if workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
-    out = Path(out)
-    if out.exists():
-        if not out.is_dir():
-            raise ValueError(f"output {out} exists and is not a directory")
-        if (out / MANIFEST).is_file():
-            m = load_manifest(out)
-            if m["generator"] != cfg.to_json():
-                raise ValueError(f"output directory {out} already holds a different dataset (config {m['generator']}); choose another --out")
-            return m
-        # shard files of an interrupted run (moved into place, manifest not yet written) are redone
-        leftovers = [p.name for p in out.iterdir() if p.name != ".partial" and not _is_shard_name(p.name)]
-        if leftovers:
-            raise ValueError(f"output directory {out} is not empty and holds no clutterbench manifest ({len(leftovers)} entries); choose an empty or new --out")
-    from tqdm import tqdm
 
-    work = out / ".partial"
-    if work.exists():
-        shutil.rmtree(work)
-    work.mkdir(parents=True)
-    shards, summary = [], {"rejected": [], "splits": {}}
-    try:
-        for split, count in (("train", cfg.train_clutters), ("test", cfg.test_clutters)):
-            if count == 0:
-                continue
-            writers = {k: ShardSetWriter(work, k, split, cfg.shard_size) for k in KINDS}
-            accepted = 0
-            stats = {"clutters": 0, "objects": 0, "rollouts": 0, "pairs": 0, "adjacent_pairs": 0, "positives": 0,
-                     "grasps": 0, "grasp_successes": 0, "safe_grasps": 0,
-                     "null_translation_max": 0.0, "null_rotation_max": 0.0}
-            bar = tqdm(total=count, desc=f"datagen {cfg.scenario}/{split}", unit="clutter", disable=not progress, file=sys.stderr)
-            pool = ProcessPoolExecutor(workers) if workers > 1 else None
-            candidates = _candidates(cfg, split, count)
-            pos = 0
-            while accepted < count and pos < len(candidates):
-                # Label the next batch in parallel but consume it in seed order: same bytes for any
-                # worker count. A batch never exceeds what is still needed (plus idle workers).
-                batch = candidates[pos : pos + max(workers, count - accepted)]
-                pos += len(batch)
-                jobs = [(cfg, seed) for seed in batch]
-                results = list(pool.map(_label_job, jobs)) if pool else map(_label_job, jobs)
-                for rec, seed in zip(results, batch):
-                    if accepted == count:
-                        break
-                    if "rejected" in rec:
-                        summary["rejected"].append(rec["rejected"])
-                        continue
-                    key = f"c{seed:09d}"
-                    writers["clutters"].write(key, rec["clutter"])
-                    for d in rec["directions"]:
-                        writers["directions"].write(f"{key}_o{d['json']['object']:02d}", d)
-                    for (i, j, k), d in rec["dynamics"]:
-                        writers["dynamics"].write(f"{key}_o{i:02d}_o{j:02d}_d{k:02d}", d)
-                    for (i, gi), d in rec["grasps"]:
-                        writers["grasps"].write(f"{key}_o{i:02d}_g{gi:02d}", d)
-                    stats["clutters"] += 1
-                    stats["objects"] += rec["stats"]["n"]
-                    for f in ("rollouts", "pairs", "adjacent_pairs", "positives", "grasps", "grasp_successes", "safe_grasps"):
-                        stats[f] += rec["stats"][f]
-                    for f in ("null_translation_max", "null_rotation_max"):
-                        stats[f] = max(stats[f], rec["stats"][f])
-                    accepted += 1
-                    bar.update(1)
-            if pool:
-                pool.shutdown(cancel_futures=True)
-            bar.close()
-            if accepted < count:
-                raise RuntimeError(f"only {accepted} of {count} {split} clutters were stable; see rejections {summary['rejected'][:3]}")
-            for w in writers.values():
-                shards += w.close()
-            summary["splits"][split] = stats
-        for s in shards:
-            os.replace(work / s.file, out / s.file)
-        manifest = make_manifest(
-            cfg.scenario, cfg.to_json(), shards,
-            extra={"code_version": __version__, "sapien_version": _sapien_version(), "config_hash": cfg.config_hash(),
-                   "thresholds": dataclasses.asdict(Thresholds()), "pull": dataclasses.asdict(PullConfig()),
-                   "camera": dataclasses.asdict(Camera()), "summary": summary},
-        )
-        write_json_atomic(out / MANIFEST, manifest)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return manifest
+    def __init__(self, workers: int):
+        try:
+            import ray
+        except ImportError:
+            raise ValueError("executor 'ray' needs Ray: pip install 'clutterbench[ray]' (or pip install ray)") from None
+        self.ray = ray
+        if not ray.is_initialized():
+            if os.environ.get("RAY_ADDRESS"):
+                ray.init(address=os.environ["RAY_ADDRESS"], log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        self.remote = ray.remote(num_cpus=1)(_run_unit)
+
+    def submit(self, fn, *args):
+        assert fn is _run_unit
+        return self.remote.remote(*args)
+
+    def result(self, handle):
+        return self.ray.get(handle)
+
+    def shutdown(self):
+        pass
+
+
+EXECUTORS = ("local", "ray")
+
+
+def make_executor(name: str, workers: int):
+    if name not in EXECUTORS:
+        raise ValueError(f"unknown executor {name!r}; expected one of {', '.join(EXECUTORS)}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if name == "ray":
+        return RayExecutor(workers)
+    return PoolExecutor(workers) if workers > 1 else SerialExecutor()
+
+
+# ----------------------------------------------------------------------------- the resumable stage driver
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class _Units:
+    """The finished work units of an interrupted or running stage, on disk."""
+
+    def __init__(self, work: Path, split: str):
+        self.dir = work / "units" / split
+        self.dir.mkdir(parents=True, exist_ok=True)
+
+    def marker(self, key: str) -> dict | None:
+        p = self.dir / f"{key}.json"
+        return json.loads(p.read_text()) if p.is_file() else None
+
+    def save(self, key: str, res: dict) -> dict:
+        for stream, data in res.get("tars", {}).items():
+            _atomic_bytes(self.dir / f"{key}.{stream}.tar", data)
+        marker = {k: v for k, v in res.items() if k != "tars"}
+        marker["streams"] = sorted(res.get("tars", {}))
+        write_json_atomic(self.dir / f"{key}.json", marker)  # last: the unit is done
+        return marker
+
+    def tar(self, key: str, stream: str) -> Path:
+        return self.dir / f"{key}.{stream}.tar"
+
+
+def _drive(stage: str, cfg: GenConfig, jobs: Iterator[tuple[str, tuple]], needed: int | None, units: _Units, ex,
+           window: int, bar) -> tuple[list[tuple[str, dict]], list[str]]:
+    """Run jobs in order through ``ex`` with at most ``window`` in flight; stop at ``needed`` accepted.
+
+    Returns ``(accepted [(key, marker)], rejection reasons)``, both in job order, whatever the
+    completion order or which units were already on disk.
+    """
+    accepted, rejected = [], []
+    pending: collections.deque = collections.deque()
+    exhausted = False
+    while True:
+        while not exhausted and len(pending) < window and (needed is None or len(accepted) + len(pending) < needed):
+            job = next(jobs, None)
+            if job is None:
+                exhausted = True
+                break
+            key, args = job
+            marker = units.marker(key)
+            pending.append((key, marker if marker is not None else ex.submit(_run_unit, stage, cfg, args), marker is not None))
+        if not pending:
+            break
+        key, handle, done = pending.popleft()
+        marker = handle if done else units.save(key, ex.result(handle))
+        if marker["status"] == "accepted":
+            accepted.append((key, marker))
+            bar.update(1)
+        else:
+            rejected.append(marker["reason"])
+        if needed is not None and len(accepted) == needed:
+            break
+    return accepted, rejected
+
+
+def _sum_stats(markers: list[dict]) -> dict:
+    out: dict = {}
+    for m in markers:
+        for k, v in m["stats"].items():
+            if k.endswith("_max"):
+                out[k] = max(out.get(k, 0.0), v)
+            elif k in ("support_depth", "target_support_set"):
+                out.setdefault(k + "_hist", {})
+                out[k + "_hist"][str(v)] = out[k + "_hist"].get(str(v), 0) + 1
+            else:
+                out[k] = out.get(k, 0) + v
+    for k in list(out):
+        if k.endswith("_hist"):
+            out[k] = dict(sorted(out[k].items(), key=lambda kv: int(kv[0])))
+    return out
+
+
+def _group_by_clutter(samples) -> Iterator[tuple[str, list[dict]]]:
+    key, group = None, []
+    for s in samples:
+        k = s["__key__"].split("_", 1)[0]
+        if k != key and key is not None:
+            yield key, group
+            group = []
+        key = k
+        group.append(s)
+    if key is not None:
+        yield key, group
+
+
+def _parent_jobs(stage: str, parents: dict[str, Dataset], split: str) -> Iterator[tuple[str, tuple]]:
+    clutters = read_samples(parents["clutters"].shards("clutters", split))
+    if stage == "dynamics":
+        groups = _group_by_clutter(read_samples(parents["directions"].shards("directions", split)))
+        for c in clutters:
+            gkey, group = next(groups, (None, None))
+            if gkey != c["__key__"]:
+                raise DatasetError(f"directions records of {parents['directions'].ref} are out of step with its clutters "
+                                   f"(clutter {c['__key__']}, directions {gkey}); regenerate the directions dataset")
+            yield c["__key__"], (c, group)
+    else:
+        for c in clutters:
+            yield c["__key__"], (c,)
 
 
 def _is_shard_name(name: str) -> bool:
-    return name.endswith(".tar") and name.split("-")[0] in KINDS
+    return name.endswith(".tar") and name.split("-")[0] in {s for v in STREAMS.values() for s in v}
 
 
 def _sapien_version() -> str:
     from importlib.metadata import version
 
     return version("sapien")
+
+
+def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.PathLike | None = None,
+                   parents: dict[str, Dataset] | None = None, out: str | os.PathLike | None = None, workers: int = 1,
+                   executor: str = "local", progress: bool = True) -> Dataset:
+    """Generate (or confirm, or resume) dataset ``<scenario>-<stage>@<version>``.
+
+    ``parents`` maps parent kinds to opened datasets (:data:`PARENTS`). The dataset goes to
+    ``out`` (default ``<store>/<name>/<version>``). A finished dataset with the same config and
+    lineage is kept as it is; one with a different config or lineage is refused (bump the version).
+    """
+    if stage not in STAGES:
+        raise ValueError(f"unknown datagen stage {stage!r}; expected one of {', '.join(STAGES)}")
+    check_version(version)
+    cfg.validate()
+    parents = parents or {}
+    missing = [k for k in PARENTS[stage] if k not in parents]
+    if missing:
+        raise ValueError(f"stage {stage} needs parent dataset(s) {', '.join(missing)}")
+    for k in PARENTS[stage]:
+        if parents[k].kind != k:
+            raise ValueError(f"dataset {parents[k].ref} is a {parents[k].kind} dataset, expected a {k} dataset")
+    if stage != "clutters":
+        scen = {p.manifest["scenario"] for p in parents.values()}
+        if len(scen) != 1:
+            raise ValueError(f"parent datasets come from different scenarios {sorted(scen)}")
+        cfg = dataclasses.replace(cfg, scenario=scen.pop())
+        if stage == "dynamics":
+            lin = {(p["name"], p["version"], p["manifest_sha256"]) for p in parents["directions"].manifest["lineage"]}
+            c = parents["clutters"]
+            if (c.name, c.version, c.manifest_sha256) not in lin:
+                raise ValueError(f"{parents['directions'].ref} was not made from {c.ref}")
+    name = dataset_name(cfg.scenario, stage)
+    out = Path(out) if out is not None else store_dir(store, name, version)
+    generator = cfg.stage_config(stage)
+    lineage = [lineage_entry(parents[k]) for k in PARENTS[stage]]
+    work = out.with_name(out.name + ".partial")
+    if (out / MANIFEST).is_file():
+        m = load_manifest(out)
+        if m.get("generator") != generator or m.get("lineage", []) != lineage:
+            raise ValueError(f"{name}@{version} already exists in {out} with a different config or lineage "
+                             f"({json.dumps(m.get('generator'), sort_keys=True)}); bump --version or choose another store")
+        shutil.rmtree(work, ignore_errors=True)  # a run killed after its manifest was written
+        return open_dataset(out, check_lineage=False)
+    if out.exists():
+        if not out.is_dir():
+            raise ValueError(f"output {out} exists and is not a directory")
+        foreign = [p.name for p in out.iterdir() if not _is_shard_name(p.name)]
+        if foreign:
+            raise ValueError(f"output directory {out} is not empty and holds no clutterbench manifest "
+                             f"({len(foreign)} other entries); choose an empty or new location")
+    identity = {"stage": stage, "generator": generator, "lineage": lineage, "format_version": FORMAT_VERSION}
+    work.mkdir(parents=True, exist_ok=True)
+    ident_path = work / "identity.json"
+    if ident_path.is_file():
+        old = json.loads(ident_path.read_text())
+        if old != identity:
+            raise ValueError(f"{work} holds an interrupted run with a different config ({json.dumps(old['generator'], sort_keys=True)}); "
+                             "rerun with that config to resume it, or delete that folder")
+    else:
+        write_json_atomic(ident_path, identity)
+
+    from tqdm import tqdm
+
+    ex = make_executor(executor, workers)
+    window = 2 * workers if executor == "ray" or workers > 1 else 1
+    splits, accepted_keys = {}, {}
+    try:
+        for split, count in (("train", cfg.train_clutters), ("test", cfg.test_clutters)):
+            if stage == "clutters":
+                if count == 0:
+                    continue
+                cands = _candidates(cfg, split, count)
+                jobs = ((_key(s), (s,)) for s in cands)
+                needed, total = count, count
+            else:
+                if split not in parents["clutters"].manifest["splits"]:
+                    continue
+                jobs = _parent_jobs(stage, parents, split)
+                needed, total = None, parents["clutters"].manifest["splits"][split]["clutters"]
+            units = _Units(work, split)
+            bar = tqdm(total=total, desc=f"{name}@{version} {split}", unit="clutter", disable=not progress, file=sys.stderr)
+            acc, rej = _drive(stage, cfg, jobs, needed, units, ex, window, bar)
+            bar.close()
+            if needed is not None and len(acc) < needed:
+                raise RuntimeError(f"only {len(acc)} of {needed} {split} clutters were stable in {len(cands)} candidates; "
+                                   f"first rejections: {rej[:3]}")
+            info = _sum_stats([mk for _, mk in acc])
+            if stage == "clutters":
+                last = int(acc[-1][0][1:]) if acc else cands[0]
+                info["seed_range"] = [cands[0], last + 1]
+                info["rejected"] = rej
+            splits[split] = info
+            accepted_keys[split] = (units, [k for k, _ in acc])
+    finally:
+        ex.shutdown()
+
+    # Assemble shards from the units (in seed order), move them into place, manifest last.
+    shard_dir = work / "shards"
+    shutil.rmtree(shard_dir, ignore_errors=True)
+    shard_dir.mkdir()
+    shards = []
+    for split, (units, keys) in accepted_keys.items():
+        for stream in STREAMS[stage]:
+            w = ShardSetWriter(shard_dir, stream, split, cfg.shard_size)
+            for key in keys:
+                for k, fields in iter_raw(units.tar(key, stream)):
+                    w.write_raw(k, fields)
+            shards += w.close()
+    out.mkdir(parents=True, exist_ok=True)
+    for s in shards:
+        os.replace(shard_dir / s.file, out / s.file)
+    manifest = {"format_version": FORMAT_VERSION, "name": name, "version": version, "kind": stage, "scenario": cfg.scenario,
+                "generator": generator, "lineage": lineage, "code_version": __version__, "sapien_version": _sapien_version(),
+                "thresholds": dataclasses.asdict(Thresholds()), "pull": dataclasses.asdict(PullConfig()),
+                "splits": splits, "shards": [s.to_json() for s in shards]}
+    if stage == "clutters":
+        manifest["camera"] = dataclasses.asdict(Camera())
+    write_json_atomic(out / MANIFEST, manifest)
+    shutil.rmtree(work, ignore_errors=True)
+    return open_dataset(out, check_lineage=False)
+
+
+def generate_all(cfg: GenConfig, version: str, store: str | os.PathLike | None = None, workers: int = 1,
+                 executor: str = "local", progress: bool = True, stages: tuple[str, ...] = STAGES) -> dict[str, Dataset]:
+    """Every stage in order, all at ``version``: clutters, directions, dynamics, grasps."""
+    out: dict[str, Dataset] = {}
+    for stage in STAGES:
+        if stage not in stages:
+            continue
+        parents = {}
+        for k in PARENTS[stage]:
+            if k not in out:
+                out[k] = open_dataset(f"{dataset_name(cfg.scenario, k)}@{version}", store=store)
+            parents[k] = out[k]
+        out[stage] = generate_stage(stage, cfg, version, store, parents, workers=workers, executor=executor, progress=progress)
+    return out
+
+
+def regenerate(ref: str, manifest: dict, store: str | os.PathLike | None = None, out: str | os.PathLike | None = None,
+               workers: int = 1, executor: str = "local", progress: bool = True) -> Dataset:
+    """Rebuild a dataset from a (committed) manifest; its parents must be in the store already."""
+    parents = {}
+    manifests = []
+    for p in manifest.get("lineage", []):
+        ds = open_dataset(f"{p['name']}@{p['version']}", store=store)
+        if ds.manifest_sha256 != p["manifest_sha256"]:
+            raise DatasetError(f"{ref} was made from {ds.ref} with manifest sha256 {p['manifest_sha256'][:16]}…, but the store "
+                               f"holds {ds.manifest_sha256[:16]}…; regenerate {ds.ref} first")
+        parents[ds.kind] = ds
+        manifests.append(ds.manifest)
+    cfg = GenConfig.from_manifests(*manifests, manifest)
+    return generate_stage(manifest["kind"], cfg, manifest["version"], store, parents, out=out, workers=workers,
+                          executor=executor, progress=progress)
+
+
+def compare_manifests(built: dict, expected: dict) -> list[str]:
+    """Differences between a rebuilt manifest and the expected one, one sentence each (empty = identical)."""
+    problems = []
+    want = {s["file"]: s for s in expected["shards"]}
+    got = {s["file"]: s for s in built["shards"]}
+    for f in sorted(set(want) | set(got)):
+        if f not in got:
+            problems.append(f"shard {f} is in the expected manifest but was not rebuilt")
+        elif f not in want:
+            problems.append(f"shard {f} was rebuilt but is not in the expected manifest")
+        elif got[f]["sha256"] != want[f]["sha256"]:
+            problems.append(f"shard {f} rebuilt with sha256 {got[f]['sha256'][:16]}…, expected {want[f]['sha256'][:16]}…")
+    for k in sorted(set(built) | set(expected)):
+        if k != "shards" and built.get(k) != expected.get(k):
+            problems.append(f"manifest field {k!r} differs: rebuilt {json.dumps(built.get(k), sort_keys=True)[:120]}, "
+                            f"expected {json.dumps(expected.get(k), sort_keys=True)[:120]}")
+    return problems
+
+
+def config_hash(manifest: dict) -> str:
+    return hashlib.sha256(json.dumps(manifest["generator"], sort_keys=True).encode()).hexdigest()[:16]

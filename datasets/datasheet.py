@@ -35,63 +35,74 @@ def _hist(values, bins=None) -> str:
 
 
 def datasheet(directory: str | os.PathLike) -> str:
+    """Markdown datasheet of one dataset; its sections depend on the record kind."""
     directory = Path(directory)
     m = load_manifest(directory)
-    gen = m["generator"]
-    out = [f"# Datasheet: {m['name']} ({directory.name})", "",
-           f"- format {m['format_version']}, clutterbench {m.get('code_version', '?')}, SAPIEN {m.get('sapien_version', '?')}, "
-           f"config hash `{m.get('config_hash', '?')}`",
-           f"- generator: `{json.dumps(gen, sort_keys=True)}`",
+    kind = m.get("kind", "?")
+    title = f"{m['name']}@{m['version']}" if m.get("version") else m["name"]
+    out = [f"# Datasheet: {title}", "",
+           f"- kind `{kind}`, scenario `{m.get('scenario', '?')}`; format {m['format_version']}, clutterbench "
+           f"{m.get('code_version', '?')}, SAPIEN {m.get('sapien_version', '?')}",
+           f"- generator: `{json.dumps(m['generator'], sort_keys=True)}`",
+           "- lineage: " + (", ".join(f"{p['name']}@{p['version']} (manifest sha256 `{p['manifest_sha256'][:16]}…`)"
+                                      for p in m.get("lineage", [])) or "none (a root dataset)"),
            f"- moved = translation > {m['thresholds']['translation'] * 100:.1f} cm or rotation > "
            f"{np.rad2deg(m['thresholds']['rotation']):.0f} deg; noise floors {m['thresholds']['floor'] * 1000:.0f} mm / "
            f"{np.rad2deg(m['thresholds'].get('rotation_floor', 0)):.0f} deg",
-           f"- {len(m['shards'])} shards, {sum(s['bytes'] for s in m['shards']) / 1e6:.1f} MB"]
-    rejected = m.get("summary", {}).get("rejected", [])
-    splits = m.get("summary", {}).get("splits", {})
-    accepted = sum(s["clutters"] for s in splits.values())
-    out.append(f"- piles rejected: {len(rejected)} of {len(rejected) + accepted} "
-               f"({len(rejected) / max(1, len(rejected) + accepted):.0%})" + (f"; reasons: {'; '.join(rejected[:5])}" if rejected else ""))
-    for split in sorted(splits):
-        clutters = list(_json_members(shard_paths(directory, m, "clutters", split)))
-        dyn = list(_json_members(shard_paths(directory, m, "dynamics", split)))
-        n_obj = [c["n"] for c in clutters]
-        cats = [o["category"] for c in clutters for o in c["clutter"]["objects"]]
-        support = [len(c.get("support_set", [])) for c in clutters]
-        depth = [c.get("support_depth", 0) for c in clutters]
-        null_t = np.array([c.get("null_translation_max", np.nan) for c in clutters]) * 1000
-        null_r = np.rad2deg([c.get("null_rotation_max", np.nan) for c in clutters])
-        labelled = all("support_set" in c for c in clutters)
-        summary = f"{len(clutters)} clutters, {sum(n_obj)} objects (mean {np.mean(n_obj):.1f}, min {min(n_obj)}, max {max(n_obj)})"
-        if labelled:
-            summary += (f"; targets with a support set of at least 2 objects: {np.mean(np.array(support) >= 2):.0%}; "
-                        f"largest null-rollout change per clutter: median {np.median(null_t):.2f} mm / {np.median(null_r):.2f} deg, "
-                        f"max {np.max(null_t):.2f} mm / {np.max(null_r):.2f} deg")
-        out += ["", f"## split `{split}`", "", summary + ".",
-                "", "### objects per clutter", "", _hist(n_obj),
-                "", "### categories", "", _hist(cats)]
-        if labelled:
-            out += ["", "### target support-set size (objects that must go first)", "", _hist(support),
-                    "", "### target support-chain depth", "", _hist(depth)]
-        else:
-            out += ["", "(support sets and chain depths are not recorded in this dataset's format)"]
-        if dyn:
+           f"- {len(m['shards'])} shards, {sum(s['samples'] for s in m['shards'])} samples, "
+           f"{sum(s['bytes'] for s in m['shards']) / 1e6:.1f} MB"]
+    splits = m.get("splits", {})
+    for split in [s for s in ("train", "test") if s in splits] + sorted(set(splits) - {"train", "test"}):
+        info = splits[split]
+        out += ["", f"## split `{split}`", ""]
+        if kind == "clutters":
+            clutters = list(_json_members(shard_paths(directory, m, "clutters", split)))
+            n_obj = [c["n"] for c in clutters]
+            cats = [o["category"] for c in clutters for o in c["clutter"]["objects"]]
+            vis = [len(c["visible"]) for c in clutters]
+            null_t = np.array([c["null_translation_max"] for c in clutters]) * 1000
+            null_r = np.rad2deg([c["null_rotation_max"] for c in clutters])
+            rej = info.get("rejected", [])
+            out += [f"{len(clutters)} clutters (seeds {info['seed_range'][0]}–{info['seed_range'][1] - 1}), {sum(n_obj)} objects "
+                    f"(mean {np.mean(n_obj):.1f}, min {min(n_obj)}, max {max(n_obj)}), {np.mean(vis):.1f} visible per clutter "
+                    f"on average; piles rejected: {len(rej)} of {len(rej) + len(clutters)} "
+                    f"({len(rej) / max(1, len(rej) + len(clutters)):.0%}); largest null-rollout change per clutter: median "
+                    f"{np.median(null_t):.2f} mm / {np.median(null_r):.2f} deg, max {np.max(null_t):.2f} mm / {np.max(null_r):.2f} deg.",
+                    "", "### objects per clutter", "", _hist(n_obj), "", "### categories", "", _hist(cats)]
+            if rej:
+                out += ["", "### rejected piles", ""] + [f"- {r}" for r in rej]
+        elif kind == "directions":
+            graphs = list(_json_members(shard_paths(directory, m, "graphs", split)))
+            support = [len(g["support_set"]) for g in graphs]
+            depth = [g["support_depth"] for g in graphs]
+            best = [b for g in graphs for b in g["best"]]
+            out += [f"{len(graphs)} clutters, {info['objects']} objects, {info['rollouts']} rollouts, {info['support_edges']} "
+                    f"support edges; clutters offering a target with a support set of at least 2 objects: "
+                    f"{info['offers_target_2']} of {len(graphs)} ({info['offers_target_2'] / max(1, len(graphs)):.0%}).",
+                    "", "### target support-set size (objects that must go first)", "", _hist(support),
+                    "", "### target support-chain depth", "", _hist(depth),
+                    "", "### best direction index per object (0 = straight up)", "", _hist(best)]
+        elif kind == "dynamics":
+            dyn = list(_json_members(shard_paths(directory, m, "dynamics", split)))
             adj = [d for d in dyn if d.get("adjacent", True)]
             by_dir = collections.defaultdict(list)
             for d in adj:
                 by_dir[d["direction_index"]].append(d["moved"])
-            out += ["", "### dynamics label balance", "",
-                    f"{len(dyn)} pairs, {len(adj)} adjacent; moved: {np.mean([d['moved'] for d in dyn]):.0%} of all, "
-                    f"{np.mean([d['moved'] for d in adj]):.0%} of adjacent pairs"
-                    + (f", {np.mean([d['moved'] for d in dyn if not d.get('adjacent', True)]):.0%} of non-adjacent pairs" if len(adj) < len(dyn) else "") + ".",
-                    "", "| direction index | adjacent pairs | moved |", "|---|---|---|"]
+            hops = [d["hops"] for d in dyn]
+            out += [f"{len(dyn)} pairs, {len(adj)} adjacent; moved: {np.mean([d['moved'] for d in dyn]):.0%} of all, "
+                    f"{np.mean([d['moved'] for d in adj]) if adj else 0:.0%} of adjacent pairs"
+                    + (f", {np.mean([d['moved'] for d in dyn if not d.get('adjacent', True)]):.0%} of non-adjacent pairs"
+                       if len(adj) < len(dyn) else "") + ".",
+                    "", "### adjacent pairs by direction", "", "| direction index | adjacent pairs | moved |", "|---|---|---|"]
             out += [f"| {k} | {len(v)} | {np.mean(v):.0%} |" for k, v in sorted(by_dir.items())]
-        grasps = list(_json_members(shard_paths(directory, m, "grasps", split)))
-        if grasps:
+            out += ["", "### observed-adjacency hops between i and j (-1: unreachable)", "", _hist(hops)]
+        elif kind == "grasps":
+            grasps = list(_json_members(shard_paths(directory, m, "grasps", split)))
             reasons = collections.Counter(g["reason"].split(" (")[0] for g in grasps)
-            out += ["", "### grasps (floating gripper)", "",
-                    f"{len(grasps)} candidate grasps: {np.mean([g['success'] for g in grasps]):.0%} held, "
-                    f"{np.mean([g['safe'] for g in grasps]):.0%} safe (held and nothing else moved); outcomes: "
-                    + ", ".join(f"{k} {v}" for k, v in reasons.most_common()) + "."]
+            out += [f"{len(grasps)} candidate grasps: {np.mean([g['success'] for g in grasps]):.0%} held, "
+                    f"{np.mean([g['safe'] for g in grasps]):.0%} safe (held and nothing else moved).",
+                    "", "### outcomes", "", "| outcome | count |", "|---|---|"]
+            out += [f"| {k} | {v} |" for k, v in reasons.most_common()]
     return "\n".join(out) + "\n"
 
 

@@ -1,4 +1,5 @@
-"""Training views read from a dataset's shards."""
+"""In-memory training views read from a dataset's shards (the streaming torch views are in
+:mod:`clutterbench.datasets.torchdata`)."""
 
 from __future__ import annotations
 
@@ -6,25 +7,33 @@ import os
 
 import numpy as np
 
-from .manifest import DatasetError, load_manifest, shard_paths, verify
+from .manifest import DatasetError
+from .registry import Dataset, open_dataset
 from .shards import read_samples
 
 
-def load_pairs(directory: str | os.PathLike, split: str = "train", check: bool = True, adjacent_only: bool = True) -> dict[str, np.ndarray]:
+def _open(data, store, kind: str) -> Dataset:
+    ds = data if isinstance(data, Dataset) else open_dataset(data, store=store)
+    if ds.kind != kind:
+        raise DatasetError(f"dataset {ds.ref} holds {ds.kind} records, expected a {kind} dataset (like <scenario>-{kind}@VERSION)")
+    return ds
+
+
+def load_pairs(data: str | os.PathLike | Dataset, split: str = "train", check: bool = True, adjacent_only: bool = True,
+               store: str | os.PathLike | None = None) -> dict[str, np.ndarray]:
     """The dynamics samples of a split as arrays (only pairs adjacent in the observation, the local
     dynamics predictor's view, unless ``adjacent_only`` is False).
 
     Returns ``pts_i``, ``pts_j`` (M,r,3) f32 m, ``direction`` (M,3) f32, ``moved`` (M,) f32 in {0,1},
     and ``keys`` (M,) str. ``check`` verifies every shard's sha256 first.
     """
-    m = load_manifest(directory)
+    ds = _open(data, store, "dynamics")
     if check:
-        problems = verify(directory)
+        problems = ds.verify()
         if problems:
-            raise DatasetError(f"dataset {directory} failed verification: {problems[0]}")
-    paths = shard_paths(directory, m, "dynamics", split)
+            raise DatasetError(f"dataset {ds.ref} failed verification: {problems[0]}")
     cols: dict[str, list] = {"pts_i": [], "pts_j": [], "direction": [], "moved": [], "keys": []}
-    for s in read_samples(paths):
+    for s in read_samples(ds.shards("dynamics", split)):
         if adjacent_only and not s["json"].get("adjacent", True):
             continue
         cols["pts_i"].append(s["pts_i.npy"])
@@ -33,11 +42,24 @@ def load_pairs(directory: str | os.PathLike, split: str = "train", check: bool =
         cols["moved"].append(float(s["json"]["moved"]))
         cols["keys"].append(s["__key__"])
     if not cols["keys"]:
-        raise DatasetError(f"dataset {directory} has no dynamics samples in split {split!r}")
+        raise DatasetError(f"dataset {ds.ref} has no dynamics samples in split {split!r}")
     return {k: np.asarray(v, dtype=np.float32 if k != "keys" else object) for k, v in cols.items()}
 
 
-def load_clutters(directory: str | os.PathLike, split: str = "test") -> list[dict]:
+def load_clutters(data: str | os.PathLike | Dataset, split: str = "test", store: str | os.PathLike | None = None) -> list[dict]:
     """Decoded clutter records of a split, in shard order."""
-    m = load_manifest(directory)
-    return list(read_samples(shard_paths(directory, m, "clutters", split)))
+    ds = _open(data, store, "clutters")
+    return list(read_samples(ds.shards("clutters", split)))
+
+
+def load_episodes(data: str | os.PathLike | Dataset, split: str = "test", store: str | os.PathLike | None = None) -> list[dict]:
+    """Retrieval episodes of a split from a directions dataset: each clutter record (from its parent
+    clutters dataset) with its ``graph`` record (target, support graph) attached."""
+    ds = _open(data, store, "directions")
+    clutters = load_clutters(ds.parent("clutters", store), split)
+    graphs = {g["__key__"]: g for g in read_samples(ds.shards("graphs", split))}
+    if set(graphs) != {c["__key__"] for c in clutters}:
+        raise DatasetError(f"dataset {ds.ref} and its clutters parent disagree on the {split} clutters; regenerate {ds.ref}")
+    for c in clutters:
+        c["graph"] = graphs[c["__key__"]]
+    return clutters

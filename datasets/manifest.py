@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .shards import ShardInfo, sha256_file
 
-FORMAT_VERSION = "0.1.0"
+FORMAT_VERSION = "1.0.0"
 MANIFEST = "manifest.json"
 
 
@@ -45,7 +45,8 @@ def make_manifest(name: str, generator: dict, shards: list[ShardInfo], extra: di
 def load_manifest(directory: str | os.PathLike) -> dict:
     path = Path(directory) / MANIFEST
     if not path.is_file():
-        raise DatasetError(f"{directory} holds no {MANIFEST}; generate it with `clutterbench datagen --out {directory}`")
+        raise DatasetError(f"{directory} holds no {MANIFEST}, so it is not a complete dataset; generate it with `clutterbench datagen` "
+                           "or fetch it with `clutterbench data download`")
     with open(path) as f:
         m = json.load(f)
     major = str(m.get("format_version", "?")).split(".")[0]
@@ -57,8 +58,8 @@ def load_manifest(directory: str | os.PathLike) -> dict:
     return m
 
 
-def shard_paths(directory: str | os.PathLike, manifest: dict, kind: str, split: str) -> list[Path]:
-    return [Path(directory) / s["file"] for s in manifest["shards"] if s["kind"] == kind and s["split"] == split]
+def shard_paths(directory: str | os.PathLike, manifest: dict, stream: str, split: str) -> list[Path]:
+    return [Path(directory) / s["file"] for s in manifest["shards"] if s["stream"] == stream and s["split"] == split]
 
 
 def verify(directory: str | os.PathLike) -> list[str]:

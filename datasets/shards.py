@@ -15,6 +15,7 @@ import io
 import json
 import os
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import webdataset as wds
@@ -52,7 +53,7 @@ def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
 @dataclasses.dataclass
 class ShardInfo:
     file: str
-    kind: str
+    stream: str
     split: str
     sha256: str
     bytes: int
@@ -62,24 +63,58 @@ class ShardInfo:
         return dataclasses.asdict(self)
 
 
-class ShardSetWriter:
-    """Writes ``<kind>-<split>-%06d.tar`` shards of at most ``maxcount`` samples into ``directory``."""
+def _tar_writer(stream) -> wds.TarWriter:
+    return wds.TarWriter(stream, user="clutterbench", group="clutterbench", mode=0o444, encoder=False, mtime=0.0)
 
-    def __init__(self, directory: str | os.PathLike, kind: str, split: str, maxcount: int = 1000):
+
+def encode_tar(samples: list[tuple[str, dict]]) -> bytes:
+    """Deterministic tar bytes of ``(key, fields)`` samples (a work unit, or a whole small shard)."""
+    buf = io.BytesIO()
+    tar = _tar_writer(buf)
+    for key, fields in samples:
+        tar.write(encode_sample(key, fields))
+    tar.tarstream.close()
+    return buf.getvalue()
+
+
+def iter_raw(path_or_bytes) -> "Iterator[tuple[str, dict[str, bytes]]]":
+    """``(key, {field: bytes})`` of a tar file (path or bytes), members grouped by key in order."""
+    import tarfile
+
+    src = io.BytesIO(path_or_bytes) if isinstance(path_or_bytes, (bytes, bytearray)) else open(path_or_bytes, "rb")
+    with src, tarfile.open(fileobj=src, mode="r|") as tar:
+        key, fields = None, {}
+        for m in tar:
+            if not m.isfile():
+                continue
+            k, field = m.name.split(".", 1)
+            if k != key and key is not None:
+                yield key, fields
+                fields = {}
+            key = k
+            fields[field] = tar.extractfile(m).read()
+        if key is not None:
+            yield key, fields
+
+
+class ShardSetWriter:
+    """Writes ``<stream>-<split>-%06d.tar`` shards of at most ``maxcount`` samples into ``directory``."""
+
+    def __init__(self, directory: str | os.PathLike, stream: str, split: str, maxcount: int = 1000):
         if maxcount < 1:
             raise ValueError(f"shard size {maxcount} must be a positive number of samples")
         self.dir = Path(directory)
-        self.kind, self.split, self.maxcount = kind, split, maxcount
+        self.stream, self.split, self.maxcount = stream, split, maxcount
         self.shards: list[ShardInfo] = []
         self._stream = None
         self._tar = None
         self._count = 0
 
     def _open(self) -> None:
-        name = f"{self.kind}-{self.split}-{len(self.shards):06d}.tar"
+        name = f"{self.stream}-{self.split}-{len(self.shards):06d}.tar"
         self._name = name
         self._stream = open(self.dir / (name + TMP_SUFFIX), "wb")
-        self._tar = wds.TarWriter(self._stream, user="clutterbench", group="clutterbench", mode=0o444, encoder=False, mtime=0.0)
+        self._tar = _tar_writer(self._stream)
         self._count = 0
 
     def _finish(self) -> None:
@@ -87,13 +122,17 @@ class ShardSetWriter:
         tmp = self.dir / (self._name + TMP_SUFFIX)
         final = self.dir / self._name
         os.replace(tmp, final)
-        self.shards.append(ShardInfo(self._name, self.kind, self.split, sha256_file(final), final.stat().st_size, self._count))
+        self.shards.append(ShardInfo(self._name, self.stream, self.split, sha256_file(final), final.stat().st_size, self._count))
         self._tar = self._stream = None
 
     def write(self, key: str, fields: dict) -> None:
+        self.write_raw(key, encode_sample(key, fields))
+
+    def write_raw(self, key: str, fields: dict[str, bytes]) -> None:
+        """Write already-encoded fields (``{field: bytes}``, as :func:`iter_raw` yields them)."""
         if self._tar is None:
             self._open()
-        self._tar.write(encode_sample(key, fields))
+        self._tar.write({**fields, "__key__": key})
         self._count += 1
         if self._count >= self.maxcount:
             self._finish()

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from ..datagen.clutter import ClutterSpec
-from ..datasets.loaders import load_clutters
-from ..datasets.manifest import MANIFEST, load_manifest, write_json_atomic
-from ..datasets.shards import sha256_file
+from ..datasets.loaders import load_episodes
+from ..datasets.manifest import write_json_atomic
+from ..datasets.registry import open_dataset
 from .env import EpisodeConfig, RetrievalEnv
 from .methods import Policy, create_method
 
@@ -91,25 +91,26 @@ def markdown_table(agg: dict) -> str:
     return "\n".join(rows)
 
 
-def evaluate(data: str | Path, methods: list[str], out: str | Path, episodes: int | None = None,
+def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = None,
              checkpoints: dict | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
-             progress: bool = True, split: str = "test") -> dict:
-    """Run every method on the first ``episodes`` clutters of ``split``; writes ``out``:
+             progress: bool = True, split: str = "test", store: str | Path | None = None) -> dict:
+    """Run every method on the first ``episodes`` clutters of ``split`` of a directions dataset
+    (``NAME@VERSION``, a directory, or an opened Dataset; targets come from its graphs); writes ``out``:
 
     ``config.json`` (resolved), ``episodes/<method>/<episode>.json``, ``recordings/<method>/<episode>.rrd``,
     ``results.json`` and ``results.md``. Episodes already recorded are not run again (resume).
     """
-    data, out = Path(data), Path(out)
-    manifest = load_manifest(data)
+    out = Path(out)
+    ds = data if not isinstance(data, (str, Path)) else open_dataset(data, store=store)
     if episodes is not None and episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     policies = {m: create_method(m, checkpoints) for m in methods}  # bad names fail before any work
-    clutters = load_clutters(data, split)
+    clutters = load_episodes(ds, split, store=store)
     if not clutters:
-        raise ValueError(f"dataset {data} has no {split!r} clutters to evaluate on")
+        raise ValueError(f"dataset {ds.ref} has no {split!r} clutters to evaluate on")
     clutters = clutters[: episodes or len(clutters)]
     out.mkdir(parents=True, exist_ok=True)
-    resolved = {"data": str(data), "manifest_sha256": sha256_file(data / MANIFEST), "dataset": manifest["name"],
+    resolved = {"data": ds.ref, "manifest_sha256": ds.manifest_sha256, "dataset": ds.name,
                 "split": split, "methods": methods, "episodes": len(clutters), "episode_config": _cfg_json(cfg),
                 "checkpoints": {k: getattr(v, "checkpoint_config", {}).get("training", {}).get("data", "") for k, v in (checkpoints or {}).items()}}
     write_json_atomic(out / "config.json", resolved)
@@ -120,6 +121,7 @@ def evaluate(data: str | Path, methods: list[str], out: str | Path, episodes: in
     bar = tqdm(total=len(clutters) * len(methods), desc="eval", unit="episode", disable=not progress, file=sys.stderr)
     for c in clutters:
         meta = c["json"]
+        target = int(c["graph"]["json"]["target"])
         spec = ClutterSpec.from_json(meta["clutter"])
         ep = c["__key__"]
         for m, policy in policies.items():
@@ -131,9 +133,9 @@ def evaluate(data: str | Path, methods: list[str], out: str | Path, episodes: in
                 if rerun:
                     from .rerun_log import EpisodeRecorder
 
-                    rec = EpisodeRecorder(out / "recordings" / m / f"{ep}.rrd", f"{m}-{ep}", len(spec.objects), meta["target"],
+                    rec = EpisodeRecorder(out / "recordings" / m / f"{ep}.rrd", f"{m}-{ep}", len(spec.objects), target,
                                           [o.category for o in spec.objects])
-                r = run_episode(policy, spec, meta["target"], cfg, seed=spec.seed, recorder=rec, episode=ep)
+                r = run_episode(policy, spec, target, cfg, seed=spec.seed, recorder=rec, episode=ep)
                 path.parent.mkdir(parents=True, exist_ok=True)
                 write_json_atomic(path, r)
                 records.append(r)

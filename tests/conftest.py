@@ -1,10 +1,11 @@
-"""Shared tiny fixtures: a dataset of a few small clutters made on the spot (no network)."""
+"""Shared tiny fixtures: a store with one small dataset of every kind, made on the spot (no network)."""
 
 from __future__ import annotations
 
 import pytest
 
 TINY = dict(scenario="demo", train_clutters=2, test_clutters=1, seed=3, directions=3, num_points=1024, particles=64, shard_size=50, grasps=2)
+TINY_VERSION = "0.1.0"
 
 
 @pytest.fixture(scope="session")
@@ -15,9 +16,17 @@ def tiny_cfg():
 
 
 @pytest.fixture(scope="session")
-def tiny_dataset(tmp_path_factory, tiny_cfg):
-    from clutterbench.datagen.pipeline import generate_dataset
+def tiny_store(tmp_path_factory, tiny_cfg):
+    from clutterbench.datagen.pipeline import generate_all
 
-    out = tmp_path_factory.mktemp("data") / "tiny"
-    generate_dataset(out, tiny_cfg, progress=False)
-    return out
+    store = tmp_path_factory.mktemp("store")
+    generate_all(tiny_cfg, TINY_VERSION, store, progress=False)
+    return store
+
+
+@pytest.fixture(scope="session")
+def tiny(tiny_store):
+    """kind -> opened Dataset (demo-clutters@0.1.0, demo-directions, demo-dynamics, demo-grasps)."""
+    from clutterbench.datasets.registry import open_dataset
+
+    return {k: open_dataset(f"demo-{k}@{TINY_VERSION}", store=tiny_store) for k in ("clutters", "directions", "dynamics", "grasps")}

@@ -7,13 +7,14 @@ import pytest
 
 from clutterbench.cli import main
 
-SUBCOMMANDS = ["datagen", "data", "train", "eval", "view", "demo"]
+SUBCOMMANDS = ["datagen", "datagen clutters", "datagen directions", "datagen dynamics", "datagen grasps", "datagen all",
+               "datagen regenerate", "data", "train", "eval", "view", "demo"]
 
 
 @pytest.mark.parametrize("cmd", SUBCOMMANDS)
 def test_help(cmd, capsys):
     with pytest.raises(SystemExit) as e:
-        main([cmd, "--help"])
+        main([*cmd.split(), "--help"])
     assert e.value.code == 0
     assert "usage: clutterbench " + cmd in capsys.readouterr().out
 
@@ -30,56 +31,78 @@ def test_unknown_subcommand(capsys):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--scenario", "kitchenette"], "unknown scenario 'kitchenette'"),
-    (["--clutters", "0"], "clutters must be a positive integer, got 0"),
-    (["--directions", "-3"], "directions must be a positive integer, got -3"),
-    (["--directions", "4"], "direction count 4 must be 1 + 2k"),
+    (["clutters", "--scenario", "kitchenette"], "unknown scenario 'kitchenette'"),
+    (["clutters", "--clutters", "0"], "clutters must be a positive integer, got 0"),
+    (["all", "--directions", "-3"], "directions must be a positive integer, got -3"),
+    (["all", "--directions", "4"], "direction count 4 must be 1 + 2k"),
+    (["clutters", "--version", "1.0"], "dataset version '1.0' must be a semantic version"),
+    (["directions", "--from", "demo-clutters@9.9.9"], "dataset demo-clutters@9.9.9 is not in the store"),
+    (["directions", "--from", "demo-clutters"], "must look like NAME@VERSION"),
 ])
 def test_datagen_bad_input_writes_nothing(tmp_path, capsys, args, message):
-    out = tmp_path / "ds"
+    store = tmp_path / "store"
     try:
-        code = main(["datagen", "--out", str(out), "--quiet", *args])
+        code = main(["datagen", *args, "--store", str(store), "--quiet"])
     except SystemExit as e:
         code = e.code
     assert code == 2
     assert message in capsys.readouterr().err
-    assert not out.exists()
+    assert not store.exists() or not any(store.rglob("*.tar"))
 
 
-def test_datagen_refuses_other_dataset(tiny_dataset, capsys):
-    code = main(["datagen", "--out", str(tiny_dataset), "--seed", "42", "--quiet"])
-    assert code == 2 and "already holds a different dataset" in capsys.readouterr().err
+def test_datagen_refuses_other_config_at_same_version(tiny_store, capsys):
+    code = main(["datagen", "clutters", "--store", str(tiny_store), "--seed", "42", "--quiet"])
+    assert code == 2 and "bump --version" in capsys.readouterr().err
 
 
-def test_train_unknown_model_writes_nothing(tiny_dataset, tmp_path, capsys):
+def test_datagen_stage_needs_the_right_parent(tiny_store, capsys):
+    code = main(["datagen", "dynamics", "--from", "demo-clutters@0.1.0", "--store", str(tiny_store), "--quiet"])
+    assert code == 2 and "reads from a clutters and directions dataset" in capsys.readouterr().err
+
+
+def test_train_unknown_model_writes_nothing(tiny, tmp_path, capsys):
     out = tmp_path / "ck"
-    code = main(["train", "ldp-magic", "--data", str(tiny_dataset), "--out", str(out), "--quiet"])
+    code = main(["train", "ldp-magic", "--data", str(tiny["dynamics"].dir), "--out", str(out), "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and "unknown model 'ldp-magic'" in err and "ldp-particle" in err
     assert not out.exists()
 
 
-def test_train_bad_counts(tiny_dataset, tmp_path, capsys):
+def test_train_bad_counts(tiny, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
-        main(["train", "ldp-particle", "--data", str(tiny_dataset), "--out", str(tmp_path / "x"), "--steps", "0"])
+        main(["train", "ldp-particle", "--data", str(tiny["dynamics"].dir), "--out", str(tmp_path / "x"), "--steps", "0"])
     assert e.value.code == 2 and "steps must be a positive integer, got 0" in capsys.readouterr().err
 
 
-def test_eval_unknown_method_writes_nothing(tiny_dataset, tmp_path, capsys):
+def test_train_wrong_kind_of_dataset(tiny_store, tmp_path, capsys):
+    out = tmp_path / "ck"
+    code = main(["train", "ldp-particle", "--data", "demo-clutters@0.1.0", "--store", str(tiny_store), "--out", str(out), "--quiet"])
+    assert code == 2 and "expected a dynamics dataset" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_eval_unknown_method_writes_nothing(tiny, tmp_path, capsys):
     out = tmp_path / "run"
-    code = main(["eval", "--data", str(tiny_dataset), "--methods", "naive,magic", "--out", str(out), "--quiet"])
+    code = main(["eval", "--data", str(tiny["directions"].dir), "--methods", "naive,magic", "--out", str(out), "--quiet"])
     assert code == 2 and "unknown method 'magic'" in capsys.readouterr().err
     assert not out.exists()
 
 
-def test_data_verify_and_info(tiny_dataset, capsys, tmp_path):
-    assert main(["data", "verify", str(tiny_dataset)]) == 0
+@pytest.mark.parametrize("kind, parts", [
+    ("clutters", ("objects per clutter", "categories", "piles rejected")),
+    ("directions", ("support-chain depth", "support-set size", "best direction")),
+    ("dynamics", ("adjacent pairs by direction", "moved:")),
+    ("grasps", ("held", "outcomes")),
+])
+def test_data_verify_and_info(tiny_store, capsys, tmp_path, kind, parts):
+    ref = f"demo-{kind}@0.1.0"
+    assert main(["data", "verify", ref, "--store", str(tiny_store)]) == 0
     assert "shards verified" in capsys.readouterr().out
     sheet = tmp_path / "sheet.md"
-    assert main(["data", "info", str(tiny_dataset), "--out", str(sheet)]) == 0
+    assert main(["data", "info", ref, "--store", str(tiny_store), "--out", str(sheet)]) == 0
     text = sheet.read_text()
-    for part in ("objects per clutter", "categories", "support-chain depth", "label balance"):
-        assert part in text
+    for part in parts:
+        assert part in text, part
     assert main(["data", "verify", str(tmp_path)]) == 2
     assert "holds no manifest.json" in capsys.readouterr().err
 

@@ -11,15 +11,25 @@ SMALL = ["--set", "sa_centers=[32,8]", "--set", "sa_neighbors=[16,8]", "--set", 
 
 
 def test_cli_end_to_end(tmp_path, capsys):
-    data, ck, run = tmp_path / "data", tmp_path / "ck", tmp_path / "run"
-    assert main(["datagen", "--out", str(data), "--clutters", "1", "--test-clutters", "1", "--directions", "3",
-                 "--points", "1024", "--particles", "64", "--seed", "5", "--quiet"]) == 0
-    assert main(["data", "verify", str(data)]) == 0
-    assert main(["train", "ldp-particle", "--data", str(data), "--out", str(ck), "--steps", "2", "--batch-size", "4", "--quiet", *SMALL]) == 0
+    ck, run = tmp_path / "ck", tmp_path / "run"
+    st = ["--store", str(tmp_path / "store")]
+    assert main(["datagen", "clutters", "--clutters", "1", "--test-clutters", "1", "--points", "1024", "--seed", "5",
+                 "--quiet", *st]) == 0
+    assert main(["datagen", "directions", "--from", "demo-clutters@0.1.0", "--directions", "3", "--quiet", *st]) == 0
+    assert main(["datagen", "dynamics", "--from", "demo-directions@0.1.0", "--particles", "64", "--quiet", *st]) == 0
+    assert main(["datagen", "grasps", "--from", "demo-clutters@0.1.0", "--grasps", "1", "--quiet", *st]) == 0
+    out = capsys.readouterr().out
+    for line in ("demo-clutters@0.1.0", "piles rejected", "support edges", "adjacent", "held"):
+        assert line in out, line
+    for kind in ("clutters", "directions", "dynamics", "grasps"):
+        assert main(["data", "verify", f"demo-{kind}@0.1.0", *st]) == 0
+    data = "demo-dynamics@0.1.0"
+    assert main(["train", "ldp-particle", "--data", data, *st, "--out", str(ck), "--steps", "2", "--batch-size", "4", "--quiet", *SMALL]) == 0
     assert json.loads((ck / "config.json").read_text())["model"]["head_hidden"] == [32]
     # an existing checkpoint is not overwritten silently
-    assert main(["train", "ldp-particle", "--data", str(data), "--out", str(ck), "--steps", "2", "--quiet"]) == 2
-    assert main(["eval", "--data", str(data), "--methods", "naive,wo-dp", "--checkpoint", str(ck), "--out", str(run), "--quiet"]) == 0
+    assert main(["train", "ldp-particle", "--data", data, *st, "--out", str(ck), "--steps", "2", "--quiet"]) == 2
+    assert main(["eval", "--data", "demo-directions@0.1.0", *st, "--methods", "naive,wo-dp", "--checkpoint", str(ck),
+                 "--out", str(run), "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "| naive |" in out and "| wo-dp |" in out
     assert len(list(run.glob("recordings/*/*.rrd"))) == 2

@@ -11,8 +11,7 @@ import numpy as np
 import torch
 
 from ..datasets.loaders import load_pairs
-from ..datasets.manifest import MANIFEST, load_manifest
-from ..datasets.shards import sha256_file
+from ..datasets.registry import Dataset, open_dataset
 from ..models import create_model
 from .checkpoint import save_checkpoint
 
@@ -62,17 +61,17 @@ def predict(model, data: dict, batch: int = 64) -> np.ndarray:
     return np.concatenate(out)
 
 
-def train(arch: str, data: str | Path, out: str | Path, cfg: TrainConfig = TrainConfig(), overrides: dict | None = None,
-          progress: bool = True) -> dict:
-    """Train ``arch`` on the dynamics pairs of ``data``; writes a checkpoint folder to ``out``."""
+def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConfig = TrainConfig(), overrides: dict | None = None,
+          progress: bool = True, store: str | Path | None = None) -> dict:
+    """Train ``arch`` on the dynamics pairs of ``data`` (a dynamics dataset: ``NAME@VERSION`` or a
+    directory); writes a checkpoint folder to ``out``."""
     cfg.validate()
-    data = Path(data)
-    manifest = load_manifest(data)
+    ds = data if isinstance(data, Dataset) else open_dataset(data, store=store)
     torch.manual_seed(cfg.seed)
     model = create_model(arch, **(overrides or {}))  # bad names fail before any data is read
-    train_set = load_pairs(data, "train")
-    has_test = any(s["kind"] == "dynamics" and s["split"] == "test" for s in manifest["shards"])
-    test_set = load_pairs(data, "test", check=False) if has_test else None
+    train_set = load_pairs(ds, "train")
+    has_test = bool(ds.shards("dynamics", "test"))
+    test_set = load_pairs(ds, "test", check=False) if has_test else None
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps) if cfg.schedule == "cosine" else None
@@ -105,7 +104,7 @@ def train(arch: str, data: str | Path, out: str | Path, cfg: TrainConfig = Train
                "samples_per_s": cfg.steps * cfg.batch_size / wall, "wall_s": wall, "loss_curve": losses}
     if test_set is not None:
         metrics["test"] = classification_metrics(predict(model, test_set), test_set["moved"])
-    training = {"config": dataclasses.asdict(cfg), "data": str(data), "dataset": manifest["name"],
-                "manifest_sha256": sha256_file(data / MANIFEST), "train_samples": int(len(y))}
+    training = {"config": dataclasses.asdict(cfg), "data": ds.ref, "dataset": ds.name,
+                "manifest_sha256": ds.manifest_sha256, "train_samples": int(len(y))}
     save_checkpoint(model, out, training, metrics)
     return metrics

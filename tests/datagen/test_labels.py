@@ -4,7 +4,6 @@ import numpy as np
 
 from clutterbench.datagen.probe import choose_target, graph_hops, longest_chain, transitive_closure
 from clutterbench.datasets.loaders import load_clutters, load_pairs
-from clutterbench.datasets.manifest import load_manifest, shard_paths
 from clutterbench.datasets.shards import read_samples
 
 
@@ -35,32 +34,50 @@ def test_hops_and_target_rule():
     assert picks == {0, 3}, "qualifying targets are drawn by seed"
 
 
-def test_records_carry_labels(tiny_dataset):
-    for c in load_clutters(tiny_dataset, "train"):
+def test_records_carry_labels(tiny):
+    graphs = {g["__key__"]: g for g in read_samples(tiny["directions"].shards("graphs", "train"))}
+    dirs = list(read_samples(tiny["directions"].shards("directions", "train")))
+    for c in load_clutters(tiny["clutters"], "train"):
         meta, n = c["json"], c["json"]["n"]
-        sup = c["support.npy"].astype(bool)
+        g = graphs[c["__key__"]]
+        sup = g["support.npy"].astype(bool)
+        target = g["json"]["target"]
         assert c["contact.npy"].shape == (n, n) and (c["contact.npy"] == c["contact.npy"].T).all()
-        assert set(meta["support_set"]) == set(np.flatnonzero(transitive_closure(sup)[meta["target"]]))
-        assert meta["support_depth"] == longest_chain(sup, meta["target"])
+        assert set(g["json"]["support_set"]) == set(np.flatnonzero(transitive_closure(sup)[target]))
+        assert g["json"]["support_depth"] == longest_chain(sup, target)
+        vis = np.zeros(n, bool)
+        vis[meta["visible"]] = True
+        assert target == choose_target(sup, vis, meta["seed"])
         assert meta["null_translation_max"] < 0.01, "null rollouts must stay under the movement threshold"
-    m = load_manifest(tiny_dataset)
-    samples = list(read_samples(shard_paths(tiny_dataset, m, "dynamics", "train")))
+        mine = [d for d in dirs if d["__key__"].startswith(c["__key__"] + "_")]
+        assert [d["json"]["object"] for d in mine] == list(range(n))
+        for d in mine:  # the support graph is the moved row under each object's best direction
+            i, b = d["json"]["object"], d["json"]["best"]
+            assert (d["moved.npy"][b].astype(bool) == sup[i]).all()
+            assert b == int(np.argmax(d["scores.npy"]))
+    samples = list(read_samples(tiny["dynamics"].shards("dynamics", "train")))
     adjacent = [s for s in samples if s["json"]["adjacent"]]
     others = [s for s in samples if not s["json"]["adjacent"]]
     assert adjacent and all(s["json"]["hops"] == 1 for s in adjacent)
     assert all(s["json"]["hops"] != 1 for s in others)
-    assert len(load_pairs(tiny_dataset, "train")["moved"]) == len(adjacent)
-    assert len(load_pairs(tiny_dataset, "train", adjacent_only=False)["moved"]) == len(samples)
+    assert len(load_pairs(tiny["dynamics"], "train")["moved"]) == len(adjacent)
+    assert len(load_pairs(tiny["dynamics"], "train", adjacent_only=False)["moved"]) == len(samples)
+    # dynamics labels are exactly the directions sweep's
+    by_key = {d["__key__"]: d for d in dirs}
+    for s in samples[:50]:
+        j = s["json"]
+        d = by_key[s["__key__"].rsplit("_", 2)[0]]
+        assert j["moved"] == bool(d["moved.npy"][j["direction_index"], j["j"]])
+        assert np.allclose(s["direction.npy"], d["directions.npy"][j["direction_index"]])
 
 
-def test_grasp_records(tiny_dataset, tiny_cfg):
-    m = load_manifest(tiny_dataset)
-    grasps = list(read_samples(shard_paths(tiny_dataset, m, "grasps", "train")))
-    clutters = load_clutters(tiny_dataset, "train")
+def test_grasp_records(tiny, tiny_cfg):
+    grasps = list(read_samples(tiny["grasps"].shards("grasps", "train")))
+    clutters = load_clutters(tiny["clutters"], "train")
     assert len(grasps) == tiny_cfg.grasps * sum(len(c["json"]["visible"]) for c in clutters)
     for g in grasps:
         r = g["rotation.npy"].astype(np.float64)
         assert np.allclose(r.T @ r, np.eye(3), atol=1e-5)
         j = g["json"]
         assert j["safe"] == (j["success"] and not j["moved"])
-    assert m["summary"]["splits"]["train"]["grasps"] == len(grasps)
+    assert tiny["grasps"].manifest["splits"]["train"]["grasps"] == len(grasps)

@@ -1,37 +1,53 @@
 """Shards verify, corruption is caught, the same config and seed give the same bytes."""
 
+import dataclasses
 import shutil
 
 import numpy as np
 import pytest
 
-from clutterbench.datagen.pipeline import generate_dataset
+from clutterbench.datagen.pipeline import generate_all, generate_stage
 from clutterbench.datasets.loaders import load_pairs
 from clutterbench.datasets.manifest import DatasetError, load_manifest, verify
-from clutterbench.datasets.shards import ShardSetWriter, read_samples
+from clutterbench.datasets.registry import open_dataset
+from clutterbench.datasets.shards import ShardSetWriter, encode_tar, iter_raw, read_samples
+
+STREAMS = {"clutters": {"clutters"}, "directions": {"directions", "graphs"}, "dynamics": {"dynamics"}, "grasps": {"grasps"}}
 
 
-def test_manifest_lists_every_shard_and_verifies(tiny_dataset):
-    m = load_manifest(tiny_dataset)
-    assert verify(tiny_dataset) == []
-    kinds = {(s["kind"], s["split"]) for s in m["shards"]}
-    assert {("clutters", "train"), ("directions", "train"), ("dynamics", "train"), ("clutters", "test")} <= kinds
-    files = sorted(p.name for p in tiny_dataset.iterdir() if p.name != "datasheet.md")
+@pytest.mark.parametrize("kind", sorted(STREAMS))
+def test_manifest_lists_every_shard_and_verifies(tiny, kind):
+    ds = tiny[kind]
+    m = ds.manifest
+    assert m["name"] == f"demo-{kind}" and m["version"] == "0.1.0" and m["kind"] == kind
+    assert verify(ds.dir) == []
+    assert {s["stream"] for s in m["shards"]} == STREAMS[kind]
+    assert {s["split"] for s in m["shards"]} == {"train", "test"}
+    files = sorted(p.name for p in ds.dir.iterdir() if p.name != "datasheet.md")
     assert files == sorted([s["file"] for s in m["shards"]] + ["manifest.json"])
     for s in m["shards"]:
-        n = sum(1 for _ in read_samples([tiny_dataset / s["file"]]))
-        assert n == s["samples"]
-    assert m["thresholds"]["translation"] == 0.01
+        assert sum(1 for _ in read_samples([ds.dir / s["file"]])) == s["samples"]
+    assert m["thresholds"]["translation"] == 0.01 and m["sapien_version"] == "3.0.3"
 
 
-@pytest.mark.parametrize("where", [0.1, 0.5, 0.99])
-def test_flipped_byte_fails_verification(tiny_dataset, tmp_path, where):
-    copy = tmp_path / "copy"
-    shutil.copytree(tiny_dataset, copy)
+def test_splits_come_from_disjoint_seed_ranges(tiny):
+    sp = tiny["clutters"].manifest["splits"]
+    (a0, a1), (b0, b1) = sp["train"]["seed_range"], sp["test"]["seed_range"]
+    assert a1 <= b0 or b1 <= a0
+    for split in ("train", "test"):
+        seeds = [c["json"]["seed"] for c in read_samples(tiny["clutters"].shards("clutters", split))]
+        lo, hi = sp[split]["seed_range"]
+        assert all(lo <= s < hi for s in seeds) and len(seeds) == sp[split]["clutters"]
+
+
+@pytest.mark.parametrize("where", [0.0, 0.1, 0.5, 0.99, 1.0])
+def test_flipped_byte_fails_verification(tiny_store, tmp_path, where):
+    shutil.copytree(tiny_store, tmp_path / "store")
+    copy = tmp_path / "store" / "demo-dynamics" / "0.1.0"
     shard = load_manifest(copy)["shards"][0]
     p = copy / shard["file"]
     data = bytearray(p.read_bytes())
-    pos = int(len(data) * where)
+    pos = min(len(data) - 1, int(len(data) * where))
     data[pos] ^= 0x01
     p.write_bytes(bytes(data))
     problems = verify(copy)
@@ -40,9 +56,9 @@ def test_flipped_byte_fails_verification(tiny_dataset, tmp_path, where):
         load_pairs(copy, "train")
 
 
-def test_truncated_and_missing_shards_fail(tiny_dataset, tmp_path):
+def test_truncated_and_missing_shards_fail(tiny, tmp_path):
     copy = tmp_path / "copy"
-    shutil.copytree(tiny_dataset, copy)
+    shutil.copytree(tiny["dynamics"].dir, copy)
     shards = load_manifest(copy)["shards"]
     p = copy / shards[0]["file"]
     p.write_bytes(p.read_bytes()[:-512])
@@ -52,41 +68,38 @@ def test_truncated_and_missing_shards_fail(tiny_dataset, tmp_path):
     assert any("missing" in x and shards[1]["file"] in x for x in problems)
 
 
-def test_same_seed_same_bytes_and_workers_do_not_matter(tiny_dataset, tmp_path, tiny_cfg):
-    again = tmp_path / "again"
-    generate_dataset(again, tiny_cfg, workers=2, progress=False)
-    for s in load_manifest(tiny_dataset)["shards"]:
-        assert (again / s["file"]).read_bytes() == (tiny_dataset / s["file"]).read_bytes(), s["file"]
-    assert (again / "manifest.json").read_bytes() == (tiny_dataset / "manifest.json").read_bytes()
+def test_same_seed_same_bytes_and_workers_do_not_matter(tiny, tmp_path, tiny_cfg):
+    again = generate_all(tiny_cfg, "0.1.0", tmp_path, workers=2, progress=False)
+    for kind, ds in tiny.items():
+        for s in ds.manifest["shards"]:
+            assert (again[kind].dir / s["file"]).read_bytes() == (ds.dir / s["file"]).read_bytes(), s["file"]
+        assert (again[kind].dir / "manifest.json").read_bytes() == (ds.dir / "manifest.json").read_bytes()
 
 
-def test_other_seed_other_bytes(tiny_dataset, tmp_path, tiny_cfg):
-    import dataclasses
-
-    other = tmp_path / "other"
+def test_other_seed_other_bytes(tiny, tmp_path, tiny_cfg):
     cfg = dataclasses.replace(tiny_cfg, seed=tiny_cfg.seed + 1, test_clutters=0, train_clutters=1)
-    m = generate_dataset(other, cfg, progress=False)
-    a = (tiny_dataset / "clutters-train-000000.tar").read_bytes()
-    assert (other / m["shards"][0]["file"]).read_bytes() != a
+    ds = generate_stage("clutters", cfg, "0.1.0", tmp_path, progress=False)
+    assert (ds.dir / "clutters-train-000000.tar").read_bytes() != (tiny["clutters"].dir / "clutters-train-000000.tar").read_bytes()
 
 
-def test_refuses_directory_holding_a_different_dataset(tiny_dataset, tiny_cfg):
-    import dataclasses
-
-    before = {p.name: p.stat().st_mtime_ns for p in tiny_dataset.iterdir()}
-    with pytest.raises(ValueError, match="already holds a different dataset"):
-        generate_dataset(tiny_dataset, dataclasses.replace(tiny_cfg, seed=99), progress=False)
-    assert {p.name: p.stat().st_mtime_ns for p in tiny_dataset.iterdir()} == before
+def test_refuses_a_different_config_at_the_same_version(tiny, tiny_store, tiny_cfg):
+    d = tiny["clutters"].dir
+    before = {p.name: p.stat().st_mtime_ns for p in d.iterdir()}
+    with pytest.raises(ValueError, match="already exists .* different config.*bump --version"):
+        generate_stage("clutters", dataclasses.replace(tiny_cfg, seed=99), "0.1.0", tiny_store, progress=False)
+    assert {p.name: p.stat().st_mtime_ns for p in d.iterdir()} == before
     # the identical config is recognised and nothing is rewritten
-    generate_dataset(tiny_dataset, tiny_cfg, progress=False)
-    assert {p.name: p.stat().st_mtime_ns for p in tiny_dataset.iterdir()} == before
+    generate_stage("clutters", tiny_cfg, "0.1.0", tiny_store, progress=False)
+    assert {p.name: p.stat().st_mtime_ns for p in d.iterdir()} == before
 
 
 def test_refuses_non_dataset_directory(tmp_path, tiny_cfg):
-    (tmp_path / "notes.txt").write_text("mine")
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
     with pytest.raises(ValueError, match="not empty"):
-        generate_dataset(tmp_path, tiny_cfg, progress=False)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+        generate_stage("clutters", tiny_cfg, "0.1.0", out=out, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
 
 
 def test_writer_rejects_dotted_keys_and_leaves_no_partial_named_shard(tmp_path):
@@ -100,10 +113,24 @@ def test_writer_rejects_dotted_keys_and_leaves_no_partial_named_shard(tmp_path):
     assert [s.file for s in shards] == ["dynamics-train-000000.tar"] and shards[0].samples == 1
 
 
-def test_pairs_loader(tiny_dataset, tiny_cfg):
-    pairs = load_pairs(tiny_dataset, "train")
+def test_raw_round_trip_is_byte_identical(tmp_path):
+    samples = [(f"k{i}", {"a.npy": np.arange(i + 1), "json": {"i": i}}) for i in range(5)]
+    w = ShardSetWriter(tmp_path, "x", "train", maxcount=10)
+    for k, f in samples:
+        w.write(k, f)
+    direct = (tmp_path / w.close()[0].file).read_bytes()
+    w2 = ShardSetWriter(tmp_path / "b", "x", "train", maxcount=10) if (tmp_path / "b").mkdir() is None else None
+    for k, fields in iter_raw(encode_tar(samples)):
+        w2.write_raw(k, fields)
+    assert (tmp_path / "b" / w2.close()[0].file).read_bytes() == direct
+
+
+def test_pairs_loader(tiny, tiny_cfg):
+    pairs = load_pairs(tiny["dynamics"], "train")
     n = len(pairs["moved"])
     assert n > 0
     assert pairs["pts_i"].shape == (n, tiny_cfg.particles, 3) and pairs["direction"].shape == (n, 3)
     assert set(np.unique(pairs["moved"])) <= {0.0, 1.0}
     assert np.allclose(np.linalg.norm(pairs["direction"], axis=1), 1.0, atol=1e-5)
+    with pytest.raises(DatasetError, match="holds clutters records, expected a dynamics dataset"):
+        load_pairs(tiny["clutters"])

@@ -9,9 +9,9 @@ from clutterbench.eval.methods import create_method, list_methods
 from clutterbench.eval.rerun_log import recording_entities
 
 
-def test_evaluate_two_methods_with_recordings_and_resume(tiny_dataset, tmp_path):
+def test_evaluate_two_methods_with_recordings_and_resume(tiny, tmp_path):
     out = tmp_path / "run"
-    r = evaluate(tiny_dataset, ["naive", "oracle-up"], out, progress=False)
+    r = evaluate(tiny["directions"], ["naive", "oracle-up"], out, progress=False)
     assert set(r["metrics"]) == {"naive", "oracle-up"}
     rrds = sorted(out.glob("recordings/*/*.rrd"))
     assert len(rrds) == 2 and all(p.stat().st_size > 1000 for p in rrds)
@@ -27,7 +27,7 @@ def test_evaluate_two_methods_with_recordings_and_resume(tiny_dataset, tmp_path)
     assert res["config"]["methods"] == ["naive", "oracle-up"]
     # resume: finished episodes are read back, not rerun
     mtimes = {p: p.stat().st_mtime_ns for p in out.glob("episodes/*/*.json")}
-    evaluate(tiny_dataset, ["naive", "oracle-up"], out, progress=False)
+    evaluate(tiny["directions"], ["naive", "oracle-up"], out, progress=False)
     assert {p: p.stat().st_mtime_ns for p in out.glob("episodes/*/*.json")} == mtimes
 
 

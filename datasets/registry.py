@@ -1,0 +1,200 @@
+"""Named, versioned datasets: ``<scenario>-<kind>@<version>``.
+
+Where things live:
+
+- **committed**: ``datasets/<name>/<version>/manifest.json`` in this repository (the package folder
+  ``clutterbench/datasets``). A committed manifest is the dataset's identity: every shard's sha256,
+  the generator config, the code and SAPIEN versions and the lineage. Shards are never committed.
+- **store**: ``<store>/<name>/<version>/`` holds the manifest and the shards, generated here or
+  downloaded. The store is ``--store``, else ``$CLUTTERBENCH_STORE``, else
+  ``~/.cache/clutterbench/datasets``. A store directory with ``manifest.json`` is complete
+  (the manifest is written last).
+- **remote**: ``<base>/<name>/<version>/<file>`` on any http(s)/file base URL (``data download``).
+
+Lineage: a derived dataset's manifest names its parents and the sha256 of their manifests. Opening
+it checks that the parents at hand are the ones it was made from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+from pathlib import Path
+
+from .manifest import FORMAT_VERSION, MANIFEST, DatasetError, load_manifest, shard_paths, verify
+
+REGISTRY_DIR = Path(__file__).resolve().parent
+KINDS = ("clutters", "directions", "dynamics", "grasps")
+_NAME = re.compile(r"^[a-z0-9][a-z0-9_]*(-[a-z0-9_]+)*$")
+_VERSION = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)$")
+
+
+def default_store() -> Path:
+    env = os.environ.get("CLUTTERBENCH_STORE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "clutterbench" / "datasets"
+
+
+def check_name(name: str) -> str:
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(f"dataset name {name!r} must be lower-case words joined by '-', like 'kitchen-clutters'")
+    return name
+
+
+def check_version(version: str) -> str:
+    if not isinstance(version, str) or not _VERSION.match(version):
+        raise ValueError(f"dataset version {version!r} must be a semantic version MAJOR.MINOR.PATCH, like '0.1.0'")
+    return version
+
+
+def dataset_name(scenario: str, kind: str) -> str:
+    if kind not in KINDS:
+        raise ValueError(f"unknown record kind {kind!r}; expected one of {', '.join(KINDS)}")
+    return check_name(f"{scenario}-{kind}")
+
+
+def parse_ref(ref: str) -> tuple[str, str]:
+    """``"kitchen-clutters@0.1.0"`` -> ``("kitchen-clutters", "0.1.0")``."""
+    if not isinstance(ref, str) or ref.count("@") != 1:
+        raise ValueError(f"dataset reference {ref!r} must look like NAME@VERSION, e.g. kitchen-clutters@0.1.0")
+    name, version = ref.split("@")
+    return check_name(name), check_version(version)
+
+
+def is_ref(s: str) -> bool:
+    return isinstance(s, str) and "@" in s and "/" not in s
+
+
+def manifest_sha256(path: str | os.PathLike) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def committed_manifest_path(name: str, version: str) -> Path:
+    return REGISTRY_DIR / check_name(name) / check_version(version) / MANIFEST
+
+
+def store_dir(store: str | os.PathLike | None, name: str, version: str) -> Path:
+    return Path(store if store is not None else default_store()) / check_name(name) / check_version(version)
+
+
+def committed() -> list[tuple[str, str]]:
+    """(name, version) of every manifest committed in the repository, sorted."""
+    out = []
+    for p in sorted(REGISTRY_DIR.glob(f"*/*/{MANIFEST}")):
+        name, version = p.parent.parent.name, p.parent.name
+        if _NAME.match(name) and _VERSION.match(version):
+            out.append((name, version))
+    return sorted(out, key=lambda nv: (nv[0], tuple(int(x) for x in nv[1].split("."))))
+
+
+def in_store(store: str | os.PathLike | None = None) -> list[tuple[str, str]]:
+    root = Path(store if store is not None else default_store())
+    out = []
+    for p in sorted(root.glob(f"*/*/{MANIFEST}")) if root.is_dir() else []:
+        name, version = p.parent.parent.name, p.parent.name
+        if _NAME.match(name) and _VERSION.match(version):
+            out.append((name, version))
+    return out
+
+
+@dataclasses.dataclass
+class Dataset:
+    """An opened dataset: its directory and manifest."""
+
+    dir: Path
+    manifest: dict
+
+    @property
+    def name(self) -> str:
+        return self.manifest["name"]
+
+    @property
+    def version(self) -> str | None:
+        return self.manifest.get("version")
+
+    @property
+    def kind(self) -> str | None:
+        return self.manifest.get("kind")
+
+    @property
+    def ref(self) -> str:
+        return f"{self.name}@{self.version}" if self.version else str(self.dir)
+
+    @property
+    def manifest_sha256(self) -> str:
+        return manifest_sha256(self.dir / MANIFEST)
+
+    def shards(self, stream: str, split: str) -> list[Path]:
+        return shard_paths(self.dir, self.manifest, stream, split)
+
+    def splits(self) -> list[str]:
+        return sorted({s["split"] for s in self.manifest["shards"]} | set(self.manifest.get("splits", {})))
+
+    def verify(self) -> list[str]:
+        return verify(self.dir)
+
+    def parent(self, kind: str, store: str | os.PathLike | None = None) -> "Dataset":
+        for p in self.manifest.get("lineage", []):
+            if p.get("kind") == kind or p["name"].endswith(f"-{kind}"):
+                return open_dataset(f"{p['name']}@{p['version']}", store=store, _near=self.dir)
+        raise DatasetError(f"dataset {self.ref} has no {kind} parent in its lineage")
+
+
+def _locate(name: str, version: str, store, near: Path | None) -> Path:
+    """Store directory of name@version; a sibling of ``near`` (same store) is preferred."""
+    if near is not None:
+        sibling = near.parent.parent / name / version
+        if (sibling / MANIFEST).is_file():
+            return sibling
+    return store_dir(store, name, version)
+
+
+def open_dataset(ref_or_dir: str | os.PathLike, store: str | os.PathLike | None = None, check_lineage: bool = True,
+                 _near: Path | None = None) -> Dataset:
+    """Open ``NAME@VERSION`` (from the store) or a dataset directory, checking format and lineage.
+
+    Errors name the fix: generate or download a missing dataset, regenerate one whose parents
+    changed, or regenerate one written by an incompatible format version.
+    """
+    s = str(ref_or_dir)
+    if is_ref(s):
+        name, version = parse_ref(s)
+        d = _locate(name, version, store, _near)
+        if not (d / MANIFEST).is_file():
+            how = (f"`clutterbench data download {s}`" if committed_manifest_path(name, version).is_file()
+                   else f"`clutterbench datagen {name.rsplit('-', 1)[-1]} ... --version {version}`")
+            raise DatasetError(f"dataset {s} is not in the store {d.parent.parent}; fetch or make it with {how}")
+    else:
+        d = Path(s)
+        if not d.exists():
+            raise DatasetError(f"dataset {s!r} is neither an existing directory nor a reference that must look like "
+                               "NAME@VERSION, e.g. kitchen-clutters@0.1.0")
+    m = load_manifest(d)
+    ds = Dataset(d, m)
+    if check_lineage:
+        for p in m.get("lineage", []):
+            pd = _locate(p["name"], p["version"], store, d)
+            pref = f"{p['name']}@{p['version']}"
+            if not (pd / MANIFEST).is_file():
+                raise DatasetError(f"dataset {ds.ref} was made from {pref}, which is not in the store {pd.parent.parent}; "
+                                   f"download or regenerate {pref} first")
+            got = manifest_sha256(pd / MANIFEST)
+            if got != p["manifest_sha256"]:
+                raise DatasetError(f"dataset {ds.ref} was made from {pref} with manifest sha256 {p['manifest_sha256'][:16]}…, "
+                                   f"but the {pref} at {pd} has {got[:16]}…; regenerate {ds.ref} from this parent "
+                                   f"(or bump its version), or fetch the matching {pref}")
+    return ds
+
+
+def lineage_entry(parent: Dataset) -> dict:
+    return {"name": parent.name, "version": parent.version, "kind": parent.kind, "manifest_sha256": parent.manifest_sha256}
+
+
+def canonical_json(obj) -> bytes:
+    return (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode()
+
+
+__all__ = ["FORMAT_VERSION", "KINDS", "Dataset", "DatasetError", "open_dataset", "parse_ref", "default_store", "committed",
+           "in_store", "store_dir", "committed_manifest_path", "lineage_entry", "dataset_name", "check_version", "is_ref"]
