@@ -6,8 +6,8 @@ Without ``--shards`` it writes dynamics-format shards (random clouds, every pair
 temporary directory. The page cache is warmed first, then every figure comes from the same run, each
 the best of ``--repeats`` (the machine is shared). Rows: raw bytes (``read`` in 1 MiB chunks), the
 shard reader alone (fast and ``tarfile`` engines, and webdataset's ``.decode()`` for reference), and
-the DataLoader with shuffling (buffer 1000) and ``collate`` at each worker count; worker start-up is
-inside the timing. MB/s counts shard file bytes; the ratio is to the raw read.
+the DataLoader with shuffling (buffer 1000) and ``collate`` at each worker count, with worker start-up
+inside the timing and, for workers > 0, again with persistent workers (steady state). MB/s counts shard file bytes; the ratio is to the raw read.
 """
 
 from __future__ import annotations
@@ -87,13 +87,14 @@ def main() -> None:
         for _ in range(2):
             read_raw(paths)  # warm the page cache
 
-        def loader(workers: int) -> Callable[[], int]:
+        def loader(workers: int, persistent: bool = False) -> Callable[[], int]:
             ds = ShardIterable(paths, view=pairs_view(), seed=0)
-
-            def run() -> int:
-                return sum(len(b["key"]) for b in DataLoader(ds, batch_size=a.batch_size, num_workers=workers, collate_fn=collate))
-
-            return run
+            kw = dict(batch_size=a.batch_size, num_workers=workers, collate_fn=collate)
+            if persistent:  # steady state: workers started once, outside the timing
+                dl = DataLoader(ds, persistent_workers=True, **kw)
+                sum(1 for _ in dl)
+                return lambda: sum(len(b["key"]) for b in dl)
+            return lambda: sum(len(b["key"]) for b in DataLoader(ds, **kw))
 
         rows = [("raw read, 1 MiB chunks", *best(lambda: read_raw(paths) and samples, a.repeats))]
         rows.append(("read_shard (fast reader, no torch)", *best(lambda: sum(1 for q in paths for _ in read_shard(q)), a.repeats)))
@@ -101,6 +102,8 @@ def main() -> None:
         rows.append(("webdataset .decode() (shards.read_samples)", *best(lambda: sum(1 for _ in read_samples(paths)), min(a.repeats, 2))))
         for w in (int(x) for x in a.workers.split(",")):
             rows.append((f"ShardIterable+pairs_view, DataLoader workers={w}, bs={a.batch_size}", *best(loader(w), a.repeats)))
+            if w:
+                rows.append((f"  same, persistent workers (start-up not timed)", *best(loader(w, persistent=True), a.repeats)))
     raw_mbs = nbytes / rows[0][1] / 1e6
     print(f"{source}: {samples} samples, {nbytes / 1e6:.1f} MB ({nbytes / samples / 1e3:.1f} kB/sample); "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; best of {a.repeats}\n")

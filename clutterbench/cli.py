@@ -225,7 +225,7 @@ def _data_list(a) -> int:
     store = Path(a.store) if a.store else registry.default_store()
     names = sorted(set(registry.committed()) | set(registry.in_store(store)))
     if not names:
-        print(f"no datasets committed in {registry.REGISTRY_DIR} or present in the store {store}")
+        print(f"no datasets committed in {registry.registry_dir()} or present in the store {store}")
         return 0
     rows = ["| dataset | kind | committed | in store | verified | shards | MB |", "|---|---|---|---|---|---|---|"]
     for name, version in names:

@@ -27,6 +27,13 @@ from pathlib import Path
 from .manifest import FORMAT_VERSION, MANIFEST, DatasetError, load_manifest, shard_paths, verify
 
 REGISTRY_DIR = Path(__file__).resolve().parent
+
+
+def registry_dir() -> Path:
+    """Where committed manifests live: ``$CLUTTERBENCH_REGISTRY`` if set (a team's own registry, or a
+    test's), else this repository's ``datasets/`` folder."""
+    env = os.environ.get("CLUTTERBENCH_REGISTRY")
+    return Path(env).expanduser() if env else REGISTRY_DIR
 KINDS = ("clutters", "directions", "dynamics", "grasps")
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_]*(-[a-z0-9_]+)*$")
 _VERSION = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)$")
@@ -72,7 +79,7 @@ def manifest_sha256(path: str | os.PathLike) -> str:
 
 
 def committed_manifest_path(name: str, version: str) -> Path:
-    return REGISTRY_DIR / check_name(name) / check_version(version) / MANIFEST
+    return registry_dir() / check_name(name) / check_version(version) / MANIFEST
 
 
 def store_dir(store: str | os.PathLike | None, name: str, version: str) -> Path:
@@ -82,7 +89,7 @@ def store_dir(store: str | os.PathLike | None, name: str, version: str) -> Path:
 def committed() -> list[tuple[str, str]]:
     """(name, version) of every manifest committed in the repository, sorted."""
     out = []
-    for p in sorted(REGISTRY_DIR.glob(f"*/*/{MANIFEST}")):
+    for p in sorted(registry_dir().glob(f"*/*/{MANIFEST}")):
         name, version = p.parent.parent.name, p.parent.name
         if _NAME.match(name) and _VERSION.match(version):
             out.append((name, version))

@@ -74,12 +74,7 @@ _SHA256 = re.compile(r"[0-9a-fA-F]{64}")
 # ----------------------------------------------------------------------------------------------
 
 
-def default_store() -> Path:
-    """The local dataset store: ``$CLUTTERBENCH_STORE`` if set, else ``~/.cache/clutterbench/datasets``."""
-    env = os.environ.get(STORE_ENV)
-    if env:
-        return Path(env).expanduser()
-    return Path.home() / ".cache" / "clutterbench" / "datasets"
+from .registry import default_store  # noqa: E402  (one definition of the store location)
 
 
 def manifest_sha256(manifest: dict) -> str:

@@ -32,7 +32,7 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 __all__ = [
-    "read_shard", "decode_field", "decode_npy", "split_plan", "ShardIterable", "collate", "identity",
+    "read_shard", "decode_field", "decode_npy", "split_plan", "ShardIterable", "Batch", "collate", "identity",
     "PairsView", "DirectionsView", "GraspsView", "ScenesView", "pairs_view", "directions_view", "grasps_view", "scenes_view", "load_scenes", "clutter_key",
 ]
 
@@ -45,6 +45,7 @@ _USTAR = (b"ustar\x0000", b"ustar  \x00")  # POSIX ustar/pax, GNU
 # ---------------------------------------------------------------------------------------------
 # decoding
 
+_json_decode = json.JSONDecoder().decode
 
 _NPY_MAGIC = b"\x93NUMPY"
 _NPY_HEADERS: dict[bytes, tuple[np.dtype, tuple[int, ...], bool, int]] = {}
@@ -104,7 +105,7 @@ def decode_field(name: str, data: bytes | memoryview) -> Any:
     if name == "npy" or name.endswith(".npy"):
         return decode_npy(data)
     if name == "json" or name.endswith(".json"):
-        return json.loads(bytes(data))
+        return _json_decode(str(data, "utf-8"))  # skips json.loads' encoding detection: shards hold UTF-8
     return bytes(data)
 
 
@@ -486,7 +487,52 @@ class ShardIterable(IterableDataset):
 # collation
 
 
-def collate(items: list[dict]) -> dict:
+WIRE_BYTES = 8 << 20  # batches with at most this many tensor bytes pickle as one byte string
+
+
+def _rebuild_batch(blob: bytes, specs: list[tuple[str, int, int, torch.dtype | None, tuple[int, ...] | None]], plain: dict) -> Batch:
+    flat = torch.frombuffer(bytearray(blob), dtype=torch.uint8) if blob else torch.empty(0, dtype=torch.uint8)
+    out = Batch()
+    for name, offset, nbytes, dtype, shape in specs:
+        out[name] = plain[name] if dtype is None else flat[offset:offset + nbytes].view(dtype).view(shape)
+    return out
+
+
+class Batch(dict):
+    """A collated batch: a plain dict of field -> tensor (or list), as returned by ``collate``.
+
+    Pickling (what a DataLoader worker does to hand a batch to the main process) packs its CPU
+    tensors into one byte string when they total at most ``WIRE_BYTES``: for small batches that is
+    several times cheaper than torch's default of one shared-memory file descriptor per tensor.
+    Larger batches pickle the default way.
+    """
+
+    def __copy__(self) -> Batch:
+        return Batch(self)
+
+    def __reduce__(self):
+        specs: list = []
+        parts: list = []
+        plain = {}
+        total = 0
+        for name, v in self.items():
+            if isinstance(v, torch.Tensor) and v.device.type == "cpu" and v.layout == torch.strided and not v.requires_grad:
+                data = v.resolve_conj().resolve_neg().contiguous().reshape(-1).view(torch.uint8).numpy()
+                pad = -total % 64  # keep every tensor's offset aligned for .view(dtype)
+                if pad:
+                    parts.append(bytes(pad))
+                specs.append((name, total + pad, data.nbytes, v.dtype, tuple(v.shape)))
+                parts.append(data)
+                total += pad + data.nbytes
+            else:
+                specs.append((name, 0, 0, None, None))
+                plain[name] = v
+        if total > WIRE_BYTES:
+            return Batch, (dict(self),)
+        return _rebuild_batch, (b"".join(parts), specs, plain)
+
+
+def collate(items: list[dict]) -> Batch:
     """Batch a list of item dicts: tensors and arrays stacked, numbers to a tensor, strings kept as lists.
 
     For ``DataLoader(ds, batch_size=..., collate_fn=collate)``. Tensors of one field must share a
@@ -494,7 +540,7 @@ def collate(items: list[dict]) -> dict:
     """
     if not items:
         raise ValueError("collate got an empty batch; expected at least one item")
-    out = {}
+    out = Batch()
     for name, first in items[0].items():
         values = [it[name] for it in items]
         if isinstance(first, torch.Tensor):

@@ -1,0 +1,26 @@
+"""Every executor gives the same bytes: serial, a local process pool, and Ray."""
+
+import pytest
+
+from clutterbench.datagen.pipeline import generate_all, make_executor
+
+
+def test_ray_executor_same_bytes_as_local(tiny, tiny_cfg, tmp_path):
+    import ray
+
+    try:
+        out = generate_all(tiny_cfg, "0.1.0", tmp_path, workers=2, executor="ray", progress=False,
+                           stages=("clutters", "directions"))
+    finally:
+        ray.shutdown()
+    for kind, ds in out.items():
+        assert (ds.dir / "manifest.json").read_bytes() == (tiny[kind].dir / "manifest.json").read_bytes(), kind
+        for s in ds.manifest["shards"]:
+            assert (ds.dir / s["file"]).read_bytes() == (tiny[kind].dir / s["file"]).read_bytes(), s["file"]
+
+
+def test_bad_executor_and_workers():
+    with pytest.raises(ValueError, match="unknown executor 'dask'; expected one of local, ray"):
+        make_executor("dask", 2)
+    with pytest.raises(ValueError, match="workers must be a positive integer, got 0"):
+        make_executor("local", 0)

@@ -1,0 +1,135 @@
+"""Names, versions, lineage, the committed registry and the store, through the API and the CLI."""
+
+import json
+import shutil
+import threading
+
+import pytest
+
+from clutterbench.cli import main
+from clutterbench.datasets.manifest import DatasetError, write_json_atomic
+from clutterbench.datasets.registry import committed, open_dataset, parse_ref
+from clutterbench.datasets.store import serve
+
+
+@pytest.fixture
+def store_copy(tiny_store, tmp_path):
+    dst = tmp_path / "store"
+    shutil.copytree(tiny_store, dst, ignore=shutil.ignore_patterns("datasheet.md"))
+    return dst
+
+
+@pytest.fixture
+def registry(tmp_path, monkeypatch):
+    reg = tmp_path / "registry"
+    reg.mkdir()
+    monkeypatch.setenv("CLUTTERBENCH_REGISTRY", str(reg))
+    return reg
+
+
+@pytest.mark.parametrize("ref, message", [
+    ("kitchen-clutters", "must look like NAME@VERSION"),
+    ("kitchen-clutters@1", "semantic version"),
+    ("Kitchen@0.1.0", "lower-case words"),
+    ("a@b@0.1.0", "must look like NAME@VERSION"),
+])
+def test_bad_references(ref, message):
+    with pytest.raises(ValueError, match=message):
+        parse_ref(ref)
+
+
+def test_lineage_is_checked_when_a_parent_changes(store_copy):
+    ds = open_dataset("demo-dynamics@0.1.0", store=store_copy)
+    assert [p["name"] for p in ds.manifest["lineage"]] == ["demo-clutters", "demo-directions"]
+    # a parent rebuilt differently (here: its manifest edited) breaks the child's lineage
+    pm = store_copy / "demo-directions" / "0.1.0" / "manifest.json"
+    m = json.loads(pm.read_text())
+    m["generator"]["directions"] = 5
+    write_json_atomic(pm, m)
+    with pytest.raises(DatasetError, match=r"demo-dynamics@0.1.0 was made from demo-directions@0.1.0 with manifest sha256 .*"
+                                           r"regenerate demo-dynamics@0.1.0"):
+        open_dataset("demo-dynamics@0.1.0", store=store_copy)
+    shutil.rmtree(store_copy / "demo-clutters")
+    with pytest.raises(DatasetError, match="which is not in the store"):
+        open_dataset("demo-grasps@0.1.0", store=store_copy)
+
+
+def test_other_format_major_version_names_the_fix(store_copy):
+    pm = store_copy / "demo-clutters" / "0.1.0" / "manifest.json"
+    m = json.loads(pm.read_text())
+    m["format_version"] = "2.0.0"
+    write_json_atomic(pm, m)
+    with pytest.raises(DatasetError, match="format version '2.0.0' but this clutterbench reads 1.0.0; regenerate"):
+        open_dataset("demo-clutters@0.1.0", store=store_copy)
+
+
+def test_list_commit_and_refuse_rewriting_a_committed_version(store_copy, registry, capsys):
+    st = ["--store", str(store_copy)]
+    assert main(["data", "commit", "demo-clutters@0.1.0", *st]) == 0
+    assert committed() == [("demo-clutters", "0.1.0")]
+    assert (registry / "demo-clutters" / "0.1.0" / "manifest.json").read_bytes() == \
+        (store_copy / "demo-clutters" / "0.1.0" / "manifest.json").read_bytes()
+    capsys.readouterr()
+    assert main(["data", "list", "--verify", *st]) == 0
+    out = capsys.readouterr().out
+    assert "| demo-clutters@0.1.0 | clutters | yes | yes | yes |" in out
+    assert "| demo-grasps@0.1.0 | grasps | no | yes | yes |" in out
+    # a different build under a committed version is refused: bump the version instead
+    pm = store_copy / "demo-clutters" / "0.1.0" / "manifest.json"
+    original = pm.read_bytes()
+    m = json.loads(pm.read_text())
+    m["code_version"] = "9.9.9"
+    write_json_atomic(pm, m)
+    assert main(["data", "list", *st]) == 0
+    assert "| demo-clutters@0.1.0 | clutters | yes | other build |" in capsys.readouterr().out
+    assert main(["data", "commit", "demo-clutters@0.1.0", *st]) == 2
+    assert "bump the version" in capsys.readouterr().err
+    pm.write_bytes(original)
+    # a dataset that does not verify is not committed
+    shard = next((store_copy / "demo-grasps" / "0.1.0").glob("*.tar"))
+    shard.write_bytes(shard.read_bytes()[:-1024])
+    assert main(["data", "commit", "demo-grasps@0.1.0", *st]) == 2
+    assert "does not verify" in capsys.readouterr().err
+    assert main(["data", "list", "--verify", *st]) == 0
+    assert "| demo-grasps@0.1.0 | grasps | no | yes | FAILED |" in capsys.readouterr().out
+
+
+def test_download_from_a_served_store_then_use_it(tiny_store, registry, tmp_path, capsys):
+    """A colleague serves their store (`clutterbench data serve`); we download by name and train/eval from it."""
+    shutil.copytree(tiny_store / "demo-clutters", registry / "demo-clutters", ignore=shutil.ignore_patterns("*.tar", "datasheet.md"))
+    server = serve(tiny_store, port=0)
+    t = threading.Thread(target=server.serve_forever, daemon=True)
+    t.start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        mine = tmp_path / "mine"
+        for kind in ("clutters", "directions"):
+            assert main(["data", "download", f"demo-{kind}@0.1.0", "--from", url, "--store", str(mine), "--quiet"]) == 0
+        out = capsys.readouterr().out
+        assert "not committed in this repository" in out  # directions: hashes from the remote manifest
+        assert main(["data", "verify", "demo-directions@0.1.0", "--store", str(mine)]) == 0
+        for kind in ("clutters", "directions"):
+            for p in (tiny_store / f"demo-{kind}" / "0.1.0").glob("*.tar"):
+                assert (mine / f"demo-{kind}" / "0.1.0" / p.name).read_bytes() == p.read_bytes()
+        # a download that needs a remote says how to give one
+        assert main(["data", "download", "demo-dynamics@0.1.0", "--store", str(mine)]) == 2
+        assert "pass --from URL" in capsys.readouterr().err
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_regenerate_from_a_manifest_byte_for_byte(tiny, tmp_path, capsys):
+    fresh = tmp_path / "fresh"
+    st = ["--store", str(fresh), "--quiet"]
+    # parents first, then the child: each rebuilt from its manifest alone, each compared byte for byte
+    for kind in ("clutters", "directions"):
+        assert main(["datagen", "regenerate", f"demo-{kind}@0.1.0", "--manifest", str(tiny[kind].dir / "manifest.json"), *st]) == 0
+        assert "rebuilt byte for byte" in capsys.readouterr().out
+    # a manifest whose shard hashes do not match what this code builds is reported
+    m = json.loads((tiny["dynamics"].dir / "manifest.json").read_text())
+    m["shards"][0]["sha256"] = "0" * 64
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(m))
+    assert main(["datagen", "regenerate", "demo-dynamics@0.1.0", "--manifest", str(bad), *st]) == 1
+    assert f"shard {m['shards'][0]['file']} rebuilt with sha256" in capsys.readouterr().err
