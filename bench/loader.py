@@ -20,10 +20,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from torch.utils.data import DataLoader
-
 from clutterbench.datasets.shards import ShardSetWriter, read_samples
-from clutterbench.datasets.torchdata import ShardIterable, collate, pairs_view, read_shard
+from clutterbench.datasets.torchdata import (
+    ShardIterable,
+    collate,
+    pairs_view,
+    read_shard,
+)
+from torch.utils.data import DataLoader
 
 
 def write_shards(directory: Path, num_shards: int, per_shard: int, points: int) -> list[Path]:
@@ -89,7 +93,7 @@ def main() -> None:
 
         def loader(workers: int, persistent: bool = False) -> Callable[[], int]:
             ds = ShardIterable(paths, view=pairs_view(), seed=0)
-            kw = dict(batch_size=a.batch_size, num_workers=workers, collate_fn=collate)
+            kw = {"batch_size": a.batch_size, "num_workers": workers, "collate_fn": collate}
             if persistent:  # steady state: workers started once, outside the timing
                 dl = DataLoader(ds, persistent_workers=True, **kw)
                 sum(1 for _ in dl)
@@ -103,7 +107,7 @@ def main() -> None:
         for w in (int(x) for x in a.workers.split(",")):
             rows.append((f"ShardIterable+pairs_view, DataLoader workers={w}, bs={a.batch_size}", *best(loader(w), a.repeats)))
             if w:
-                rows.append((f"  same, persistent workers (start-up not timed)", *best(loader(w, persistent=True), a.repeats)))
+                rows.append(("  same, persistent workers (start-up not timed)", *best(loader(w, persistent=True), a.repeats)))
     raw_mbs = nbytes / rows[0][1] / 1e6
     print(f"{source}: {samples} samples, {nbytes / 1e6:.1f} MB ({nbytes / samples / 1e3:.1f} kB/sample); "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; best of {a.repeats}\n")

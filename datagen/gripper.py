@@ -34,8 +34,8 @@ _WRIST_CHAIN = [("x", "prismatic", [1, 0, 0, 0]), ("y", "prismatic", _X_TO_Y), (
 class GraspConfig:
     """Durations in steps (1/240 s), distances in m, force in N."""
 
-    pregrasp: float = 0.06  # start this far back along the approach axis
-    depth: float = 0.015  # the pads' centre goes this far beyond the grasp point (a surface point)
+    pregrasp: float = 0.03  # the finger tips start this far back from the grasp point along the approach axis
+    depth: float = 0.03  # the pads' centre goes this far beyond the grasp point (a surface point)
     approach_steps: int = 60
     close_steps: int = 60
     grip_force: float = 20.0
@@ -140,23 +140,25 @@ class GraspResult:
 
 def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, point: np.ndarray, rot: np.ndarray,
                   direction: np.ndarray = np.array([0.0, 0.0, 1.0]), cfg: GraspConfig = GraspConfig(),
-                  th: Thresholds = Thresholds(), present: np.ndarray | None = None) -> GraspResult:
-    """Approach along rot's z axis to ``point`` on object ``obj``, close, retrieve along ``direction``."""
+                  th: Thresholds = Thresholds(), present: np.ndarray | None = None, opening: float = MAX_OPENING) -> GraspResult:
+    """Approach along rot's z axis to ``point`` on object ``obj`` with the fingers ``opening`` apart
+    (see :func:`pre_opening`), close, retrieve along ``direction``."""
+    opening = float(min(MAX_OPENING, opening))
     sim = Sim.from_poses(geoms, poses, present)
     before = sim.poses()
     g = Gripper(sim)
     approach = rot[:, 2]
     pads = np.asarray(point, float) + approach * cfg.depth
-    start = g.wrist_q(pads - approach * cfg.pregrasp, rot)
+    start = g.wrist_q(np.asarray(point, float) - approach * (cfg.pregrasp + FINGER_HALF[2]), rot)
     goal = g.wrist_q(pads, rot)
-    g.set_wrist(start, MAX_OPENING, teleport=True)
+    g.set_wrist(start, opening, teleport=True)
     sim.step_awake(2)
     n = len(geoms)
     if g.touching():
         dt, dr = pose_change(before, sim.poses())
-        return GraspResult(False, 0.0, MAX_OPENING, np.nan_to_num(dt), np.nan_to_num(dr), np.zeros(n, bool), "pre-grasp pose in collision")
+        return GraspResult(False, 0.0, opening, np.nan_to_num(dt), np.nan_to_num(dr), np.zeros(n, bool), "pre-grasp pose in collision")
     for s in range(1, cfg.approach_steps + 1):
-        g.set_wrist(start + (goal - start) * s / cfg.approach_steps, MAX_OPENING)
+        g.set_wrist(start + (goal - start) * s / cfg.approach_steps, opening)
         sim.step_awake()
     g.close(cfg.grip_force)
     sim.step_awake(cfg.close_steps)
@@ -197,11 +199,19 @@ def frame_with_opening(approach: np.ndarray, opening: np.ndarray) -> np.ndarray:
     return np.stack([np.cross(y, z), y, z], axis=1)
 
 
-def sample_grasps(points: np.ndarray, count: int, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+def pre_opening(points: np.ndarray, rot: np.ndarray, margin: float = 0.03) -> float:
+    """Finger opening for the approach: the object's observed extent along the opening axis plus
+    ``margin``, at most :data:`MAX_OPENING` (opening wide sweeps the neighbours)."""
+    return float(min(MAX_OPENING, np.ptp(np.asarray(points) @ rot[:, 1]) + margin))
+
+
+def sample_grasps(points: np.ndarray, count: int, rng: np.random.Generator, max_tilt: float = np.deg2rad(20.0),
+                  central_fraction: float = 0.3) -> list[tuple[np.ndarray, np.ndarray]]:
     """``count`` candidate grasps on an object's observed points: (surface point, rotation).
 
     Points are spread by farthest-point sampling over the upper half of the object (a top-down hand
-    cannot reach below its widest part); approaches are straight down or tilted up to 45 deg. Every
+    cannot reach below its widest part), among the ``central_fraction`` of those points nearest its
+    middle seen from above; approaches are straight down or tilted up to ``max_tilt``. Every
     other candidate closes across the object's narrowest horizontal axis (principal axes of the
     observed points, +-15 deg), the rest at a random yaw, so labels hold both likely and unlikely
     grasps.
@@ -210,13 +220,17 @@ def sample_grasps(points: np.ndarray, count: int, rng: np.random.Generator) -> l
 
     z = points[:, 2]
     upper = points[z >= np.quantile(z, 0.5)]
-    picks = farthest_point_sample(upper[rng.permutation(len(upper))], count)
+    # grasp points near the middle of the object seen from above: farthest-point sampling over all
+    # of the upper half lands on rims and corners, where the pads catch an edge and the object slips
+    r_xy = np.linalg.norm(upper[:, :2] - upper[:, :2].mean(0), axis=1)
+    central = upper[r_xy <= np.quantile(r_xy, central_fraction)]
+    picks = farthest_point_sample(central[rng.permutation(len(central))], count)
     xy = points[:, :2] - points[:, :2].mean(0)
     _, vecs = np.linalg.eigh(xy.T @ xy if len(xy) > 2 else np.eye(2))
     minor = vecs[:, 0]  # eigh sorts ascending: the narrowest spread first
     out = []
     for k, p in enumerate(picks):
-        tilt = rng.uniform(0.0, np.pi / 4)
+        tilt = rng.uniform(0.0, max_tilt)
         az = rng.uniform(0.0, 2 * np.pi)
         approach = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
         jitter = rng.normal(0.0, np.deg2rad(15.0))
@@ -231,4 +245,4 @@ def sample_grasps(points: np.ndarray, count: int, rng: np.random.Generator) -> l
     return out
 
 
-__all__ = ["GraspConfig", "GraspResult", "Gripper", "frame_with_opening", "grasp_frame", "grasp_rollout", "sample_grasps"]
+__all__ = ["GraspConfig", "GraspResult", "Gripper", "frame_with_opening", "grasp_frame", "grasp_rollout", "pre_opening", "sample_grasps"]

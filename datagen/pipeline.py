@@ -20,7 +20,7 @@ Stages and their parents (lineage):
   best_direction. No physics: labels come from the directions records.
 - ``grasps``     (parent clutters) one record per candidate grasp of a visible object with the
   floating gripper, key ``c<seed>_o<i>_g<g:02d>``: ``point.npy`` (3,), ``rotation.npy`` (3,3) (z =
-  approach, y = opening); ``json``: success (held through a 20 cm lift), moved (others that moved),
+  approach, y = opening); ``json``: success (held through a 20 cm lift), moved (others that moved), opening (m, fingers before closing),
   disturbance (m), safe (held and nothing else moved), reason.
 
 Train and test clutters come from disjoint seed ranges (:func:`clutter_seed`).
@@ -245,7 +245,7 @@ def dynamics_unit(cfg: GenConfig, clutter: dict, directions: list[dict]) -> dict
 
 def grasps_unit(cfg: GenConfig, clutter: dict) -> dict:
     """Candidate grasps of every visible object, executed with the floating gripper."""
-    from .gripper import grasp_rollout, sample_grasps
+    from .gripper import grasp_rollout, pre_opening, sample_grasps
 
     meta = clutter["json"]
     key, seed, n = clutter["__key__"], meta["seed"], meta["n"]
@@ -256,13 +256,16 @@ def grasps_unit(cfg: GenConfig, clutter: dict) -> dict:
     rng = np.random.default_rng([seed, 7])
     recs = []
     for i in meta["visible"]:
-        for gi, (point, rot) in enumerate(sample_grasps(obs.object_points(i).astype(np.float64), cfg.grasps, rng)):
-            r = grasp_rollout(geoms, spec.poses, i, point, rot, th=th)
+        pts = obs.object_points(i).astype(np.float64)
+        for gi, (point, rot) in enumerate(sample_grasps(pts, cfg.grasps, rng)):
+            opening = pre_opening(pts, rot)
+            r = grasp_rollout(geoms, spec.poses, i, point, rot, th=th, opening=opening)
             others = np.ones(n, bool)
             others[i] = False
             disturbance = float(np.clip(r.translation[others] - th.floor, 0, None).sum())
             recs.append((f"{key}_o{i:02d}_g{gi:02d}", {
                 "json": {"object": i, "index": gi, "seed": seed, "success": r.success, "reason": r.reason, "lifted": r.lifted,
+                         "opening": opening,
                          "moved": np.flatnonzero(r.moved).tolist(), "disturbance": disturbance,
                          "safe": bool(r.success and not r.moved.any())},
                 "point.npy": point.astype(np.float32), "rotation.npy": rot.astype(np.float32)}))

@@ -118,7 +118,10 @@ class ShardSetWriter:
         self._count = 0
 
     def _finish(self) -> None:
-        self._tar.close()  # closes the underlying stream too
+        self._tar.close()  # writes the end-of-archive blocks; the stream we opened is ours to close
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
+        self._stream.close()
         tmp = self.dir / (self._name + TMP_SUFFIX)
         final = self.dir / self._name
         os.replace(tmp, final)

@@ -11,10 +11,11 @@ number of shards; see ``split_plan`` for the rule.
         ds.set_epoch(epoch)          # before iterating; not seen by persistent workers
         for batch in loader: ...
 
-The reader parses tar headers itself (ustar, pax and GNU long names) and decodes ``.npy`` members
-with a cached header parse plus ``np.frombuffer``: the per-sample cost is a few microseconds instead
-of the ~100 us of ``tarfile`` + ``np.load``. ``read_shard(path, engine="tarfile")`` is the slow
-reference built on ``tarfile``'s streaming mode; both give the same samples.
+The reader parses tar headers itself (ustar, pax and GNU long names) from 4 MiB reads and decodes
+``.npy`` members with a cached header parse plus ``np.frombuffer``: about 30 us per dynamics sample
+(4 members, 14 kB) against about 400 us for ``tarfile`` + ``np.load`` or webdataset's ``.decode()``
+(``bench/loader.py``). ``read_shard(path, engine="tarfile")`` is the reference built on
+``tarfile``'s streaming mode; both give the same samples.
 """
 
 from __future__ import annotations
@@ -32,8 +33,24 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 __all__ = [
-    "read_shard", "decode_field", "decode_npy", "split_plan", "ShardIterable", "Batch", "collate", "identity",
-    "PairsView", "DirectionsView", "GraspsView", "ScenesView", "pairs_view", "directions_view", "grasps_view", "scenes_view", "load_scenes", "clutter_key",
+    "Batch",
+    "DirectionsView",
+    "GraspsView",
+    "PairsView",
+    "ScenesView",
+    "ShardIterable",
+    "clutter_key",
+    "collate",
+    "decode_field",
+    "decode_npy",
+    "directions_view",
+    "grasps_view",
+    "identity",
+    "load_scenes",
+    "pairs_view",
+    "read_shard",
+    "scenes_view",
+    "split_plan",
 ]
 
 CHUNK = 4 << 20  # bytes read from a shard at a time by the fast reader
@@ -153,6 +170,20 @@ def _pax_records(data: bytes) -> tuple[str | None, int | None]:
     return out
 
 
+def _refill(f, rest: memoryview, size: int) -> tuple[bytearray, int]:
+    """A new buffer holding ``rest`` then up to ``size`` more bytes of ``f`` (read straight into it), and its fill."""
+    buf = bytearray(len(rest) + size)
+    buf[:len(rest)] = rest
+    n = len(rest)
+    view = memoryview(buf)
+    while n < len(buf):
+        got = f.readinto(view[n:])
+        if not got:
+            break
+        n += got
+    return buf, n
+
+
 def _iter_raw_fast(path: Path, chunk: int = CHUNK) -> Iterator[tuple[str, list[tuple[str, memoryview]]]]:
     """(key, [(field, payload), ...]) of each sample, parsing tar headers straight from big read chunks.
 
@@ -163,7 +194,7 @@ def _iter_raw_fast(path: Path, chunk: int = CHUNK) -> Iterator[tuple[str, list[t
     key: str | None = None
     fields: list[tuple[str, memoryview]] = []
     with open(path, "rb", buffering=0) as f:
-        buf = b""
+        buf = bytearray()
         mv = memoryview(buf)
         n = pos = 0  # len(buf), start of the next header in buf
         base = 0  # file offset of buf[0]
@@ -173,10 +204,10 @@ def _iter_raw_fast(path: Path, chunk: int = CHUNK) -> Iterator[tuple[str, list[t
         while True:
             if n - pos < _BLOCK:
                 base += pos
-                buf = buf[pos:] + f.read(chunk)
-                mv, n, pos = memoryview(buf), len(buf), 0
+                buf, n = _refill(f, mv[pos:n], chunk)
+                mv, pos = memoryview(buf), 0
                 if n < _BLOCK:
-                    if buf.strip(b"\x00"):
+                    if bytes(mv[:n]).strip(b"\x00"):
                         raise ValueError(f"shard {path} ends inside a tar header at byte {base}; expected a complete tar file")
                     break
             magic = buf[pos + 257:pos + 265]
@@ -197,8 +228,8 @@ def _iter_raw_fast(path: Path, chunk: int = CHUNK) -> Iterator[tuple[str, list[t
             end = start + size
             if end > n:
                 base += pos
-                buf = buf[pos:] + f.read(max(chunk, end - n))
-                mv, n = memoryview(buf), len(buf)
+                buf, n = _refill(f, mv[pos:n], max(chunk, end - n))
+                mv = memoryview(buf)
                 start, end, pos = start - pos, end - pos, 0
                 if end > n:
                     raise ValueError(f"shard {path} ends inside a tar member at byte {base + n}; expected {end - n} more bytes")
@@ -227,7 +258,7 @@ def _iter_raw_fast(path: Path, chunk: int = CHUNK) -> Iterator[tuple[str, list[t
                                 raise ValueError(f"shard {path} repeats field {field!r} of sample {k!r}; expected each field once per sample")
                         fields.append((field, mv[start:end]))
             elif kind == 120:  # 'x': pax extended header for the next member
-                pax_path, pax_size = _pax_records(buf[start:end])
+                pax_path, pax_size = _pax_records(bytes(mv[start:end]))
             elif kind == 76:  # 'L': GNU long name for the next member
                 long_name = buf[start:end].split(b"\x00", 1)[0].decode("utf-8", "surrogateescape")
             elif kind != 103 and kind != 75:  # not 'g'/'K': directories, links, ...: skipped, like webdataset
@@ -372,7 +403,7 @@ class ShardIterable(IterableDataset):
     ``read_shard``) to a training item, or to None to drop it; it runs after the split, so the
     unfiltered stream is what the ranks and workers partition. The split follows ``split_plan`` with
     consumer = rank * num_workers + worker_id over world_size * num_workers consumers; every rank
-    must use the same DataLoader ``num_workers``. ``rank``/``world_size`` default to
+    must pass the same shard list and use the same DataLoader ``num_workers``. ``rank``/``world_size`` default to
     ``torch.distributed`` when it is initialised (read when the DataLoader hands the dataset to
     its workers or starts iterating), else 0 and 1.
 
@@ -487,7 +518,7 @@ class ShardIterable(IterableDataset):
 # collation
 
 
-WIRE_BYTES = 8 << 20  # batches with at most this many tensor bytes pickle as one byte string
+WIRE_BYTES = 1 << 20  # batches with at most this many tensor bytes pickle as one byte string (measured: cheaper below ~1 MiB)
 
 
 def _rebuild_batch(blob: bytes, specs: list[tuple[str, int, int, torch.dtype | None, tuple[int, ...] | None]], plain: dict) -> Batch:

@@ -11,13 +11,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from torch.utils.data import DataLoader
-
 from clutterbench.datasets.shards import ShardSetWriter
 from clutterbench.datasets.torchdata import (
-    ShardIterable, collate, decode_npy, directions_view, grasps_view, identity, load_scenes, pairs_view, read_shard,
-    scenes_view, split_plan,
+    ShardIterable,
+    collate,
+    decode_npy,
+    directions_view,
+    grasps_view,
+    identity,
+    load_scenes,
+    pairs_view,
+    read_shard,
+    scenes_view,
+    split_plan,
 )
+from torch.utils.data import DataLoader
 
 R = 4  # particles per cloud: tiny arrays keep the file fast
 
@@ -83,7 +91,7 @@ def test_fast_reader_matches_tarfile_reader(shard_sets):
             assert a["__shard__"] == p.name
         got += [s["__key__"] for s in fast]
     assert got == keys
-    key, fields = dynamics_record(100, 0, 3, 0)
+    _, fields = dynamics_record(100, 0, 3, 0)
     first = next(read_shard(paths[0]))
     assert first["json"] == fields["json"] and np.array_equal(first["pts_i.npy"], fields["pts_i.npy"])
 
@@ -143,7 +151,7 @@ def test_reader_rejects_repeated_field(tmp_path):
 # --- split -----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("n_shards", range(0, 13))
+@pytest.mark.parametrize("n_shards", range(13))
 def test_split_plan_is_an_exact_cover(n_shards):
     sizes = [5 + (s * 7) % 11 for s in range(n_shards)]
     every = sorted((s, i) for s in range(n_shards) for i in range(sizes[s]))
@@ -354,3 +362,22 @@ def test_dataset_pickles_for_spawned_workers(shard_sets):
     ds = ShardIterable(shard_sets[3][0], view=directions_view(scenes={"c0": {}}), seed=2)
     copy = pickle.loads(pickle.dumps(ds))
     assert copy.rank_world() == (0, 1) and copy.seed == 2 and copy.view.scenes == {"c0": {}}
+
+
+def test_worker_batches_match_in_process_batches(shard_sets):
+    paths = shard_sets[7][0]
+    ds = ShardIterable(paths, view=pairs_view(adjacent_only=False), shuffle=False)
+    by_key = {}
+    for batch in DataLoader(ds, batch_size=8, num_workers=2, collate_fn=collate):  # batches cross the worker pipe pickled
+        assert isinstance(batch, dict) and batch["pts_i"].shape[1:] == (R, 3)
+        for n, key in enumerate(batch["key"]):
+            by_key[key] = (batch["pts_i"][n], batch["moved"][n])
+    for s in (s for p in paths for s in read_shard(p)):
+        pts, moved = by_key.pop(s["__key__"])
+        assert torch.equal(pts, torch.from_numpy(s["pts_i.npy"])) and moved.item() == float(s["json"]["moved"])
+    assert not by_key
+    batch = collate([pairs_view(adjacent_only=False)(s) for s in read_shard(paths[0])])
+    copy = pickle.loads(pickle.dumps(batch))
+    assert list(copy) == list(batch) and copy["key"] == batch["key"]
+    assert all(torch.equal(copy[k], batch[k]) and copy[k].dtype == batch[k].dtype for k in batch if k != "key")
+    copy["pts_i"] += 1  # rebuilt tensors are writable
