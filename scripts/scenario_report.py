@@ -1,49 +1,45 @@
-"""Per-scenario statistics of generated datasets (issue 3, item 2): objects per clutter, targets with
-a support set of at least 2, support-chain depth of the rule-chosen target, rejection rate, noise.
+"""Per-scenario statistics (issue 3, item 2) from directions datasets and their clutters parents:
+objects per clutter, clutters offering a target with a support set of at least 2, the rule-chosen
+target's support set and support-chain depth, rejection rate, and the null-rollout noise floor.
 
-    .venv/bin/python scripts/scenario_report.py runs/data/kitchen runs/data/desk ...
+    .venv/bin/python scripts/scenario_report.py --store runs/store kitchen-directions@0.1.0 desk-directions@0.1.0 ...
 """
 
 from __future__ import annotations
 
+import argparse
 import collections
-import sys
 
 import numpy as np
 
-from clutterbench.datagen.probe import choose_target, longest_chain, transitive_closure
-from clutterbench.datasets.loaders import load_clutters
-from clutterbench.datasets.manifest import load_manifest
+from clutterbench.datasets.loaders import load_episodes
+from clutterbench.datasets.registry import open_dataset
 
 
-def main(dirs: list[str]) -> None:
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("datasets", nargs="+", help="directions datasets, NAME@VERSION or directories")
+    p.add_argument("--store", help="dataset store")
+    a = p.parse_args()
     print("| scenario | clutters | objects mean [min, max] | offer a target with support set >= 2 | target support set, median | "
           "chain depth of target: histogram | rejected piles | null rollout max (mm / deg) |")
     print("|---|---|---|---|---|---|---|---|")
-    for d in dirs:
-        m = load_manifest(d)
-        recs = load_clutters(d, "train") + load_clutters(d, "test")
-        n_obj, offers, sizes, depths, nt, nr = [], [], [], [], [], []
-        for c in recs:
-            meta = c["json"]
-            sup = c["support.npy"].astype(bool)
-            vis = np.zeros(meta["n"], bool)
-            vis[meta["visible"]] = True
-            size = np.where(vis, transitive_closure(sup).sum(1), -1)
-            t = choose_target(sup, vis, meta["clutter"]["seed"])
-            n_obj.append(meta["n"])
-            offers.append(bool((size >= 2).any()))
-            sizes.append(int(size[t]))
-            depths.append(longest_chain(sup, t))
-            nt.append(meta.get("null_translation_max", np.nan) * 1000)
-            nr.append(np.rad2deg(meta.get("null_rotation_max", np.nan)))
-        rej = len(m["summary"]["rejected"])
-        hist = collections.Counter(depths)
-        h = " ".join(f"{k}:{hist[k]}" for k in sorted(hist))
-        print(f"| {m['name']} | {len(recs)} | {np.mean(n_obj):.1f} [{min(n_obj)}, {max(n_obj)}] | {np.mean(offers):.0%} | "
-              f"{np.median(sizes):.0f} | {h} | {rej} of {rej + len(recs)} ({rej / (rej + len(recs)):.0%}) | "
-              f"{np.nanmax(nt):.2f} / {np.nanmax(nr):.2f} |")
+    for ref in a.datasets:
+        ds = open_dataset(ref, store=a.store)
+        clutters = ds.parent("clutters", a.store)
+        eps = [e for split in ("train", "test") for e in load_episodes(ds, split, store=a.store)]
+        n_obj = [e["json"]["n"] for e in eps]
+        sizes = [len(e["graph"]["json"]["support_set"]) for e in eps]
+        depths = collections.Counter(e["graph"]["json"]["support_depth"] for e in eps)
+        offers = sum(s["offers_target_2"] for s in ds.manifest["splits"].values())
+        rej = sum(len(s["rejected"]) for s in clutters.manifest["splits"].values())
+        nt = max(s["null_translation_max"] for s in clutters.manifest["splits"].values()) * 1000
+        nr = np.rad2deg(max(s["null_rotation_max"] for s in clutters.manifest["splits"].values()))
+        h = " ".join(f"{k}:{depths[k]}" for k in sorted(depths))
+        total = rej + len(eps)
+        print(f"| {ds.manifest['scenario']} | {len(eps)} | {np.mean(n_obj):.1f} [{min(n_obj)}, {max(n_obj)}] | "
+              f"{offers / len(eps):.0%} | {np.median(sizes):.0f} | {h} | {rej} of {total} ({rej / total:.0%}) | {nt:.2f} / {nr:.2f} |")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()
