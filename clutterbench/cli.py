@@ -162,9 +162,13 @@ def cmd_data(a) -> int:
         cm = registry.committed_manifest_path(name, version)
         manifest = json.loads(cm.read_text()) if cm.is_file() else None
         d = download_dataset(base, name, version, a.store or registry.default_store(), manifest=manifest, progress=not a.quiet)
-        ds = _open(a.ref, a.store)
+        ds = registry.open_dataset(d, check_lineage=False)
         print(f"{a.ref}: {len(ds.manifest['shards'])} shards downloaded and verified into {d}"
               + ("" if manifest else " (not committed in this repository; hashes from the remote manifest)"))
+        missing = [f"{p['name']}@{p['version']}" for p in ds.manifest.get("lineage", [])
+                   if not (registry.store_dir(a.store, p["name"], p["version"]) / MANIFEST).is_file()]
+        if missing:
+            print(f"  its parents are not in the store yet; download them too: {', '.join(missing)}")
         return 0
     if a.action == "serve":
         from .datasets.store import serve

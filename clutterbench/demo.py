@@ -25,6 +25,23 @@ DEMO_MODEL = dict(sa_centers=[64, 16], sa_neighbors=[16, 16], sa_mlps=[[32, 64],
 DEMO_METHODS = ["naive", "wo-dp", "oracle-up", "oracle"]
 
 
+def _compare_with_registry(data: dict) -> list[str]:
+    """One line per demo dataset: does it reproduce the manifest committed in this repository?"""
+    from .datagen.pipeline import compare_manifests
+    from .datasets.registry import committed_manifest_path
+
+    lines = []
+    for ds in data.values():
+        path = committed_manifest_path(ds.name, ds.version)
+        if not path.is_file():
+            lines.append(f"{ds.ref}: no committed manifest to compare with")
+            continue
+        problems = compare_manifests(ds.manifest, json.loads(path.read_text()))
+        lines.append(f"{ds.ref}: " + ("byte for byte the committed dataset (every shard's sha256 matches)" if not problems
+                                      else f"DIFFERS from the committed manifest: {problems[0]} (+{len(problems) - 1} more)"))
+    return lines
+
+
 def run_demo(out: Path, fresh: bool = False, quiet: bool = False) -> int:
     if fresh and out.exists():
         shutil.rmtree(out)
@@ -34,6 +51,7 @@ def run_demo(out: Path, fresh: bool = False, quiet: bool = False) -> int:
     store = out / "store"
     data = generate_all(DEMO_DATA, DEMO_VERSION, store, workers=min(2, os.cpu_count() or 1), progress=not quiet, stages=DEMO_STAGES)
     times["datagen_s"] = time.perf_counter() - t
+    reproduced = _compare_with_registry(data)
 
     t = time.perf_counter()
     ckpt = out / "ldp-particle.demo"
@@ -52,6 +70,9 @@ def run_demo(out: Path, fresh: bool = False, quiet: bool = False) -> int:
     print(f"ldp-particle.demo: held-out relation accuracy {metrics['test']['accuracy']:.3f} "
           f"(F1 {metrics['test']['f1']:.3f}, n={metrics['test']['samples']}); train loss "
           f"{metrics['train_loss_first10']:.3f} -> {metrics['train_loss_last10']:.3f}")
+    print()
+    for line in reproduced:
+        print(line)
     print()
     print(r["table"])
     print()

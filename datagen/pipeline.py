@@ -634,7 +634,10 @@ def regenerate(ref: str, manifest: dict, store: str | os.PathLike | None = None,
 
 
 def compare_manifests(built: dict, expected: dict) -> list[str]:
-    """Differences between a rebuilt manifest and the expected one, one sentence each (empty = identical)."""
+    """Differences between a rebuilt manifest and the expected one, one sentence each (empty = identical).
+
+    The clutterbench version that built it is not compared: newer code that makes the same bytes
+    reproduces the dataset."""
     problems = []
     want = {s["file"]: s for s in expected["shards"]}
     got = {s["file"]: s for s in built["shards"]}
@@ -646,7 +649,7 @@ def compare_manifests(built: dict, expected: dict) -> list[str]:
         elif got[f]["sha256"] != want[f]["sha256"]:
             problems.append(f"shard {f} rebuilt with sha256 {got[f]['sha256'][:16]}…, expected {want[f]['sha256'][:16]}…")
     for k in sorted(set(built) | set(expected)):
-        if k != "shards" and built.get(k) != expected.get(k):
+        if k not in ("shards", "code_version") and built.get(k) != expected.get(k):
             problems.append(f"manifest field {k!r} differs: rebuilt {json.dumps(built.get(k), sort_keys=True)[:120]}, "
                             f"expected {json.dumps(expected.get(k), sort_keys=True)[:120]}")
     return problems

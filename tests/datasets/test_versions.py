@@ -111,6 +111,12 @@ def test_download_from_a_served_store_then_use_it(tiny_store, registry, tmp_path
         for kind in ("clutters", "directions"):
             for p in (tiny_store / f"demo-{kind}" / "0.1.0").glob("*.tar"):
                 assert (mine / f"demo-{kind}" / "0.1.0" / p.name).read_bytes() == p.read_bytes()
+        # a child downloaded without its parents says which to fetch; opening it names them too
+        alone = tmp_path / "alone"
+        assert main(["data", "download", "demo-dynamics@0.1.0", "--from", url, "--store", str(alone), "--quiet"]) == 0
+        assert "download them too: demo-clutters@0.1.0, demo-directions@0.1.0" in capsys.readouterr().out
+        with pytest.raises(DatasetError, match="made from demo-clutters@0.1.0, which is not in the store"):
+            open_dataset("demo-dynamics@0.1.0", store=alone)
         # a download that needs a remote says how to give one
         assert main(["data", "download", "demo-dynamics@0.1.0", "--store", str(mine)]) == 2
         assert "pass --from URL" in capsys.readouterr().err
