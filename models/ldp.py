@@ -121,6 +121,7 @@ class LDPParticle(nn.Module):
     """
 
     arch: str = "ldp-particle"
+    ROLE = "dynamics"
 
     def __init__(self, config: LDPParticleConfig | None = None) -> None:
         super().__init__()
