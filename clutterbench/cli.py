@@ -264,17 +264,27 @@ def _parse_overrides(items: list[str]) -> dict:
 
 def cmd_train(a) -> int:
     from .models import create_model
-    from .zoo.train import TrainConfig, train
+    from .zoo.train import STATE_SUFFIX, TrainConfig, train
 
     overrides = _parse_overrides(a.set)
     create_model(a.arch, **overrides)  # unknown names and keys fail before anything is read or written
     out = Path(a.out)
+    state = out.with_name(out.name + STATE_SUFFIX)
     if out.exists() and any(out.iterdir()) and not a.force:
         raise UsageError(f"checkpoint folder {out} already exists; pass --force to replace it or choose another --out")
-    cfg = TrainConfig(steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed)
-    m = train(a.arch, a.data, out, cfg, overrides, progress=not a.quiet, store=a.store)
-    print(f"checkpoint {out}: train loss {m['train_loss_first10']:.3f} -> {m['train_loss_last10']:.3f}, "
-          f"train acc {m['train']['accuracy']:.3f}" + (f", test acc {m['test']['accuracy']:.3f} (n={m['test']['samples']})" if "test" in m else ""))
+    if a.resume and not (state / "last").is_dir():
+        raise UsageError(f"nothing to resume: {state / 'last'} does not exist; run without --resume")
+    if out.exists() and a.force:
+        shutil.rmtree(out)
+    cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, val_fraction=a.val_fraction,
+                      max_steps=a.max_steps)
+    m = train(a.arch, a.data, out, cfg, overrides, progress=not a.quiet, store=a.store, resume=a.resume)
+    if not m:  # a DDP rank other than 0
+        return 0
+    print(f"checkpoint {out}: best epoch {m['best_epoch']} of {m['epochs_run']}, train loss {m['train_loss_first10']:.3f} -> "
+          f"{m['train_loss_last10']:.3f}" + (f", val f1 {m['val']['f1']:.3f}" if "val" in m else "")
+          + (f", test acc {m['test']['accuracy']:.3f} (n={m['test']['samples']})" if "test" in m else ""))
+    print(f"training state and per-epoch history: {state}")
     return 0
 
 
@@ -441,13 +451,19 @@ def build_parser() -> argparse.ArgumentParser:
     from .models import list_models
 
     t = sub.add_parser("train", help="train a registered model on a dataset into a checkpoint folder",
-                       description=f"Train a model from the registry. Architectures: {', '.join(list_models())}.")
+                       description=f"Train a model from the registry. Architectures: {', '.join(list_models())}. "
+                                   "Validates every epoch on a held-back share of the training clutters and keeps the best "
+                                   "epoch; --resume continues an interrupted run. Distributed: torchrun --nproc_per_node N "
+                                   "-m clutterbench.cli train ... (gloo on CPU).")
     t.add_argument("arch", help="architecture name (see `clutterbench train --help`)")
     t.add_argument("--data", required=True, help="dynamics dataset, <scenario>-dynamics@VERSION or a directory")
     t.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
     t.add_argument("--out", required=True, help="checkpoint folder to write (config.json, model.safetensors, metrics.json)")
-    t.add_argument("--steps", type=_positive("steps"), default=200, help="optimiser steps (default: 200)")
-    t.add_argument("--batch-size", type=_positive("batch-size"), default=16, help="pairs per step (default: 16)")
+    t.add_argument("--epochs", type=_positive("epochs"), default=10, help="passes over the training split (default: 10)")
+    t.add_argument("--max-steps", type=_positive("max-steps"), help="stop after this many optimiser steps (default: no cap)")
+    t.add_argument("--batch-size", type=_positive("batch-size"), default=32, help="samples per step, over all DDP ranks (default: 32)")
+    t.add_argument("--val-fraction", type=float, default=0.1, help="share of training clutters held out for validation (default: 0.1)")
+    t.add_argument("--resume", action="store_true", help="continue the interrupted run in <out>.train/last")
     t.add_argument("--lr", type=_positive_float("lr"), default=1e-3, help="Adam learning rate (default: 1e-3)")
     t.add_argument("--seed", type=_nonnegative("seed"), default=0, help="seed for init and batches (default: 0)")
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config override (repeatable)")

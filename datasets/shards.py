@@ -146,10 +146,15 @@ class ShardSetWriter:
         return self.shards
 
 
+def _all_shards(urls):
+    return urls
+
+
 def read_samples(paths: list[str | os.PathLike]):
     """Iterate decoded samples (arrays as numpy, JSON as dicts) from shard files, in order."""
     urls = [str(p) for p in paths]
     if not urls:
         return iter(())
-    ds = wds.WebDataset(urls, shardshuffle=False, empty_check=False).decode()
+    # every caller (each DDP rank too) reads the whole list; the streaming torch views split it
+    ds = wds.WebDataset(urls, shardshuffle=False, empty_check=False, nodesplitter=_all_shards).decode()
     return iter(ds)

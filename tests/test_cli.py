@@ -70,14 +70,14 @@ def test_train_unknown_model_writes_nothing(tiny, tmp_path, capsys):
 
 def test_train_bad_counts(tiny, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
-        main(["train", "ldp-particle", "--data", str(tiny["dynamics"].dir), "--out", str(tmp_path / "x"), "--steps", "0"])
-    assert e.value.code == 2 and "steps must be a positive integer, got 0" in capsys.readouterr().err
+        main(["train", "ldp-particle", "--data", str(tiny["dynamics"].dir), "--out", str(tmp_path / "x"), "--epochs", "0"])
+    assert e.value.code == 2 and "epochs must be a positive integer, got 0" in capsys.readouterr().err
 
 
 def test_train_wrong_kind_of_dataset(tiny_store, tmp_path, capsys):
     out = tmp_path / "ck"
     code = main(["train", "ldp-particle", "--data", "demo-clutters@0.1.0", "--store", str(tiny_store), "--out", str(out), "--quiet"])
-    assert code == 2 and "expected a dynamics dataset" in capsys.readouterr().err
+    assert code == 2 and "trains on a dynamics dataset, got demo-clutters@0.1.0" in capsys.readouterr().err
     assert not out.exists()
 
 

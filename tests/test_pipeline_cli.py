@@ -24,10 +24,10 @@ def test_cli_end_to_end(tmp_path, capsys):
     for kind in ("clutters", "directions", "dynamics", "grasps"):
         assert main(["data", "verify", f"demo-{kind}@0.1.0", *st]) == 0
     data = "demo-dynamics@0.1.0"
-    assert main(["train", "ldp-particle", "--data", data, *st, "--out", str(ck), "--steps", "2", "--batch-size", "4", "--quiet", *SMALL]) == 0
+    assert main(["train", "ldp-particle", "--data", data, *st, "--out", str(ck), "--max-steps", "2", "--batch-size", "4", "--quiet", *SMALL]) == 0
     assert json.loads((ck / "config.json").read_text())["model"]["head_hidden"] == [32]
     # an existing checkpoint is not overwritten silently
-    assert main(["train", "ldp-particle", "--data", data, *st, "--out", str(ck), "--steps", "2", "--quiet"]) == 2
+    assert main(["train", "ldp-particle", "--data", data, *st, "--out", str(ck), "--max-steps", "2", "--quiet"]) == 2
     assert main(["eval", "--data", "demo-directions@0.1.0", *st, "--methods", "naive,wo-dp", "--checkpoint", str(ck),
                  "--out", str(run), "--quiet"]) == 0
     out = capsys.readouterr().out

@@ -1,110 +1,262 @@
-"""Training a dynamics predictor from a dataset's shards into a checkpoint folder."""
+"""Reproducible training of any registered model from a versioned dataset into a checkpoint folder.
+
+- Epochs over the training split minus a validation share (chosen by clutter; see
+  :mod:`clutterbench.zoo.tasks`); validation metrics after every epoch; the best epoch by the task's
+  primary metric becomes the checkpoint.
+- Every random choice flows from ``seed``: each epoch's sample order and torch's RNG (dropout) are
+  re-seeded from ``(seed, epoch)``, and the learning rate is a pure function of the step, so a run
+  resumed from its last epoch ends with the same weights as one that never stopped.
+- State lives next to the checkpoint in ``<out>.train/``: ``run.json`` (the resolved config),
+  ``history.jsonl`` (one line per epoch), ``last/`` (weights, optimizer tensors, trainer state) and
+  ``best/``. ``out`` itself appears only when the run is complete, atomically.
+- Distributed data parallel: started with ``torchrun --nproc_per_node N``, each rank takes an equal
+  share of every global batch (gloo on CPU); gradients are averaged, so the run matches a single
+  process with the same global batch size. Rank 0 writes.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
+import os
+import shutil
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors.torch import load_file, save_file
 
-from ..datasets.loaders import load_pairs
+from ..datasets.manifest import write_json_atomic
 from ..datasets.registry import Dataset, open_dataset
 from ..models import create_model
-from .checkpoint import save_checkpoint
+from .checkpoint import CONFIG, save_checkpoint
+from .tasks import classification_metrics, task_for  # noqa: F401  (re-exported)
+
+STATE_SUFFIX = ".train"
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """``steps`` Adam steps of ``batch_size`` pairs drawn by a seeded generator (learning rate
-    ``lr``, cosine-annealed to 0 unless ``schedule='constant'``); the positive class is re-weighted
-    by negatives/positives of the training split (``balance``)."""
+    """``epochs`` passes over the training pairs in batches of ``batch_size`` (global, over all DDP
+    ranks), Adam at ``lr`` cosine-annealed to 0 over the run unless ``schedule='constant'``;
+    ``val_fraction`` of the training clutters validate; ``max_steps`` caps the run (quick checks)."""
 
-    steps: int = 200
-    batch_size: int = 16
+    epochs: int = 10
+    batch_size: int = 32
     lr: float = 1e-3
     weight_decay: float = 0.0
     seed: int = 0
     balance: bool = True
     schedule: str = "cosine"  # or "constant"
+    val_fraction: float = 0.1
+    max_steps: int | None = None
 
     def validate(self) -> None:
-        for name in ("steps", "batch_size"):
+        for name in ("epochs", "batch_size"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
+        if self.max_steps is not None and (not isinstance(self.max_steps, int) or self.max_steps < 1):
+            raise ValueError(f"max-steps must be a positive integer, got {self.max_steps!r}")
         if not self.lr > 0:
             raise ValueError(f"lr must be positive, got {self.lr!r}")
+        if not 0 <= self.val_fraction < 1:
+            raise ValueError(f"val-fraction must be in [0, 1), got {self.val_fraction!r}")
         if self.schedule not in ("cosine", "constant"):
             raise ValueError(f"schedule must be 'cosine' or 'constant', got {self.schedule!r}")
 
 
-def classification_metrics(prob: np.ndarray, label: np.ndarray, threshold: float = 0.5) -> dict:
-    pred = prob > threshold
-    lab = label > 0.5
-    tp, fp, fn = int(np.sum(pred & lab)), int(np.sum(pred & ~lab)), int(np.sum(~pred & lab))
-    prec = tp / (tp + fp) if tp + fp else 0.0
-    rec = tp / (tp + fn) if tp + fn else 0.0
-    return {"accuracy": float(np.mean(pred == lab)), "precision": prec, "recall": rec,
-            "f1": 2 * prec * rec / (prec + rec) if prec + rec else 0.0, "samples": int(len(lab)),
-            "positive_rate": float(np.mean(lab))}
+def _dist() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("gloo")
+    return dist.get_rank(), dist.get_world_size()
 
 
-def predict(model, data: dict, batch: int = 64) -> np.ndarray:
-    out = []
-    for s in range(0, len(data["moved"]), batch):
-        sl = slice(s, s + batch)
-        out.append(model.predict_proba(torch.from_numpy(data["pts_i"][sl]), torch.from_numpy(data["pts_j"][sl]),
-                                       torch.from_numpy(data["direction"][sl])).numpy())
-    return np.concatenate(out)
+def _barrier(world: int) -> None:
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+
+
+def _save_state(path: Path, model, opt, state: dict) -> None:
+    """Trainer state without pickles: weights and optimizer tensors as safetensors, the rest JSON."""
+    tmp = path.with_name(path.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    save_file({k: v.detach().contiguous() for k, v in model.state_dict().items()}, str(tmp / "model.safetensors"))
+    sd = opt.state_dict()
+    tensors, scalars = {}, {}
+    for idx, st in sd["state"].items():
+        for name, v in st.items():
+            if torch.is_tensor(v):
+                tensors[f"{idx}.{name}"] = v.detach().contiguous()
+            else:
+                scalars[f"{idx}.{name}"] = v
+    save_file(tensors or {"_empty": torch.zeros(0)}, str(tmp / "optimizer.safetensors"))
+    write_json_atomic(tmp / "state.json", {**state, "optimizer_groups": sd["param_groups"], "optimizer_scalars": scalars})
+    shutil.rmtree(path, ignore_errors=True)
+    os.replace(tmp, path)
+
+
+def _load_state(path: Path, model, opt) -> dict:
+    model.load_state_dict(load_file(str(path / "model.safetensors")), strict=True)
+    st = json.loads((path / "state.json").read_text())
+    flat = load_file(str(path / "optimizer.safetensors"))
+    state: dict = {}
+    for k, v in flat.items():
+        if k == "_empty":
+            continue
+        idx, name = k.split(".", 1)
+        state.setdefault(int(idx), {})[name] = v
+    for k, v in st.pop("optimizer_scalars").items():
+        idx, name = k.split(".", 1)
+        state.setdefault(int(idx), {})[name] = v
+    opt.load_state_dict({"state": state, "param_groups": st.pop("optimizer_groups")})
+    return st
+
+
+def _lr(cfg: TrainConfig, step: int, total: int) -> float:
+    if cfg.schedule == "constant":
+        return cfg.lr
+    return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
+
+
+def _better(a: float, b: float | None, mode: str) -> bool:
+    return b is None or (a > b if mode == "max" else a < b)
 
 
 def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConfig = TrainConfig(), overrides: dict | None = None,
-          progress: bool = True, store: str | Path | None = None) -> dict:
-    """Train ``arch`` on the dynamics pairs of ``data`` (a dynamics dataset: ``NAME@VERSION`` or a
-    directory); writes a checkpoint folder to ``out``."""
+          progress: bool = True, store: str | Path | None = None, resume: bool = False) -> dict:
+    """Train ``arch`` on ``data`` (``NAME@VERSION``, a directory or a Dataset); the best epoch is
+    written to the checkpoint folder ``out``. ``resume`` continues ``<out>.train/last``."""
     cfg.validate()
+    out = Path(out)
+    state_dir = out.with_name(out.name + STATE_SUFFIX)
+    rank, world = _dist()
+    if cfg.batch_size % world:
+        raise ValueError(f"batch-size {cfg.batch_size} must be divisible by the {world} DDP processes")
     ds = data if isinstance(data, Dataset) else open_dataset(data, store=store)
     torch.manual_seed(cfg.seed)
     model = create_model(arch, **(overrides or {}))  # bad names fail before any data is read
-    train_set = load_pairs(ds, "train")
-    has_test = bool(ds.shards("dynamics", "test"))
-    test_set = load_pairs(ds, "test", check=False) if has_test else None
-    model.train()
+    task = task_for(model)
+    if ds.kind != task.kind:
+        raise ValueError(f"{arch} ({task.role}) trains on a {task.kind} dataset, got {ds.ref} ({ds.kind})")
+    train_all = task.load(ds, "train")
+    train_set, val_set = task.split_validation(train_all, cfg.val_fraction)
+    has_test = any(s["split"] == "test" for s in ds.manifest["shards"])
+    n = task.size(train_set)
+    batch = min(cfg.batch_size, n - n % world) if n < cfg.batch_size else cfg.batch_size
+    if batch < world:
+        raise ValueError(f"dataset {ds.ref} has only {n} training samples, too few for {world} processes")
+    steps_per_epoch = max(1, n // batch)
+    total = steps_per_epoch * cfg.epochs if cfg.max_steps is None else min(cfg.max_steps, steps_per_epoch * cfg.epochs)
+    pos_weight = task.pos_weight(train_set) if cfg.balance else None
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps) if cfg.schedule == "cosine" else None
-    gen = np.random.default_rng(cfg.seed)
-    y = train_set["moved"]
-    pos = float(y.sum())
-    pos_weight = torch.tensor((len(y) - pos) / max(pos, 1.0)) if cfg.balance else None
+    run = {"arch": arch, "model": dataclasses.asdict(model.config), "config": dataclasses.asdict(cfg), "data": ds.ref,
+           "dataset": ds.name, "manifest_sha256": ds.manifest_sha256, "train_samples": n,
+           "val_samples": task.size(val_set) if val_set else 0, "world_size": world, "steps_per_epoch": steps_per_epoch,
+           "total_steps": total, "balancing": "BCE pos_weight = negatives/positives of the training split" if pos_weight is not None else "none",
+           "primary_metric": list(task.primary)}
 
+    start_epoch, step, best, history, losses = 0, 0, None, [], []
+    if resume and (state_dir / "last" / "state.json").is_file():
+        old = json.loads((state_dir / "run.json").read_text())
+        now = json.loads(json.dumps(run))  # tuples -> lists, as stored
+        if {k: v for k, v in old.items() if k != "world_size"} != {k: v for k, v in now.items() if k != "world_size"}:
+            raise ValueError(f"cannot resume {state_dir}: it was started with a different config or dataset; "
+                             "rerun without --resume (and --force) to start over")
+        st = _load_state(state_dir / "last", model, opt)
+        start_epoch, step, best, losses = st["epoch"], st["step"], st["best"], st["losses"]
+        history = [json.loads(x) for x in (state_dir / "history.jsonl").read_text().splitlines() if x.strip()]
+    elif rank == 0:
+        shutil.rmtree(state_dir, ignore_errors=True)
+        state_dir.mkdir(parents=True)
+        write_json_atomic(state_dir / "run.json", run)
+        (state_dir / "history.jsonl").write_text("")
+    _barrier(world)
+
+    net = model
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model)
     from tqdm import tqdm
 
-    losses, t0 = [], time.perf_counter()
-    bar = tqdm(range(cfg.steps), desc=f"train {arch}", unit="step", disable=not progress, file=sys.stderr)
-    for step in bar:
-        idx = gen.choice(len(y), size=min(cfg.batch_size, len(y)), replace=False)
-        logits = model(torch.from_numpy(train_set["pts_i"][idx]), torch.from_numpy(train_set["pts_j"][idx]),
-                       torch.from_numpy(train_set["direction"][idx]))
-        loss = model.loss(logits, torch.from_numpy(y[idx]), pos_weight=pos_weight)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if sched is not None:
-            sched.step()
-        losses.append(loss.item())
-        if step % 10 == 0:
-            bar.set_postfix(loss=f"{np.mean(losses[-10:]):.3f}")
+    bar = tqdm(total=total, initial=step, desc=f"train {arch}", unit="step", disable=not progress or rank != 0, file=sys.stderr)
+    t0 = time.perf_counter()
+    samples_seen = 0
+    metric, mode = task.primary
+    for epoch in range(start_epoch, cfg.epochs):
+        if step >= total:
+            break
+        model.train()
+        perm = np.random.default_rng([cfg.seed, epoch]).permutation(n)
+        torch.manual_seed(cfg.seed * 100_003 + epoch)
+        epoch_losses = []
+        for s in range(steps_per_epoch):
+            if step >= total:
+                break
+            idx = perm[s * batch:(s + 1) * batch][rank::world]
+            for g in opt.param_groups:
+                g["lr"] = _lr(cfg, step, total)
+            loss = task.loss(net, task.batch(train_set, idx), pos_weight=pos_weight)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            step += 1
+            samples_seen += batch
+            epoch_losses.append(loss.item())
+            losses.append(loss.item())
+            bar.update(1)
+            if step % 10 == 0:
+                bar.set_postfix(loss=f"{np.mean(losses[-10:]):.3f}", epoch=epoch)
+        model.eval()
+        if rank == 0:
+            rec = {"epoch": epoch, "step": step, "train_loss": float(np.mean(epoch_losses)), "lr": _lr(cfg, step, total)}
+            if val_set is not None:
+                rec["val"] = task.evaluate(model, val_set)
+            score = rec["val"][metric] if "val" in rec else -step if mode == "min" else step
+            improved = _better(score, best, mode)
+            if improved:
+                best = score
+                _save_state(state_dir / "best", model, opt, {"epoch": epoch + 1, "step": step, "best": best, "losses": losses})
+            rec["best"] = improved
+            history.append(rec)
+            with open(state_dir / "history.jsonl", "a") as f:
+                f.write(json.dumps(rec, sort_keys=True) + "\n")
+            _save_state(state_dir / "last", model, opt, {"epoch": epoch + 1, "step": step, "best": best, "losses": losses})
+        _barrier(world)
+    bar.close()
     wall = time.perf_counter() - t0
-    model.eval()
-    metrics = {"train_loss_first10": float(np.mean(losses[:10])), "train_loss_last10": float(np.mean(losses[-10:])),
-               "train": classification_metrics(predict(model, train_set), y),
-               "samples_per_s": cfg.steps * cfg.batch_size / wall, "wall_s": wall, "loss_curve": losses}
-    if test_set is not None:
-        metrics["test"] = classification_metrics(predict(model, test_set), test_set["moved"])
-    training = {"config": dataclasses.asdict(cfg), "data": ds.ref, "dataset": ds.name,
-                "manifest_sha256": ds.manifest_sha256, "train_samples": int(len(y))}
-    save_checkpoint(model, out, training, metrics)
+    if rank != 0:
+        _barrier(world)
+        return {}
+
+    best_model = create_model(arch, **(overrides or {}))
+    best_model.load_state_dict(load_file(str(state_dir / "best" / "model.safetensors")))
+    best_model.eval()
+    best_epoch = json.loads((state_dir / "best" / "state.json").read_text())["epoch"] - 1
+    metrics = {"best_epoch": best_epoch, "epochs_run": len(history), "steps": step,
+               "train_loss_first10": float(np.mean(losses[:10])), "train_loss_last10": float(np.mean(losses[-10:])),
+               "train": task.evaluate(best_model, train_set), "history": history, "loss_curve": losses,
+               "samples_per_s": samples_seen / wall if wall > 0 else 0.0, "wall_s": wall}
+    if val_set is not None:
+        metrics["val"] = task.evaluate(best_model, val_set)
+    if has_test:
+        metrics["test"] = task.evaluate(best_model, task.load(ds, "test"))
+    training = {**{k: v for k, v in run.items() if k not in ("arch", "model")}}
+    save_checkpoint(best_model, out, training, metrics)
+    _barrier(world)
     return metrics
+
+
+__all__ = ["TrainConfig", "train", "classification_metrics", "STATE_SUFFIX", "CONFIG"]

@@ -1,5 +1,6 @@
 """Training from shards lowers the loss, and checkpoints round-trip exactly."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -34,8 +35,9 @@ def test_training_step_lowers_loss_on_fixed_batch(tiny):
 
 def test_train_writes_checkpoint_that_round_trips(tiny, tmp_path):
     out = tmp_path / "ldp-particle.test"
-    m = train("ldp-particle", tiny["dynamics"], out, TrainConfig(steps=3, batch_size=4), overrides=SMALL, progress=False)
+    m = train("ldp-particle", tiny["dynamics"], out, TrainConfig(epochs=2, max_steps=3, batch_size=4, val_fraction=0.8), overrides=SMALL, progress=False)
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "metrics.json", "model.safetensors"]
+    assert m["steps"] == 3 and len(m["history"]) == 1 and "val" in m["history"][0]
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["arch"] == "ldp-particle" and cfg["training"]["manifest_sha256"]
     assert "test" in m and 0.0 <= m["test"]["accuracy"] <= 1.0
@@ -49,7 +51,7 @@ def test_train_writes_checkpoint_that_round_trips(tiny, tmp_path):
 def test_same_seed_same_weights(tiny, tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     for p in (a, b):
-        train("ldp-particle", tiny["dynamics"], p, TrainConfig(steps=2, batch_size=4, seed=7), overrides=SMALL, progress=False)
+        train("ldp-particle", tiny["dynamics"], p, TrainConfig(max_steps=2, batch_size=4, seed=7), overrides=SMALL, progress=False)
     assert (a / "model.safetensors").read_bytes() == (b / "model.safetensors").read_bytes()
 
 
@@ -63,3 +65,66 @@ def test_checkpoint_errors(tmp_path):
     (tmp_path / "ck" / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(CheckpointError, match="do not fit"):
         load_checkpoint(tmp_path / "ck")
+
+
+def test_killed_training_resumes_to_the_same_weights(tiny, tmp_path):
+    """SIGKILL a training run after its first epoch, resume it: same bytes as an uninterrupted run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from clutterbench.zoo.train import STATE_SUFFIX
+
+    cfg = TrainConfig(epochs=6, batch_size=8, seed=3, val_fraction=0.0)
+    full = tmp_path / "full"
+    train("ldp-particle", tiny["dynamics"], full, cfg, overrides=SMALL, progress=False)
+    cut = tmp_path / "cut"
+    state = cut.with_name(cut.name + STATE_SUFFIX) / "last" / "state.json"
+    sets = [x for k, v in SMALL.items() for x in ("--set", f"{k}={json.dumps(v)}")]
+    proc = subprocess.Popen([sys.executable, "-m", "clutterbench.cli", "train", "ldp-particle", "--data", str(tiny["dynamics"].dir),
+                             "--out", str(cut), "--epochs", "6", "--batch-size", "8", "--seed", "3", "--val-fraction", "0",
+                             "--quiet", *sets], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if state.is_file() and json.loads(state.read_text())["epoch"] >= 1:
+            os.kill(proc.pid, signal.SIGKILL)
+            break
+        time.sleep(0.01)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
+    assert not cut.exists(), "a killed run leaves no checkpoint folder"
+    done = json.loads(state.read_text())["epoch"]
+    assert 1 <= done < 6
+    with pytest.raises(ValueError, match="different config"):
+        train("ldp-particle", tiny["dynamics"], cut, dataclasses.replace(cfg, lr=0.5), overrides=SMALL, progress=False, resume=True)
+    assert json.loads(state.read_text())["epoch"] == done, "a refused resume writes nothing"
+    m = train("ldp-particle", tiny["dynamics"], cut, cfg, overrides=SMALL, progress=False, resume=True)
+    assert m["epochs_run"] == 6
+    assert (cut / "model.safetensors").read_bytes() == (full / "model.safetensors").read_bytes()
+
+
+def test_ddp_two_processes_match_one(tiny, tmp_path):
+    """torchrun with 2 gloo processes: each takes half of every global batch; the weights match a
+    single process with the same global batch size."""
+    import subprocess
+    import sys
+
+    from safetensors.torch import load_file
+
+    cfg = TrainConfig(epochs=2, batch_size=8, seed=5, val_fraction=0.0)
+    one = tmp_path / "one"
+    train("ldp-particle", tiny["dynamics"], one, cfg, overrides=SMALL, progress=False)
+    two = tmp_path / "two"
+    sets = [x for k, v in SMALL.items() for x in ("--set", f"{k}={json.dumps(v)}")]
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "clutterbench.cli",
+                        "train", "ldp-particle", "--data", str(tiny["dynamics"].dir), "--out", str(two), "--epochs", "2",
+                        "--batch-size", "8", "--seed", "5", "--val-fraction", "0", "--quiet", *sets],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert json.loads((two / "config.json").read_text())["training"]["world_size"] == 2
+    a, b = load_file(str(one / "model.safetensors")), load_file(str(two / "model.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.allclose(a[k], b[k], atol=1e-4, rtol=1e-3), k

@@ -1,0 +1,8 @@
+"""Imported for its side effect: registers ``direction-cvae``, ``affordance`` and ``safepicking``.
+
+Wire into ``clutterbench.models`` with ``from . import _policy_models  # noqa: F401``.
+"""
+
+from . import affordance, direction, safepicking  # noqa: F401
+
+__all__ = ["affordance", "direction", "safepicking"]

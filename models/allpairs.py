@@ -1,0 +1,231 @@
+"""All-pairs dynamics predictor (the paper's "Ours w/o RB" ablation).
+
+Without Recursive Broadcasting, one model must answer for *any* pair of visible objects, adjacent or
+not, whether retrieving ``O_i`` along unit direction ``d`` moves ``O_j`` -- directly or through the
+objects in between. Contract as ``ldp-particle``: ``forward(pts_i (B,r,3), pts_j (B,r,3), direction
+(B,3)) -> logits (B,)``. It is trained on every visible pair (``pairs_view(adjacent_only=False)``).
+
+Input encoding
+--------------
+Both particle sets (metres, world frame) are merged into one ``(B, r_i + r_j, 3)`` cloud centred at
+the centroid ``c_i`` of ``O_i`` (translation invariance, as in ``ldp-particle``). For a far-apart
+pair the two objects lie beyond the reach of the small set-abstraction balls, so each point also
+carries the pair's relative placement explicitly; its 12 feature channels are
+
+* ``d`` (3) on ``O_i``'s points, zeros on ``O_j``'s;
+* the source flags ``[is O_i, is O_j]`` (2);
+* ``(c_other - c_self) / offset_scale`` (3): the offset from the point's own object centroid to the
+  other object's centroid (``c_j - c_i`` on ``O_i``, ``c_i - c_j`` on ``O_j``);
+* ``|c_j - c_i| / offset_scale`` (1): the centroid distance;
+* ``(p - c_self) / length_scale`` (3): the point in its own object's centroid frame, so each
+  object's local shape is seen at the same scale whatever the distance between the two.
+
+The default backbone has a third, wider SA level (radius 0.4 m) than ``ldp-particle`` so that its
+balls can join objects across a scene; the global level scales coordinates by the widest radius.
+Per-point features are mean-pooled and an MLP gives the logit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .ldp import ldp_loss
+from .pointnet2 import NORMS, PointNet2Seg, farthest_point_sample, index_points
+from .registry import register_model
+
+__all__ = ["IN_CHANNELS", "AllPairs", "AllPairsConfig", "allpairs"]
+
+# direction (3) + source flags (2) + centroid offset (3) + distance (1) + point in own frame (3)
+IN_CHANNELS = 12
+
+
+def _as_tuple(value, depth: int) -> tuple:
+    """Coerce (nested) lists, e.g. from a JSON round trip, back into tuples."""
+    if depth == 1:
+        return tuple(value)
+    return tuple(_as_tuple(v, depth - 1) for v in value)
+
+
+@dataclass(frozen=True)
+class AllPairsConfig:
+    """Hyper-parameters of :class:`AllPairs` (JSON-serialisable via ``dataclasses.asdict``).
+
+    Attributes:
+        num_particles: ``r``, particles per object the data pipeline / evaluator should sample; the
+            network accepts any ``r`` (SA levels clip their center counts to the cloud size).
+        sa_centers: FPS centers per set-abstraction level (on the ``2r`` cloud).
+        sa_radii: ball radius per level, metres.
+        sa_neighbors: ball-query ``k`` per level.
+        sa_mlps: shared-MLP widths per level.
+        global_mlp: shared-MLP widths of the global (group-all) level.
+        fp_mlps: shared-MLP widths per feature-propagation level, coarsest first
+            (``len(sa_centers) + 1`` entries).
+        head_hidden: hidden widths of the MLP mapping the mean feature to the logit.
+        offset_scale: metres; divides the centroid offset / distance channels (scene scale).
+        length_scale: metres; divides the point-in-own-frame channels (object scale).
+        dropout: dropout probability in the head (0 disables it).
+        norm: ``"layer"`` (LayerNorm) or ``"none"`` in the PointNet++ MLPs.
+        normalize_direction: re-normalise ``direction`` to unit length in ``forward``.
+    """
+
+    num_particles: int = 256
+    sa_centers: tuple[int, ...] = (128, 32, 8)
+    sa_radii: tuple[float, ...] = (0.05, 0.15, 0.4)
+    sa_neighbors: tuple[int, ...] = (32, 32, 16)
+    sa_mlps: tuple[tuple[int, ...], ...] = ((32, 32, 64), (64, 64, 128), (128, 128, 256))
+    global_mlp: tuple[int, ...] = (256, 256)
+    fp_mlps: tuple[tuple[int, ...], ...] = ((256, 128), (128, 128), (128, 128), (128, 128))
+    head_hidden: tuple[int, ...] = (128, 64)
+    offset_scale: float = 0.3
+    length_scale: float = 0.1
+    dropout: float = 0.0
+    norm: str = "layer"
+    normalize_direction: bool = True
+
+    def __post_init__(self) -> None:
+        for name, depth in [
+            ("sa_centers", 1),
+            ("sa_radii", 1),
+            ("sa_neighbors", 1),
+            ("sa_mlps", 2),
+            ("global_mlp", 1),
+            ("fp_mlps", 2),
+            ("head_hidden", 1),
+        ]:
+            object.__setattr__(self, name, _as_tuple(getattr(self, name), depth))
+        n = len(self.sa_centers)
+        if not (n == len(self.sa_radii) == len(self.sa_neighbors) == len(self.sa_mlps)) or n == 0:
+            raise ValueError("sa_centers, sa_radii, sa_neighbors and sa_mlps must have the same non-zero length")
+        if len(self.fp_mlps) != n + 1:
+            raise ValueError(f"fp_mlps needs len(sa_centers) + 1 = {n + 1} entries, got {len(self.fp_mlps)}")
+        if self.num_particles < 1:
+            raise ValueError(f"num_particles must be positive, got {self.num_particles}")
+        if not (self.offset_scale > 0 and self.length_scale > 0):
+            raise ValueError(f"offset_scale and length_scale must be positive (metres), got {self.offset_scale}, {self.length_scale}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.norm not in NORMS:
+            raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
+
+
+class AllPairs(nn.Module):
+    """Any-pair dynamics predictor (architecture ``"allpairs"``, role ``dynamics``).
+
+    Attributes:
+        config: the :class:`AllPairsConfig` it was built from.
+        arch: registry name, ``"allpairs"``.
+    """
+
+    arch: str = "allpairs"
+    ROLE = "dynamics"
+
+    def __init__(self, config: AllPairsConfig | None = None) -> None:
+        super().__init__()
+        self.config = config = config if config is not None else AllPairsConfig()
+        self.backbone = PointNet2Seg(
+            in_channels=IN_CHANNELS,
+            sa_centers=config.sa_centers,
+            sa_radii=config.sa_radii,
+            sa_neighbors=config.sa_neighbors,
+            sa_mlps=config.sa_mlps,
+            global_mlp=config.global_mlp,
+            fp_mlps=config.fp_mlps,
+            norm=config.norm,
+        )
+        layers: list[nn.Module] = []
+        width = self.backbone.out_channels
+        for hidden in config.head_hidden:
+            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
+            if config.dropout > 0:
+                layers.append(nn.Dropout(config.dropout))
+            width = hidden
+        layers.append(nn.Linear(width, 1))
+        self.head = nn.Sequential(*layers)
+
+    def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:
+        """Merge the two objects into the network's input cloud (encoding in the module docstring).
+
+        Args:
+            pts_i: ``(B, r_i, 3)`` particles of the retrieved object, metres.
+            pts_j: ``(B, r_j, 3)`` particles of the other object, metres, same frame.
+            direction: ``(B, 3)`` retrieval direction of ``O_i`` (unit vector).
+
+        Returns:
+            ``xyz (B, r_i + r_j, 3)`` metres, centred at the centroid of ``pts_i``, and
+            ``feats (B, r_i + r_j, 12)``.
+        """
+        if pts_i.dim() != 3 or pts_i.shape[-1] != 3 or pts_j.dim() != 3 or pts_j.shape[-1] != 3:
+            raise ValueError(f"pts_i, pts_j must be (B, r, 3), got {tuple(pts_i.shape)}, {tuple(pts_j.shape)}")
+        batch, r_i, _ = pts_i.shape
+        r_j = pts_j.shape[1]
+        if pts_j.shape[0] != batch or direction.shape != (batch, 3):
+            raise ValueError(
+                f"batch mismatch: pts_i {tuple(pts_i.shape)}, pts_j {tuple(pts_j.shape)}, "
+                f"direction {tuple(direction.shape)} (expected ({batch}, 3))"
+            )
+        if r_i < 1 or r_j < 1:
+            raise ValueError(f"each object needs at least one particle, got r_i={r_i}, r_j={r_j}")
+        cfg = self.config
+        dtype = pts_i.dtype if pts_i.is_floating_point() else torch.float32
+        pts_i, pts_j, direction = pts_i.to(dtype), pts_j.to(dtype), direction.to(dtype)
+        if cfg.normalize_direction:
+            direction = F.normalize(direction, dim=-1)
+        c_i = pts_i.mean(dim=1, keepdim=True)  # (B, 1, 3)
+        c_j = pts_j.mean(dim=1, keepdim=True)
+        xyz = torch.cat([pts_i - c_i, pts_j - c_i], dim=1)
+
+        offset = (c_j - c_i) / cfg.offset_scale  # (B, 1, 3)
+        dist = offset.norm(dim=-1, keepdim=True)
+        one, zero = torch.ones_like(dist), torch.zeros_like(dist)
+        per_i = torch.cat([direction.unsqueeze(1), one, zero, offset, dist], dim=-1)  # (B, 1, 9)
+        per_j = torch.cat([torch.zeros_like(direction).unsqueeze(1), zero, one, -offset, dist], dim=-1)
+        local = torch.cat([pts_i - c_i, pts_j - c_j], dim=1) / cfg.length_scale
+        per_object = torch.cat([per_i.expand(-1, r_i, -1), per_j.expand(-1, r_j, -1)], dim=1)
+        return xyz, torch.cat([per_object, local], dim=-1)
+
+    def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
+        """Logit that ``O_j`` moves (directly or through others) when ``O_i`` is retrieved along ``direction``.
+
+        Args:
+            pts_i: ``(B, r, 3)`` float particles of ``O_i``, metres.
+            pts_j: ``(B, r, 3)`` float particles of ``O_j``, metres, same frame; need not touch ``O_i``.
+            direction: ``(B, 3)`` unit retrieval direction of ``O_i``.
+
+        Returns:
+            ``(B,)`` logits (apply ``sigmoid`` for probabilities).
+        """
+        xyz, feats = self.build_cloud(pts_i, pts_j, direction)
+        per_point = self.backbone(xyz, feats)  # (B, r_i + r_j, C)
+        return self.head(per_point.mean(dim=1)).squeeze(-1)
+
+    def predict_proba(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
+        """``(B,)`` probabilities that ``O_j`` moves; eval mode, no grad, training flag restored."""
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.no_grad():
+                return torch.sigmoid(self(pts_i, pts_j, direction))
+        finally:
+            self.train(was_training)
+
+    @staticmethod
+    def loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
+        """Mean BCE-with-logits over ``(B,)`` logits and ``{0, 1}`` labels; see :func:`clutterbench.models.ldp.ldp_loss`."""
+        return ldp_loss(logits, labels, pos_weight)
+
+    def sample_particles(self, points: Tensor) -> Tensor:
+        """Farthest-point-sample ``config.num_particles`` particles: ``(B, N, 3)``/``(N, 3)`` -> ``(B, r, 3)``/``(r, 3)``."""
+        squeeze = points.dim() == 2
+        pts = points.unsqueeze(0) if squeeze else points
+        out = index_points(pts, farthest_point_sample(pts, self.config.num_particles))
+        return out.squeeze(0) if squeeze else out
+
+
+@register_model("allpairs", config_cls=AllPairsConfig)
+def allpairs(**overrides) -> AllPairs:
+    """Factory for ``"allpairs"``: ``AllPairs(AllPairsConfig(**overrides))``."""
+    return AllPairs(AllPairsConfig(**overrides))

@@ -1,0 +1,193 @@
+"""Local Dynamics Predictor on an object-level representation (the paper's "Ours w/o PR" ablation).
+
+Same question and contract as ``ldp-particle``: given the particles of ``O_i`` (retrieved along unit
+direction ``d``) and of an adjacent ``O_j``, predict the logit of ``P(O_j moves | O_i retrieved along
+d)``. The difference is the representation: instead of letting a PointNet++ look at the particles,
+each object is first reduced to a fixed, *non-learned* object-level descriptor, so all particle detail
+beyond position, box and second moments is thrown away (the object-level representation the paper
+compares against, after Chen et al. 2023).
+
+Descriptor of one object (particles ``X``, ``r x 3`` metres, centroid ``c``; ``s`` =
+``config.length_scale`` metres), 15 numbers, all invariant to the order of the particles:
+
+* ``(min(X) - c) / s`` and ``(max(X) - c) / s``: the axis-aligned bounding box around the centroid
+  (6; extents and asymmetry);
+* ``cov(X) / trace(cov(X))``, upper triangle ``[xx, yy, zz, xy, xz, yz]``: a dimensionless shape /
+  orientation tensor (6; encodes the principal axes without their sign ambiguity);
+* ``sqrt(eig(cov(X))) / s`` sorted descending: principal standard deviations (3; size).
+
+Pair input of the MLP (42 numbers): ``[desc_i, desc_j, (c_j - c_i) / s, (lo_j - hi_i) / s,
+(lo_i - hi_j) / s, d]`` where ``lo``/``hi`` are the absolute box corners, so the two box-gap terms
+(3 each) say per axis whether and by how much the boxes overlap. Everything is relative, so the
+prediction is invariant to a common translation of both objects.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .ldp import ldp_loss
+from .pointnet2 import farthest_point_sample, index_points
+from .registry import register_model
+
+__all__ = ["DESCRIPTOR_DIM", "PAIR_DIM", "LDPObject", "LDPObjectConfig", "ldp_object", "object_descriptor"]
+
+DESCRIPTOR_DIM = 15
+# desc_i, desc_j, centroid offset (3), two box gaps (3 + 3), direction (3)
+PAIR_DIM = 2 * DESCRIPTOR_DIM + 3 + 6 + 3
+
+
+@dataclass(frozen=True)
+class LDPObjectConfig:
+    """Hyper-parameters of :class:`LDPObject` (JSON-serialisable via ``dataclasses.asdict``).
+
+    Attributes:
+        num_particles: ``r``, particles per object the data pipeline / evaluator should sample
+            (see :meth:`LDPObject.sample_particles`); the network accepts any ``r >= 1``.
+        length_scale: metres; lengths are divided by it so that inputs are O(1) (objects are 3-20 cm).
+        hidden: hidden widths of the MLP over the pair input.
+        dropout: dropout probability after each hidden layer (0 disables it).
+        normalize_direction: re-normalise ``direction`` to unit length in ``forward``.
+    """
+
+    num_particles: int = 256
+    length_scale: float = 0.1
+    hidden: tuple[int, ...] = (256, 256, 128)
+    dropout: float = 0.0
+    normalize_direction: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if self.num_particles < 1:
+            raise ValueError(f"num_particles must be positive, got {self.num_particles}")
+        if not self.length_scale > 0:
+            raise ValueError(f"length_scale must be positive (metres), got {self.length_scale}")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"hidden must be a non-empty tuple of positive widths, got {self.hidden}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+
+
+def object_descriptor(pts: Tensor, length_scale: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Object-level descriptor of each cloud (see the module docstring).
+
+    Args:
+        pts: ``(B, r, 3)`` particles, metres, ``r >= 1``.
+        length_scale: metres.
+
+    Returns:
+        ``desc (B, 15)``, ``centroid (B, 3)``, ``lo (B, 3)`` and ``hi (B, 3)`` (absolute box
+        corners, metres).
+    """
+    centroid = pts.mean(dim=1)
+    lo, hi = pts.amin(dim=1), pts.amax(dim=1)
+    dev = pts - centroid.unsqueeze(1)
+    cov = dev.transpose(1, 2) @ dev / pts.shape[1]  # (B, 3, 3), m^2
+    trace = cov.diagonal(dim1=-2, dim2=-1).sum(-1, keepdim=True).clamp_min(1e-12)
+    rows, cols = (0, 1, 2, 0, 0, 1), (0, 1, 2, 1, 2, 2)
+    shape = cov[:, rows, cols] / trace
+    # eigvalsh is ascending; a symmetric 3x3 is always well posed (degenerate clouds give zeros).
+    principal = torch.linalg.eigvalsh(cov).clamp_min(1e-12).sqrt().flip(-1)  # floor keeps sqrt differentiable
+    desc = torch.cat([(lo - centroid) / length_scale, (hi - centroid) / length_scale, shape,
+                      principal / length_scale], dim=-1)
+    return desc, centroid, lo, hi
+
+
+class LDPObject(nn.Module):
+    """Object-level Local Dynamics Predictor (architecture ``"ldp-object"``, role ``dynamics``).
+
+    Attributes:
+        config: the :class:`LDPObjectConfig` it was built from.
+        arch: registry name, ``"ldp-object"``.
+    """
+
+    arch: str = "ldp-object"
+    ROLE = "dynamics"
+
+    def __init__(self, config: LDPObjectConfig | None = None) -> None:
+        super().__init__()
+        self.config = config = config if config is not None else LDPObjectConfig()
+        layers: list[nn.Module] = []
+        width = PAIR_DIM
+        for hidden in config.hidden:
+            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
+            if config.dropout > 0:
+                layers.append(nn.Dropout(config.dropout))
+            width = hidden
+        layers.append(nn.Linear(width, 1))
+        self.mlp = nn.Sequential(*layers)
+
+    def pair_features(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
+        """The MLP input: descriptors of both objects, their relative placement and ``d``.
+
+        Args:
+            pts_i: ``(B, r_i, 3)`` particles of the retrieved object, metres.
+            pts_j: ``(B, r_j, 3)`` particles of the neighbour, metres, same frame.
+            direction: ``(B, 3)`` retrieval direction of ``O_i`` (unit vector).
+
+        Returns:
+            ``(B, 42)`` float features (layout in the module docstring).
+        """
+        if pts_i.dim() != 3 or pts_i.shape[-1] != 3 or pts_j.dim() != 3 or pts_j.shape[-1] != 3:
+            raise ValueError(f"pts_i, pts_j must be (B, r, 3), got {tuple(pts_i.shape)}, {tuple(pts_j.shape)}")
+        batch = pts_i.shape[0]
+        if pts_j.shape[0] != batch or direction.shape != (batch, 3):
+            raise ValueError(
+                f"batch mismatch: pts_i {tuple(pts_i.shape)}, pts_j {tuple(pts_j.shape)}, "
+                f"direction {tuple(direction.shape)} (expected ({batch}, 3))"
+            )
+        if pts_i.shape[1] < 1 or pts_j.shape[1] < 1:
+            raise ValueError(f"each object needs at least one particle, got r_i={pts_i.shape[1]}, r_j={pts_j.shape[1]}")
+        dtype = pts_i.dtype if pts_i.is_floating_point() else torch.float32
+        pts_i, pts_j, direction = pts_i.to(dtype), pts_j.to(dtype), direction.to(dtype)
+        if self.config.normalize_direction:
+            direction = F.normalize(direction, dim=-1)
+        s = self.config.length_scale
+        desc_i, c_i, lo_i, hi_i = object_descriptor(pts_i, s)
+        desc_j, c_j, lo_j, hi_j = object_descriptor(pts_j, s)
+        return torch.cat([desc_i, desc_j, (c_j - c_i) / s, (lo_j - hi_i) / s, (lo_i - hi_j) / s, direction], dim=-1)
+
+    def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
+        """Logit that ``O_j`` moves when ``O_i`` is retrieved along ``direction``.
+
+        Args:
+            pts_i: ``(B, r, 3)`` float particles of ``O_i``, metres.
+            pts_j: ``(B, r, 3)`` float particles of ``O_j``, metres, same frame.
+            direction: ``(B, 3)`` unit retrieval direction of ``O_i``.
+
+        Returns:
+            ``(B,)`` logits (apply ``sigmoid`` for probabilities).
+        """
+        return self.mlp(self.pair_features(pts_i, pts_j, direction)).squeeze(-1)
+
+    def predict_proba(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
+        """``(B,)`` probabilities that ``O_j`` moves; eval mode, no grad, training flag restored."""
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.no_grad():
+                return torch.sigmoid(self(pts_i, pts_j, direction))
+        finally:
+            self.train(was_training)
+
+    @staticmethod
+    def loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
+        """Mean BCE-with-logits over ``(B,)`` logits and ``{0, 1}`` labels; see :func:`clutterbench.models.ldp.ldp_loss`."""
+        return ldp_loss(logits, labels, pos_weight)
+
+    def sample_particles(self, points: Tensor) -> Tensor:
+        """Farthest-point-sample ``config.num_particles`` particles: ``(B, N, 3)``/``(N, 3)`` -> ``(B, r, 3)``/``(r, 3)``."""
+        squeeze = points.dim() == 2
+        pts = points.unsqueeze(0) if squeeze else points
+        out = index_points(pts, farthest_point_sample(pts, self.config.num_particles))
+        return out.squeeze(0) if squeeze else out
+
+
+@register_model("ldp-object", config_cls=LDPObjectConfig)
+def ldp_object(**overrides) -> LDPObject:
+    """Factory for ``"ldp-object"``: ``LDPObject(LDPObjectConfig(**overrides))``."""
+    return LDPObject(LDPObjectConfig(**overrides))
