@@ -122,6 +122,12 @@ class LDPParticle(nn.Module):
 
     arch: str = "ldp-particle"
     ROLE = "dynamics"
+    CARD = {"intended_use": "The paper's local dynamics predictor: for a pair of objects adjacent in the observation, "
+                            "P(j moves | i is retrieved along d). The recursive broadcaster queries it level by level "
+                            "from the target outwards to build the support graph.",
+            "limits": "Trained on adjacent pairs only (observed points within 4 cm); its answers for far-apart pairs are "
+                      "not meaningful. Particles come from a single partial view: hidden contacts are invisible to it. "
+                      "Trained on simulated piles of one scenario."}
 
     def __init__(self, config: LDPParticleConfig | None = None) -> None:
         super().__init__()

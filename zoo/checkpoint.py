@@ -1,5 +1,5 @@
 """Checkpoints: a folder with ``config.json`` (architecture + its config + how it was trained),
-``model.safetensors`` (weights) and ``metrics.json``. Never a pickle.
+``model.safetensors`` (weights), ``metrics.json`` and a generated ``card.md``. Never a pickle.
 
 The folder is written under a temporary name and renamed into place, so a checkpoint folder that
 exists is complete.
@@ -18,7 +18,7 @@ from safetensors.torch import load_file, save_file
 
 from ..models import create_model
 
-CONFIG, WEIGHTS, METRICS = "config.json", "model.safetensors", "metrics.json"
+CONFIG, WEIGHTS, METRICS, CARD = "config.json", "model.safetensors", "metrics.json", "card.md"
 CHECKPOINT_FORMAT = "0.1.0"
 
 
@@ -38,6 +38,9 @@ def save_checkpoint(model: torch.nn.Module, directory: str | os.PathLike, traini
     with open(tmp / METRICS, "w") as f:
         json.dump(metrics, f, indent=2, sort_keys=True)
     save_file({k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}, str(tmp / WEIGHTS))
+    from .card import model_card
+
+    (tmp / CARD).write_text(model_card(model, config, metrics))
     if directory.exists():
         shutil.rmtree(directory)
     os.replace(tmp, directory)

@@ -36,7 +36,9 @@ def test_training_step_lowers_loss_on_fixed_batch(tiny):
 def test_train_writes_checkpoint_that_round_trips(tiny, tmp_path):
     out = tmp_path / "ldp-particle.test"
     m = train("ldp-particle", tiny["dynamics"], out, TrainConfig(epochs=2, max_steps=3, batch_size=4, val_fraction=0.8), overrides=SMALL, progress=False)
-    assert sorted(p.name for p in out.iterdir()) == ["config.json", "metrics.json", "model.safetensors"]
+    assert sorted(p.name for p in out.iterdir()) == ["card.md", "config.json", "metrics.json", "model.safetensors"]
+    card = (out / "card.md").read_text()
+    assert "# ldp-particle" in card and "demo-dynamics@0.1.0" in card and "| test |" in card and "parameters:" in card
     assert m["steps"] == 3 and len(m["history"]) == 1 and "val" in m["history"][0]
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["arch"] == "ldp-particle" and cfg["training"]["manifest_sha256"]

@@ -1,0 +1,61 @@
+"""Model cards: a ``card.md`` generated into every checkpoint folder from its config and metrics.
+
+Each architecture may give ``CARD = {"intended_use": ..., "limits": ...}`` as a class attribute;
+the rest (parameter count, training data and its manifest hash, metrics) comes from the run.
+"""
+
+from __future__ import annotations
+
+import json
+
+ROLE_USE = {
+    "dynamics": "Predict whether retrieving object i along direction d moves object j, from their observed particles.",
+    "graph": "Predict the pairwise support relations of a whole observed scene in one pass.",
+    "direction": "Propose and score retrieval directions for an object in an observed scene.",
+    "affordance": "Score grasp points on an object and propose grasp poses that avoid disturbing its neighbours.",
+    "policy": "Score discrete extraction motions for every object of an observed scene.",
+}
+
+
+def _fmt(v) -> str:
+    return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
+def _metrics_table(metrics: dict) -> list[str]:
+    rows = []
+    for split in ("train", "val", "test"):
+        m = metrics.get(split)
+        if isinstance(m, dict):
+            keys = [k for k in m if isinstance(m[k], (int, float))]
+            rows.append((split, keys, m))
+    if not rows:
+        return ["(no metrics recorded)"]
+    keys = list(dict.fromkeys(k for _, ks, _ in rows for k in ks))
+    out = ["| split | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+    for split, _, m in rows:
+        out.append(f"| {split} | " + " | ".join(_fmt(m.get(k, "")) for k in keys) + " |")
+    return out
+
+
+def model_card(model, config: dict, metrics: dict) -> str:
+    arch = config["arch"]
+    role = getattr(model, "ROLE", "?")
+    card = getattr(model, "CARD", {})
+    n_params = sum(p.numel() for p in model.parameters())
+    tr = config.get("training", {})
+    lines = [f"# {arch}", "",
+             f"- role: `{role}`; parameters: {n_params:,}",
+             f"- model config: `{json.dumps(config['model'], sort_keys=True)}`"]
+    if tr:
+        lines += [f"- trained on `{tr.get('data', '?')}` (manifest sha256 `{str(tr.get('manifest_sha256', '?'))[:16]}…`), "
+                  f"{tr.get('train_samples', '?')} training and {tr.get('val_samples', 0)} validation samples",
+                  f"- training: `{json.dumps(tr.get('config', {}), sort_keys=True)}`; class balancing: {tr.get('balancing', 'none')}; "
+                  f"best epoch {metrics.get('best_epoch', '?')} of {metrics.get('epochs_run', '?')} by validation "
+                  f"{'/'.join(tr.get('primary_metric', ['?']))}"]
+    lines += ["", "## Metrics", "", "Held-out means the dataset's `test` split (clutters from a seed range never seen "
+              "in training); `val` is a share of the training clutters used to pick the epoch.", ""]
+    lines += _metrics_table(metrics)
+    lines += ["", "## Intended use", "", card.get("intended_use", ROLE_USE.get(role, "")),
+              "", "## Limits", "", card.get("limits", "Trained on simulated clutters of the scenario named above; "
+                                            "other scenarios, real sensors and other object sets are out of distribution."), ""]
+    return "\n".join(lines)
