@@ -33,8 +33,20 @@ def is_validation_clutter(clutter_key: str, fraction: float) -> bool:
     return h % 10_000 < round(fraction * 10_000)
 
 
+class TaskLoss(torch.nn.Module):
+    """``forward(batch) -> loss`` around a model, so that DDP wraps the whole loss computation."""
+
+    def __init__(self, task: "Task", model: torch.nn.Module, pos_weight=None):
+        super().__init__()
+        self.task, self.model, self.pos_weight = task, model, pos_weight
+
+    def forward(self, batch: dict) -> torch.Tensor:
+        return self.task.loss(self.model, batch, pos_weight=self.pos_weight)
+
+
 class Task:
-    """Interface. ``data`` objects are dicts of numpy arrays with a ``keys`` column."""
+    """Interface. ``data`` objects are dicts of numpy arrays with a ``keys`` column. ``loss`` gets
+    the bare model (the trainer wraps :class:`TaskLoss` in DDP)."""
 
     role = ""
     kind = ""  # the dataset kind the task reads
@@ -93,8 +105,7 @@ class DynamicsTask(Task):
 
     def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
         logits = model(batch["pts_i"], batch["pts_j"], batch["direction"])
-        core = model.module if hasattr(model, "module") else model
-        return core.loss(logits, batch["moved"], pos_weight=pos_weight)
+        return model.loss(logits, batch["moved"], pos_weight=pos_weight)
 
     @torch.no_grad()
     def predict(self, model, data: dict, batch: int = 64) -> np.ndarray:
@@ -110,7 +121,238 @@ class DynamicsTask(Task):
         return classification_metrics(self.predict(model, data), data["moved"])
 
 
-TASKS: dict[str, type[Task]] = {"dynamics": DynamicsTask}
+class _SceneTask(Task):
+    """Tasks whose samples refer to a whole observed scene: scenes are stored once per clutter and
+    gathered per batch (``scene`` column = index into the scene table)."""
+
+    def _scenes(self, ds: Dataset, split: str) -> tuple[dict[str, int], np.ndarray, np.ndarray, list[dict]]:
+        from ..datasets.loaders import load_clutters
+
+        clutters = load_clutters(ds.parent("clutters"), split)
+        index = {c["__key__"]: k for k, c in enumerate(clutters)}
+        points = np.stack([c["points.npy"] for c in clutters]).astype(np.float32) if clutters else np.zeros((0, 0, 3), np.float32)
+        labels = np.stack([c["labels.npy"] for c in clutters]).astype(np.int64) if clutters else np.zeros((0, 0), np.int64)
+        return index, points, labels, clutters
+
+    def subset(self, data: dict, mask: np.ndarray) -> dict:
+        return {k: (v if k.startswith("scene_") else v[mask]) for k, v in data.items()}
+
+    def batch(self, data: dict, idx: np.ndarray) -> dict:
+        sc = data["scene"][idx]
+        out = {"points": torch.from_numpy(data["scene_points"][sc])}
+        labels = data["scene_labels"][sc]
+        if "object" in data:
+            out["mask"] = torch.from_numpy(labels == data["object"][idx][:, None])
+        else:
+            out["labels"] = torch.from_numpy(labels)
+        for k, v in data.items():
+            if k not in ("keys", "scene", "object") and not k.startswith("scene_"):
+                out[k] = torch.from_numpy(v[idx])
+        return out
+
+
+class GraphTask(_SceneTask):
+    """Whole scenes -> the support matrix (``rd-gnn``), from a directions dataset's graphs records."""
+
+    role, kind = "graph", "directions"
+
+    def load(self, ds: Dataset, split: str) -> dict:
+        from ..datasets.loaders import load_episodes
+
+        eps = load_episodes(ds, split)
+        nmax = max((e["json"]["n"] for e in eps), default=1)
+        support = np.zeros((len(eps), nmax, nmax), np.float32)
+        for k, e in enumerate(eps):
+            n = e["json"]["n"]
+            support[k, :n, :n] = e["graph"]["support.npy"]
+        return {"keys": np.array([e["__key__"] for e in eps], dtype=object), "scene": np.arange(len(eps)),
+                "scene_points": np.stack([e["points.npy"] for e in eps]).astype(np.float32),
+                "scene_labels": np.stack([e["labels.npy"] for e in eps]).astype(np.int64),
+                "n_objects": np.array([e["json"]["n"] for e in eps], np.int64), "support": support}
+
+    def pos_weight(self, data: dict) -> torch.Tensor:
+        n = data["n_objects"]
+        valid = sum(int(k) * (int(k) - 1) for k in n)
+        pos = float(data["support"].sum())
+        return torch.tensor((valid - pos) / max(pos, 1.0))
+
+    def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
+        logits = model(batch["points"], batch["labels"], batch["n_objects"])
+        n = logits.shape[-1]
+        return model.loss(logits, batch["support"][:, :n, :n], batch["n_objects"], pos_weight=pos_weight)
+
+    @torch.no_grad()
+    def evaluate(self, model, data: dict) -> dict:
+        probs, labels = [], []
+        for s in range(0, self.size(data), 8):
+            idx = np.arange(s, min(s + 8, self.size(data)))
+            b = self.batch(data, idx)
+            p = torch.sigmoid(model(b["points"], b["labels"], b["n_objects"])).numpy()
+            for k, n in enumerate(b["n_objects"].tolist()):
+                off = ~np.eye(n, dtype=bool)
+                probs.append(p[k, :n, :n][off])
+                labels.append(b["support"].numpy()[k, :n, :n][off])
+        return classification_metrics(np.concatenate(probs), np.concatenate(labels))
+
+
+# Direction success (DESIGN.md section 5): the chosen direction's true disturbance is within a
+# tolerance of the best probed one. Disturbance is the score's exponent, -log(score) (summed
+# translation above the floor / 5 cm + rotation above the floor / 30 deg); the tolerance 0.2 is
+# 1 cm of extra summed translation. The chosen direction is scored by its nearest probed direction.
+DIRECTION_TOLERANCE = 0.2
+
+
+def direction_success(chosen: np.ndarray, directions: np.ndarray, scores: np.ndarray, tol: float = DIRECTION_TOLERANCE) -> np.ndarray:
+    """chosen (B,3), directions (B,q,3), scores (B,q) -> (B,) bool."""
+    nearest = np.argmax(np.einsum("bqd,bd->bq", directions, chosen), axis=1)
+    dist = -np.log(np.clip(scores, 1e-12, None))
+    return dist[np.arange(len(chosen)), nearest] <= dist.min(1) + tol
+
+
+class DirectionTask(_SceneTask):
+    """Object + scene -> directions and scores (``direction-cvae``), from a directions dataset."""
+
+    role, kind = "direction", "directions"
+    primary = ("direction_success", "max")
+
+    def load(self, ds: Dataset, split: str) -> dict:
+        from ..datasets.shards import read_samples
+
+        index, points, labels, clutters = self._scenes(ds, split)
+        vis = {c["__key__"]: set(c["json"]["visible"]) for c in clutters}
+        rows = [r for r in read_samples(ds.shards("directions", split))
+                if r["json"]["object"] in vis[r["__key__"].split("_", 1)[0]]]  # hidden objects have no points to condition on
+        return {"keys": np.array([r["__key__"] for r in rows], dtype=object),
+                "scene": np.array([index[r["__key__"].split("_", 1)[0]] for r in rows], np.int64),
+                "object": np.array([r["json"]["object"] for r in rows], np.int64),
+                "directions": np.stack([r["directions.npy"] for r in rows]).astype(np.float32),
+                "scores": np.stack([r["scores.npy"] for r in rows]).astype(np.float32),
+                "scene_points": points, "scene_labels": labels}
+
+    def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
+        total, _ = model.loss(batch)
+        return total
+
+    @torch.no_grad()
+    def evaluate(self, model, data: dict, k: int = 16) -> dict:
+        parts, l1, ok = {}, [], []
+        torch.manual_seed(0)
+        for s in range(0, self.size(data), 32):
+            idx = np.arange(s, min(s + 32, self.size(data)))
+            b = self.batch(data, idx)
+            _, p = model.loss(b)
+            for name, v in p.items():
+                parts.setdefault(name, []).append(float(v) * len(idx))
+            pred = model.score(b["points"], b["mask"], b["directions"])
+            l1.append(torch.abs(pred - b["scores"]).mean(1).numpy())
+            chosen = model.select(b["points"], b["mask"], k)
+            chosen = chosen[0] if isinstance(chosen, tuple) else chosen
+            ok.append(direction_success(chosen.numpy().reshape(len(idx), 3), b["directions"].numpy(), b["scores"].numpy()))
+        n = max(1, self.size(data))
+        out = {name: sum(v) / n for name, v in parts.items()}
+        out.update({"score_l1": float(np.concatenate(l1).mean()) if l1 else 0.0,
+                    "direction_success": float(np.concatenate(ok).mean()) if ok else 0.0, "samples": self.size(data)})
+        return out
+
+
+class AffordanceTask(_SceneTask):
+    """Object + scene -> grasp point scores and poses (``affordance``), from a grasps dataset."""
+
+    role, kind = "affordance", "grasps"
+    primary = ("safe_f1", "max")
+
+    def load(self, ds: Dataset, split: str) -> dict:
+        from ..datasets.shards import read_samples
+
+        index, points, labels, _ = self._scenes(ds, split)
+        rows = list(read_samples(ds.shards("grasps", split)))
+        return {"keys": np.array([r["__key__"] for r in rows], dtype=object),
+                "scene": np.array([index[r["__key__"].split("_", 1)[0]] for r in rows], np.int64),
+                "object": np.array([r["json"]["object"] for r in rows], np.int64),
+                "point": np.stack([r["point.npy"] for r in rows]).astype(np.float32),
+                "rotation": np.stack([r["rotation.npy"] for r in rows]).astype(np.float32),
+                "success": np.array([r["json"]["success"] for r in rows], np.float32),
+                "safe": np.array([r["json"]["safe"] for r in rows], np.float32),
+                "disturbance": np.array([r["json"]["disturbance"] for r in rows], np.float32),
+                "scene_points": points, "scene_labels": labels}
+
+    def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
+        total, _ = model.loss(batch)
+        return total
+
+    @torch.no_grad()
+    def evaluate(self, model, data: dict) -> dict:
+        parts, probs = {}, []
+        for s in range(0, self.size(data), 32):
+            idx = np.arange(s, min(s + 32, self.size(data)))
+            b = self.batch(data, idx)
+            _, p = model.loss(b)
+            for name, v in p.items():
+                parts.setdefault(name, []).append(float(v) * len(idx))
+            probs.append(model.score_grasps(b["points"], b["mask"], b["point"], b["rotation"][:, None]).reshape(-1).numpy())
+        n = max(1, self.size(data))
+        out = {name: sum(v) / n for name, v in parts.items()}
+        m = classification_metrics(np.concatenate(probs) if probs else np.zeros(0), data["safe"])
+        out.update({f"safe_{k}": v for k, v in m.items() if k != "samples"}, samples=self.size(data))
+        return out
+
+
+class PolicyTask(_SceneTask):
+    """Scene -> a value per object and discrete motion (``safepicking``): the direction scores of
+    every object of a directions dataset, one sample per clutter."""
+
+    role, kind = "policy", "directions"
+    primary = ("value_l1", "min")
+
+    def load(self, ds: Dataset, split: str) -> dict:
+        from ..datasets.loaders import load_episodes
+        from ..datasets.shards import read_samples
+
+        eps = load_episodes(ds, split)
+        nmax = max((e["json"]["n"] for e in eps), default=1)
+        by = {}
+        for r in read_samples(ds.shards("directions", split)):
+            by.setdefault(r["__key__"].split("_", 1)[0], {})[r["json"]["object"]] = r["scores.npy"]
+        q = len(next(iter(next(iter(by.values())).values()))) if by else 1
+        values = np.zeros((len(eps), nmax, q), np.float32)
+        for k, e in enumerate(eps):
+            for i, sc in by[e["__key__"]].items():
+                values[k, i] = sc
+        return {"keys": np.array([e["__key__"] for e in eps], dtype=object), "scene": np.arange(len(eps)),
+                "scene_points": np.stack([e["points.npy"] for e in eps]).astype(np.float32),
+                "scene_labels": np.stack([e["labels.npy"] for e in eps]).astype(np.int64),
+                "n_objects": np.array([e["json"]["n"] for e in eps], np.int64),
+                "target": np.array([e["graph"]["json"]["target"] for e in eps], np.int64), "values": values}
+
+    def _forward(self, model, b: dict):
+        n = int(b["n_objects"].max())
+        feats, valid = model.object_features(b["points"], b["labels"], b["n_objects"])
+        return model(feats, valid, b["target"]), valid, b["values"][:, :n]
+
+    def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
+        values, valid, target = self._forward(model, batch)
+        return model.loss(values, target, valid)
+
+    @torch.no_grad()
+    def evaluate(self, model, data: dict) -> dict:
+        err, ok = [], []
+        for s in range(0, self.size(data), 8):
+            idx = np.arange(s, min(s + 8, self.size(data)))
+            b = self.batch(data, idx)
+            values, valid, target = self._forward(model, b)
+            v = valid.numpy()
+            err.append(np.abs(values.numpy() - target.numpy())[v].mean(-1))
+            t = b["target"].numpy()
+            best = np.argmax(values.numpy()[np.arange(len(idx)), t], axis=1)
+            tv = target.numpy()[np.arange(len(idx)), t]
+            dist = -np.log(np.clip(tv, 1e-12, None))
+            ok.append(dist[np.arange(len(idx)), best] <= dist.min(1) + DIRECTION_TOLERANCE)
+        return {"value_l1": float(np.concatenate(err).mean()) if err else 0.0,
+                "target_direction_success": float(np.concatenate(ok).mean()) if ok else 0.0, "samples": self.size(data)}
+
+
+TASKS: dict[str, type[Task]] = {"dynamics": DynamicsTask, "graph": GraphTask, "direction": DirectionTask,
+                                "affordance": AffordanceTask, "policy": PolicyTask}
 
 
 def task_for(model) -> Task:

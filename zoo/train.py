@@ -33,7 +33,7 @@ from ..datasets.manifest import write_json_atomic
 from ..datasets.registry import Dataset, open_dataset
 from ..models import create_model
 from .checkpoint import CONFIG, save_checkpoint
-from .tasks import classification_metrics, task_for  # noqa: F401  (re-exported)
+from .tasks import TaskLoss, classification_metrics, task_for  # noqa: F401  (re-exported)
 
 STATE_SUFFIX = ".train"
 
@@ -184,11 +184,11 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
         (state_dir / "history.jsonl").write_text("")
     _barrier(world)
 
-    net = model
+    net = TaskLoss(task, model, pos_weight)
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
-        net = DistributedDataParallel(model)
+        net = DistributedDataParallel(net)
     from tqdm import tqdm
 
     bar = tqdm(total=total, initial=step, desc=f"train {arch}", unit="step", disable=not progress or rank != 0, file=sys.stderr)
@@ -208,7 +208,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
             idx = perm[s * batch:(s + 1) * batch][rank::world]
             for g in opt.param_groups:
                 g["lr"] = _lr(cfg, step, total)
-            loss = task.loss(net, task.batch(train_set, idx), pos_weight=pos_weight)
+            loss = net(task.batch(train_set, idx))
             opt.zero_grad()
             loss.backward()
             opt.step()

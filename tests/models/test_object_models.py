@@ -6,11 +6,10 @@ from __future__ import annotations
 import json
 from dataclasses import asdict
 
+import clutterbench.models._zoo_models  # noqa: F401  registers the three architectures
 import pytest
 import torch
 import torch.nn.functional as F
-
-import clutterbench.models._zoo_models  # noqa: F401  registers the three architectures
 from clutterbench.models import create_model, list_models
 from clutterbench.models.allpairs import AllPairs, AllPairsConfig
 from clutterbench.models.ldp_object import LDPObject, LDPObjectConfig, object_descriptor
@@ -19,12 +18,12 @@ from clutterbench.models.roles import role_of
 from clutterbench.zoo.checkpoint import load_checkpoint, save_checkpoint
 
 TINY = {
-    "ldp-object": dict(hidden=(32, 32), num_particles=32),
-    "allpairs": dict(
-        num_particles=32, sa_centers=(16, 8), sa_radii=(0.05, 0.3), sa_neighbors=(8, 8), sa_mlps=((16,), (32,)),
-        global_mlp=(32,), fp_mlps=((32,), (32,), (32,)), head_hidden=(32,),
-    ),
-    "rd-gnn": dict(points_per_object=16, point_mlp=(16, 32), hidden=32, layers=2, heads=2, edge_hidden=(32,)),
+    "ldp-object": {"hidden": (32, 32), "num_particles": 32},
+    "allpairs": {
+        "num_particles": 32, "sa_centers": (16, 8), "sa_radii": (0.05, 0.3), "sa_neighbors": (8, 8), "sa_mlps": ((16,), (32,)),
+        "global_mlp": (32,), "fp_mlps": ((32,), (32,), (32,)), "head_hidden": (32,),
+    },
+    "rd-gnn": {"points_per_object": 16, "point_mlp": (16, 32), "hidden": 32, "layers": 2, "heads": 2, "edge_hidden": (32,)},
 }
 DYNAMICS = ("ldp-object", "allpairs")
 ARCHS = (*DYNAMICS, "rd-gnn")
@@ -81,7 +80,7 @@ def make_scenes(n_objects=(3, 5, 4), num_points=192, seed=0, occluded=((1, 2),),
     points = torch.zeros(batch, num_points, 3)
     labels = torch.full((batch, num_points), -1, dtype=torch.long)
     target = torch.zeros(batch, n, n)
-    occ, padding = dict(), dict(pad)
+    occ, padding = {}, dict(pad)
     for b, k in occluded:
         occ.setdefault(b, set()).add(k)
     for b, nb in enumerate(n_objects):
@@ -171,7 +170,7 @@ def test_golden_outputs(arch):
 
 @pytest.mark.parametrize("arch", ARCHS)
 def test_invalid_config_values_raise(arch):
-    bad = {"ldp-object": dict(length_scale=0.0), "allpairs": dict(sa_radii=(0.05,)), "rd-gnn": dict(hidden=30, heads=4)}[arch]
+    bad = {"ldp-object": {"length_scale": 0.0}, "allpairs": {"sa_radii": (0.05,)}, "rd-gnn": {"hidden": 30, "heads": 4}}[arch]
     with pytest.raises(ValueError):
         create_model(arch, **bad)
 
@@ -291,6 +290,7 @@ def test_ldp_object_descriptor_layout():
     corners = torch.tensor([[sx * 0.01, sy * 0.02, sz * 0.03] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) + 1.0
     desc, c, lo, hi = object_descriptor(corners[None], 0.1)
     assert torch.allclose(c, torch.ones(1, 3))
+    assert torch.allclose(lo, torch.tensor([[0.99, 0.98, 0.97]])) and torch.allclose(hi, torch.tensor([[1.01, 1.02, 1.03]]))
     assert torch.allclose(desc[0, :6], torch.tensor([-0.1, -0.2, -0.3, 0.1, 0.2, 0.3]), atol=1e-5)
     assert torch.allclose(desc[0, 6:12], torch.tensor([1, 4, 9, 0, 0, 0]) / 14.0, atol=1e-5)
     assert torch.allclose(desc[0, 12:], torch.tensor([0.3, 0.2, 0.1]), atol=1e-5)
@@ -335,6 +335,8 @@ def test_rd_gnn_shapes_padding_and_loss_mask():
             alone = model(points[b : b + 1, keep], labels[b : b + 1, keep], n[b : b + 1])
         assert alone.shape == (1, nb, nb)
         assert torch.allclose(alone[0], out[b, :nb, :nb], atol=1e-5)
+    with torch.no_grad():  # int32 labels / counts (as stored in the clutters shards) are accepted
+        assert torch.equal(model(points, labels.int(), n.int()), out)
     moved = points.clone()
     moved[labels < 0] = -3.0
     with torch.no_grad():

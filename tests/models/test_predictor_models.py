@@ -87,10 +87,11 @@ def is_rotation(r: torch.Tensor, atol: float = 1e-5) -> bool:
 
 def direction_batch(b: int = 4, n_points: int = 64, q: int = 5, seed: int = 0):
     points, _, mask = make_scene(b, n_points, seed=seed)
-    g = torch.Generator().manual_seed(seed + 1)
-    scores = 0.05 + 0.5 * torch.rand(b, q, generator=g)
-    scores[torch.arange(b), torch.arange(b) % q] = 1.0  # one clear best per item, different across items
-    return {"points": points, "mask": mask, "directions": hemisphere(q).expand(b, -1, -1).clone(), "scores": scores}
+    directions = hemisphere(q).expand(b, -1, -1).clone()
+    # smooth scores peaking (1.0) at a different direction per item
+    best = directions[torch.arange(b), torch.arange(b) % q]
+    scores = 0.05 + 0.95 * ((1 + (directions * best[:, None]).sum(-1)) / 2) ** 4
+    return {"points": points, "mask": mask, "directions": directions, "scores": scores}
 
 
 def grasp_batch(b: int = 4, n_points: int = 64, seed: int = 0):
@@ -194,7 +195,7 @@ def test_to_upper_hemisphere():
 
 def test_direction_loss_parts_and_overfit():
     torch.manual_seed(0)
-    model = create_model("direction-cvae", **DIR_TINY)
+    model = create_model("direction-cvae", **{**DIR_TINY, "score_hidden": (64, 64)})
     batch = direction_batch()
     loss, parts = model.loss(batch)
     assert loss.dim() == 0 and set(parts) == {"recon", "kl", "score_l1"}
@@ -204,11 +205,21 @@ def test_direction_loss_parts_and_overfit():
     loss, parts = model.loss(batch)
     expected = cfg.recon_weight * parts["recon"] + cfg.kl_weight * parts["kl"] + cfg.score_weight * parts["score_l1"]
     assert torch.allclose(loss.detach(), expected, atol=1e-6)
-    hist = overfit(model, batch, lambda m, b: m.loss(b), steps=250, lr=3e-3)
+    hist = overfit(model, batch, lambda m, b: m.loss(b), steps=300, lr=1e-2)
     first, last = hist[0][1], hist[-1][1]
-    assert last["score_l1"] < 0.15 * first["score_l1"], (first, last)
-    assert last["recon"] < 0.15 * first["recon"], (first, last)
-    assert hist[-1][0] < 0.3 * hist[0][0]
+    assert last["score_l1"] < 0.25 * first["score_l1"], (first, last)
+    assert last["recon"] < 0.05 * first["recon"], (first, last)
+    assert hist[-1][0] < 0.2 * hist[0][0]
+    # the scorer ranks each item's best direction first
+    with torch.no_grad():
+        pred = model.score(batch["points"], batch["mask"], batch["directions"])
+    assert torch.equal(pred.argmax(1), batch["scores"].argmax(1))
+    # with one good direction per item, prior samples decode to it, and select() returns it
+    best = batch["directions"][torch.arange(4), batch["scores"].argmax(1)]
+    torch.manual_seed(0)
+    proposals = model.propose(batch["points"], batch["mask"], 8)
+    assert ((proposals * best[:, None]).sum(-1) > 0.95).all()
+    assert ((model.select(batch["points"], batch["mask"], 8) * best).sum(-1) > 0.95).all()
 
 
 def test_direction_checkpoint_round_trip(tmp_path):
@@ -337,7 +348,8 @@ def test_affordance_loss_parts_and_overfit():
     assert all(torch.isfinite(v) for v in parts.values())
     hist = overfit(model, batch, lambda m, b: m.loss(b), steps=250, lr=3e-3)
     first, last = hist[0][1], hist[-1][1]
-    for key in ("m1", "score", "recon"):
+    assert first["m2"] > 0  # the batch has other-object points within the radius
+    for key in ("m1", "m2", "score", "recon"):
         assert last[key] < 0.2 * first[key], (key, first, last)
     assert hist[-1][0] < 0.25 * hist[0][0]
     # the decoder reproduces the successful grasps' rotations (up to the gripper flip)
