@@ -1,8 +1,8 @@
 """clutterbench.models: network architectures and the model registry.
 
 >>> from clutterbench.models import create_model, list_models
->>> list_models()
-['ldp-particle']
+>>> list_models("ldp-*")
+['ldp-object', 'ldp-particle']
 >>> model = create_model("ldp-particle", num_particles=128)  # doctest: +SKIP
 """
 
@@ -19,6 +19,7 @@ from .registry import (
 
 # Imported for their side effect of registering architectures.
 from . import ldp  # noqa: E402,F401  isort: skip
+from . import _zoo_models  # noqa: E402,F401  isort: skip  (ldp-object, allpairs, rd-gnn)
 
 __all__ = [
     "UnknownModelError",

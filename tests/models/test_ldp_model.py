@@ -37,7 +37,7 @@ def batch():
 def test_list_models_and_pattern():
     assert "ldp-particle" in list_models()
     assert list_models() == sorted(list_models())
-    assert list_models("ldp-*") == ["ldp-particle"]
+    assert list_models("ldp-*") == ["ldp-object", "ldp-particle"]
     assert list_models("nope-*") == []
 
 

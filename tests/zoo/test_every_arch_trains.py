@@ -1,0 +1,31 @@
+"""Every registered architecture trains through the one trainer on the tiny datasets and loads back
+from its checkpoint with identical outputs."""
+
+import json
+
+import pytest
+import torch
+
+from clutterbench.models import create_model, list_models
+from clutterbench.zoo.checkpoint import load_checkpoint
+from clutterbench.zoo.tasks import task_for
+from clutterbench.zoo.train import TrainConfig, train
+
+
+@pytest.mark.parametrize("arch", list_models())
+def test_trains_and_round_trips(arch, tiny, tmp_path):
+    torch.set_num_threads(1)
+    task = task_for(create_model(arch))
+    out = tmp_path / f"{arch}.tiny"
+    m = train(arch, tiny[task.kind], out, TrainConfig(epochs=1, max_steps=2, batch_size=2, val_fraction=0.0), progress=False)
+    assert m["steps"] == 2 and "test" in m
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["arch"] == arch and cfg["training"]["data"] == tiny[task.kind].ref
+    assert f"# {arch}" in (out / "card.md").read_text()
+    a, b = load_checkpoint(out), load_checkpoint(out)
+    data = task.load(tiny[task.kind], "test")
+    torch.manual_seed(0)
+    ma = task.evaluate(a, data)
+    torch.manual_seed(0)
+    mb = task.evaluate(b, data)
+    assert ma == mb
