@@ -3,6 +3,6 @@
 Wire into ``clutterbench.models`` with ``from . import _policy_models  # noqa: F401``.
 """
 
-from . import affordance, direction, safepicking  # noqa: F401
+from . import affordance, direction, safepicking
 
 __all__ = ["affordance", "direction", "safepicking"]

@@ -49,7 +49,6 @@ import math
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .direction import _coerce_fields, mlp
@@ -271,7 +270,8 @@ class SafePicking(nn.Module):
 
     def motion_directions(self) -> Tensor:
         """``(M, 3)`` float32 unit directions of the motions, ``hemisphere_directions(M)`` order."""
-        from ..datagen.probe import hemisphere_directions  # lazy: keeps models importable without datagen
+        # Imported lazily so that the models package does not depend on the data generator.
+        from ..datagen.probe import hemisphere_directions
 
         return torch.as_tensor(hemisphere_directions(self.config.num_motions), dtype=torch.float32)
 

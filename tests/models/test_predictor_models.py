@@ -8,12 +8,21 @@ import math
 
 import pytest
 import torch
-import torch.nn.functional as F
-
-from clutterbench.models import _policy_models  # noqa: F401  (registers the three architectures)
-from clutterbench.models import create_model
-from clutterbench.models.affordance import Affordance, combine_affordance, rotation_from_6d, rotation_to_6d
-from clutterbench.models.direction import DirectionCVAE, DirectionCVAEConfig, to_upper_hemisphere
+from clutterbench.models import (
+    _policy_models,  # noqa: F401  (registers the three architectures)
+    create_model,
+)
+from clutterbench.models.affordance import (
+    Affordance,
+    combine_affordance,
+    rotation_from_6d,
+    rotation_to_6d,
+)
+from clutterbench.models.direction import (
+    DirectionCVAE,
+    DirectionCVAEConfig,
+    to_upper_hemisphere,
+)
 from clutterbench.models.roles import role_of
 from clutterbench.models.safepicking import (
     NUM_FEATURES,

@@ -17,7 +17,7 @@ def test_trains_and_round_trips(arch, tiny, tmp_path):
     torch.set_num_threads(1)
     task = task_for(create_model(arch))
     out = tmp_path / f"{arch}.tiny"
-    m = train(arch, tiny[task.kind], out, TrainConfig(epochs=1, max_steps=2, batch_size=2, val_fraction=0.0), progress=False)
+    m = train(arch, tiny[task.kind], out, TrainConfig(epochs=2, max_steps=2, batch_size=2, val_fraction=0.0), progress=False)
     assert m["steps"] == 2 and "test" in m
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["arch"] == arch and cfg["training"]["data"] == tiny[task.kind].ref
