@@ -20,6 +20,7 @@ from .registry import (
 # Imported for their side effect of registering architectures.
 from . import ldp  # noqa: E402,F401  isort: skip
 from . import _zoo_models  # noqa: E402,F401  isort: skip  (ldp-object, allpairs, rd-gnn)
+from . import _policy_models  # noqa: E402,F401  isort: skip  (direction-cvae, affordance, safepicking)
 
 __all__ = [
     "UnknownModelError",

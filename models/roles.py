@@ -35,7 +35,8 @@ Units: metres, world frame (z up), unit direction vectors. ``B`` batch, ``r`` pa
 ``policy`` (``safepicking``)
     ``forward(object_features (B,n,F), valid (B,n) bool, target (B,) long) -> values (B,n,M)``:
     the learned value of extracting each object with each of ``M`` discrete motions;
-    ``object_features(points, labels, n)`` builds the object-level pose map from a scene;
+    ``object_features(points, labels, n: int) -> (B,n,F)`` builds the object-level pose map from a
+    scene (``n`` object slots; the caller marks the valid ones);
     ``loss(values, target_values, valid) -> scalar``.
 """
 

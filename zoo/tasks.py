@@ -75,6 +75,10 @@ class Task:
     def pos_weight(self, data: dict) -> torch.Tensor | None:
         return None
 
+    def model_overrides(self, ds: Dataset) -> dict:
+        """Model config fields the dataset fixes (applied unless the user set them)."""
+        return {}
+
     def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
         raise NotImplementedError
 
@@ -304,6 +308,9 @@ class PolicyTask(_SceneTask):
     role, kind = "policy", "directions"
     primary = ("value_l1", "min")
 
+    def model_overrides(self, ds: Dataset) -> dict:
+        return {"num_motions": int(ds.manifest["generator"]["directions"])}
+
     def load(self, ds: Dataset, split: str) -> dict:
         from ..datasets.loaders import load_episodes
         from ..datasets.shards import read_samples
@@ -326,7 +333,8 @@ class PolicyTask(_SceneTask):
 
     def _forward(self, model, b: dict):
         n = int(b["n_objects"].max())
-        feats, valid = model.object_features(b["points"], b["labels"], b["n_objects"])
+        feats = model.object_features(b["points"], b["labels"], n)
+        valid = torch.arange(n)[None, :] < b["n_objects"][:, None]
         return model(feats, valid, b["target"]), valid, b["values"][:, :n]
 
     def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:

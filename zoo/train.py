@@ -145,11 +145,14 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
     if cfg.batch_size % world:
         raise ValueError(f"batch-size {cfg.batch_size} must be divisible by the {world} DDP processes")
     ds = data if isinstance(data, Dataset) else open_dataset(data, store=store)
-    torch.manual_seed(cfg.seed)
-    model = create_model(arch, **(overrides or {}))  # bad names fail before any data is read
-    task = task_for(model)
+    overrides = dict(overrides or {})
+    task = task_for(create_model(arch, **overrides))  # bad names fail before any data is read
     if ds.kind != task.kind:
         raise ValueError(f"{arch} ({task.role}) trains on a {task.kind} dataset, got {ds.ref} ({ds.kind})")
+    for k, v in task.model_overrides(ds).items():
+        overrides.setdefault(k, v)
+    torch.manual_seed(cfg.seed)
+    model = create_model(arch, **overrides)
     train_all = task.load(ds, "train")
     train_set, val_set = task.split_validation(train_all, cfg.val_fraction)
     has_test = any(s["split"] == "test" for s in ds.manifest["shards"])
@@ -241,7 +244,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
         _barrier(world)
         return {}
 
-    best_model = create_model(arch, **(overrides or {}))
+    best_model = create_model(arch, **overrides)
     best_model.load_state_dict(load_file(str(state_dir / "best" / "model.safetensors")))
     best_model.eval()
     best_epoch = json.loads((state_dir / "best" / "state.json").read_text())["epoch"] - 1
