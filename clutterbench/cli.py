@@ -63,7 +63,7 @@ def _gen_config(a, **extra):
     for name, attr in (("scenario", "scenario"), ("train_clutters", "clutters"), ("test_clutters", "test_clutters"),
                        ("seed", "seed"), ("directions", "directions"), ("num_points", "points"), ("particles", "particles"),
                        ("shard_size", "shard_size"), ("observation", "observation"), ("grasps", "grasps"),
-                       ("depth_noise", "depth_noise"), ("views", "views")):
+                       ("depth_noise", "depth_noise"), ("views", "views"), ("first", "first")):
         if getattr(a, attr, None) is not None:
             fields[name] = getattr(a, attr)
     fields.update(extra)
@@ -419,6 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
         x = gsub.add_parser(stage, help=f"{what} -> <scenario>-{stage}@VERSION")
         x.add_argument("--from", dest="source", required=True, metavar="DATASET",
                        help=f"parent dataset, <scenario>-{parent}@VERSION or a directory")
+        x.add_argument("--first", type=_nonnegative("first"), default=0,
+                       help="only the first N clutters of each parent split (default: 0 = all)")
         opts(x)
         common(x)
     x = gsub.add_parser("all", help="every stage in order, all at --version")

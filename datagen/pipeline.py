@@ -63,9 +63,9 @@ PARENTS = {"clutters": (), "directions": ("clutters",), "dynamics": ("clutters",
 STAGE_FIELDS = {
     "clutters": ("scenario", "train_clutters", "test_clutters", "seed", "num_points", "adjacency_eps", "observation",
                  "depth_noise", "views", "shard_size"),
-    "directions": ("directions", "shard_size"),
-    "dynamics": ("particles", "shard_size"),
-    "grasps": ("grasps", "shard_size"),
+    "directions": ("directions", "first", "shard_size"),
+    "dynamics": ("particles", "first", "shard_size"),
+    "grasps": ("grasps", "first", "shard_size"),
 }
 # kept for readers of older code: the record kinds are the stage names
 KINDS = STAGES
@@ -88,6 +88,7 @@ class GenConfig:
     grasps: int = 4  # candidate grasps per visible object
     depth_noise: float = 0.0  # m, std along the viewing ray
     views: int = 1  # cameras on a ring around the pile
+    first: int = 0  # derived stages: only the first N clutters of each parent split (0: all)
 
     def validate(self) -> None:
         get_scenario(self.scenario)
@@ -103,12 +104,15 @@ class GenConfig:
             raise ValueError(f"test-clutters must be zero or positive, got {self.test_clutters!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be zero or positive, got {self.seed!r}")
+        if not isinstance(self.first, int) or self.first < 0:
+            raise ValueError(f"first must be zero (all clutters) or a positive integer, got {self.first!r}")
         hemisphere_directions(self.directions)
         if self.observation not in BACKENDS:
             raise ValueError(f"unknown observation backend {self.observation!r}; expected one of {sorted(BACKENDS)}")
 
     def stage_config(self, stage: str) -> dict:
-        return {f: getattr(self, f) for f in STAGE_FIELDS[stage]}
+        # ``first`` is recorded only when set, so full derived datasets keep the same config
+        return {f: getattr(self, f) for f in STAGE_FIELDS[stage] if not (f == "first" and not self.first)}
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -454,12 +458,21 @@ def _group_by_clutter(samples) -> Iterator[tuple[str, list[dict]]]:
         yield key, group
 
 
-def _parent_jobs(stage: str, parents: dict[str, Dataset], split: str) -> Iterator[tuple[str, tuple]]:
+def _parent_jobs(stage: str, parents: dict[str, Dataset], split: str, first: int = 0) -> Iterator[tuple[str, tuple]]:
+    """Work units of a derived stage: the parent's clutters in order (the first ``first`` if set).
+    Dynamics pairs each clutter with its directions records; a directions dataset made with
+    ``--first`` covers a prefix of its clutters, and so does the dynamics dataset."""
+    import itertools
+
     clutters = read_samples(parents["clutters"].shards("clutters", split))
+    if first:
+        clutters = itertools.islice(clutters, first)
     if stage == "dynamics":
         groups = _group_by_clutter(read_samples(parents["directions"].shards("directions", split)))
         for c in clutters:
             gkey, group = next(groups, (None, None))
+            if gkey is None:
+                return
             if gkey != c["__key__"]:
                 raise DatasetError(f"directions records of {parents['directions'].ref} are out of step with its clutters "
                                    f"(clutter {c['__key__']}, directions {gkey}); regenerate the directions dataset")
@@ -555,8 +568,10 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
             else:
                 if split not in parents["clutters"].manifest["splits"]:
                     continue
-                jobs = _parent_jobs(stage, parents, split)
-                needed, total = None, parents["clutters"].manifest["splits"][split]["clutters"]
+                jobs = _parent_jobs(stage, parents, split, cfg.first)
+                src = parents["directions"] if stage == "dynamics" else parents["clutters"]
+                total = src.manifest["splits"][split]["clutters"]
+                needed, total = None, min(total, cfg.first) if cfg.first else total
             units = _Units(work, split)
             bar = tqdm(total=total, desc=f"{name}@{version} {split}", unit="clutter", disable=not progress, file=sys.stderr)
             acc, rej = _drive(stage, cfg, jobs, needed, units, ex, window, bar)

@@ -134,3 +134,22 @@ def test_pairs_loader(tiny, tiny_cfg):
     assert np.allclose(np.linalg.norm(pairs["direction"], axis=1), 1.0, atol=1e-5)
     with pytest.raises(DatasetError, match="holds clutters records, expected a dynamics dataset"):
         load_pairs(tiny["clutters"])
+
+
+def test_first_n_clutters_of_a_parent(tiny, tmp_path, tiny_cfg):
+    """--first N derives from a prefix of the parent's clutters; the dynamics stage follows its
+    directions parent's prefix; ``first`` is recorded only when set."""
+    import shutil
+
+    store = tmp_path / "store"
+    shutil.copytree(tiny["clutters"].dir, store / "demo-clutters" / "0.1.0")
+    clutters = open_dataset("demo-clutters@0.1.0", store=store)
+    cfg = dataclasses.replace(tiny_cfg, first=1)
+    d = generate_stage("directions", cfg, "0.2.0", store, {"clutters": clutters}, progress=False)
+    assert d.manifest["generator"]["first"] == 1 and {s["clutters"] for s in d.manifest["splits"].values()} == {1}
+    dyn = generate_stage("dynamics", tiny_cfg, "0.2.0", store, {"clutters": clutters, "directions": d}, progress=False)
+    assert "first" not in dyn.manifest["generator"] and dyn.manifest["splits"]["train"]["clutters"] == 1
+    keys = {s["__key__"].split("_")[0] for s in read_samples(dyn.shards("dynamics", "train"))}
+    full = {s["__key__"].split("_")[0] for s in read_samples(tiny["dynamics"].shards("dynamics", "train"))}
+    assert len(keys) == 1 and keys < full
+    assert "first" not in tiny["directions"].manifest["generator"]
