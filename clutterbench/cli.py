@@ -354,6 +354,44 @@ def cmd_scene(a) -> int:
     return 0
 
 
+def cmd_zoo(a) -> int:
+    from .zoo import hub
+
+    if a.action == "list":
+        idx = hub.load_index()["models"]
+        if not idx:
+            print(f"the zoo index {hub.index_path()} lists no models yet")
+            return 0
+        print("| model | role | params | trained on | held-out | MB | here |")
+        print("|---|---|---|---|---|---|---|")
+        for name, e in idx.items():
+            try:
+                hub.resolve(name)
+                here = "yes"
+            except Exception:
+                here = "no (zoo pull)"
+            s = e.get("summary", {})
+            head = ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in s.items())
+            print(f"| {name} | {e['role']} | {e['params']:,} | {e['data']} | {head} | "
+                  f"{sum(f['bytes'] for f in e['files'].values()) / 1e6:.2f} | {here} |")
+        return 0
+    if not a.name:
+        raise UsageError(f"zoo {a.action} needs a model name (ARCH.TAG)" + (" and a checkpoint folder" if a.action == "push" else ""))
+    if a.action == "info":
+        d = hub.resolve(a.name)
+        print((d / "card.md").read_text() if (d / "card.md").is_file() else json.dumps(hub.load_index()["models"][a.name], indent=2))
+        return 0
+    if a.action == "pull":
+        d = hub.pull(a.name, a.base_url, progress=not a.quiet)
+        print(f"{a.name}: verified in {d}")
+        return 0
+    if not a.checkpoint or not a.to:
+        raise UsageError("zoo push needs --checkpoint FOLDER and --to DIR (e.g. zoo/weights for an embedded default)")
+    e = hub.push(a.checkpoint, a.name, a.to)
+    print(f"{a.name}: {len(e['files'])} files published to {e['url']}; index {hub.index_path()} updated")
+    return 0
+
+
 def cmd_demo(a) -> int:
     from .demo import run_demo
 
@@ -504,6 +542,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("spec", help="clutter spec JSON file")
     s.add_argument("--out", help="write the settled spec here")
     s.set_defaults(fn=cmd_scene)
+
+    z = sub.add_parser("zoo", help="list, inspect, pull and publish trained checkpoints",
+                       description="The zoo index (zoo/index.json) lists trained checkpoints ARCH.TAG with the sha256 of every "
+                                   "file. list: every model and whether it is here; info: its model card; pull: fetch it into the "
+                                   "cache ($CLUTTERBENCH_ZOO or ~/.cache/clutterbench/zoo), verifying every file; push: publish a "
+                                   "checkpoint folder to a directory and write its index entry. Anything that takes a checkpoint "
+                                   "folder (eval --checkpoint) also takes a zoo name.")
+    z.add_argument("action", choices=["list", "info", "pull", "push"])
+    z.add_argument("name", nargs="?", help="zoo model name, ARCH.TAG")
+    z.add_argument("--from", dest="base_url", metavar="URL", help="pull: base URL other than the index's")
+    z.add_argument("--checkpoint", help="push: the checkpoint folder to publish")
+    z.add_argument("--to", help="push: destination directory (inside this repository: an embedded default, at most 5 MB)")
+    z.add_argument("--quiet", action="store_true", help="no progress bars")
+    z.set_defaults(fn=cmd_zoo)
 
     m = sub.add_parser("demo", help="the main job on the embedded default: datagen -> train -> eval, prints the table")
     m.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")

@@ -396,37 +396,15 @@ def _shuffled(items: Iterable, size: int, rng: np.random.Generator) -> Iterator:
         yield buf[j]
 
 
-class ShardIterable(IterableDataset):
-    """Decoded, viewed samples streamed from shard files, an exact cover per epoch over ranks x workers.
+class _ShardSplit(IterableDataset):
+    """What ``ShardIterable`` and ``ShardBatches`` share: the shard list, rank and world size, the
+    per-epoch shard order and the exact-cover split (``split_plan``) over ranks x DataLoader workers."""
 
-    ``shards`` are shard files (e.g. ``manifest.shard_paths(...)``). ``view`` maps a raw sample (see
-    ``read_shard``) to a training item, or to None to drop it; it runs after the split, so the
-    unfiltered stream is what the ranks and workers partition. The split follows ``split_plan`` with
-    consumer = rank * num_workers + worker_id over world_size * num_workers consumers; every rank
-    must pass the same shard list and use the same DataLoader ``num_workers``. ``rank``/``world_size`` default to
-    ``torch.distributed`` when it is initialised (read when the DataLoader hands the dataset to
-    its workers or starts iterating), else 0 and 1.
-
-    With ``shuffle`` the shard order is permuted per epoch from (seed, epoch), the same on every
-    rank, and each consumer passes its items through a ``buffer_size`` shuffle buffer seeded from
-    (seed, epoch, consumer). Without it each consumer reads its shards in the given order. The same
-    seed and epoch give the same sequence. ``set_epoch`` must be called before the DataLoader
-    starts iterating (persistent workers keep the epoch they started with).
-
-    Ranks may get different numbers of items (shards differ in size, filters drop items): a DDP
-    loop must stop all ranks together (e.g. a fixed step count or ``Join``).
-    ``samples`` (per-shard sample counts, from the manifest) enables ``num_samples()``.
-    """
-
-    def __init__(self, shards: list[str | os.PathLike], view: Callable[[dict], Any | None] = identity, shuffle: bool = True,
-                 seed: int = 0, buffer_size: int = 1000, rank: int | None = None, world_size: int | None = None,
-                 samples: list[int] | None = None) -> None:
-        super().__init__()
+    def _init_split(self, shards: list[str | os.PathLike], shuffle: bool, seed: int, rank: int | None, world_size: int | None,
+                    samples: list[int] | None) -> None:
         self.shards = [Path(s) for s in shards]
         if not self.shards:
             raise ValueError("shard list is empty; expected at least one shard file")
-        if buffer_size < 1:
-            raise ValueError(f"buffer_size {buffer_size} must be >= 1")
         if seed < 0:
             raise ValueError(f"seed {seed} must be >= 0")
         if (rank is None) != (world_size is None):
@@ -442,10 +420,8 @@ class ShardIterable(IterableDataset):
                 raise ValueError(f"samples lists {len(samples)} counts for {len(self.shards)} shards; expected one count per shard")
             if any(s < 0 for s in samples):
                 raise ValueError(f"samples {samples} holds a negative count; expected counts >= 0")
-        self.view = view
         self.shuffle = shuffle
         self.seed = seed
-        self.buffer_size = buffer_size
         self.rank, self.world_size = rank, world_size
         self.samples = samples
         self.epoch = 0
@@ -458,7 +434,7 @@ class ShardIterable(IterableDataset):
         self.epoch = int(epoch)
 
     def num_samples(self) -> int:
-        """Total samples over all shards (before the view's filter), from ``samples``."""
+        """Total samples over all shards (before any filter), from ``samples``."""
         if self.samples is None:
             raise ValueError("num_samples needs the per-shard sample counts; pass samples=[s['samples'] for s in manifest shards]")
         return sum(self.samples)
@@ -494,6 +470,39 @@ class ShardIterable(IterableDataset):
         """``(shard, stride, offset)`` that a consumer reads this epoch (see ``split_plan``)."""
         order = self.shard_order()
         return [(self.shards[order[p]], stride, offset) for p, stride, offset in split_plan(len(order), n_consumers, consumer)]
+
+
+class ShardIterable(_ShardSplit):
+    """Decoded, viewed samples streamed from shard files, an exact cover per epoch over ranks x workers.
+
+    ``shards`` are shard files (e.g. ``manifest.shard_paths(...)``). ``view`` maps a raw sample (see
+    ``read_shard``) to a training item, or to None to drop it; it runs after the split, so the
+    unfiltered stream is what the ranks and workers partition. The split follows ``split_plan`` with
+    consumer = rank * num_workers + worker_id over world_size * num_workers consumers; every rank
+    must pass the same shard list and use the same DataLoader ``num_workers``. ``rank``/``world_size`` default to
+    ``torch.distributed`` when it is initialised (read when the DataLoader hands the dataset to
+    its workers or starts iterating), else 0 and 1.
+
+    With ``shuffle`` the shard order is permuted per epoch from (seed, epoch), the same on every
+    rank, and each consumer passes its items through a ``buffer_size`` shuffle buffer seeded from
+    (seed, epoch, consumer). Without it each consumer reads its shards in the given order. The same
+    seed and epoch give the same sequence. ``set_epoch`` must be called before the DataLoader
+    starts iterating (persistent workers keep the epoch they started with).
+
+    Ranks may get different numbers of items (shards differ in size, filters drop items): a DDP
+    loop must stop all ranks together (e.g. a fixed step count or ``Join``).
+    ``samples`` (per-shard sample counts, from the manifest) enables ``num_samples()``.
+    """
+
+    def __init__(self, shards: list[str | os.PathLike], view: Callable[[dict], Any | None] = identity, shuffle: bool = True,
+                 seed: int = 0, buffer_size: int = 1000, rank: int | None = None, world_size: int | None = None,
+                 samples: list[int] | None = None) -> None:
+        super().__init__()
+        self._init_split(shards, shuffle, seed, rank, world_size, samples)
+        if buffer_size < 1:
+            raise ValueError(f"buffer_size {buffer_size} must be >= 1")
+        self.view = view
+        self.buffer_size = buffer_size
 
     def _items(self, plan: list[tuple[Path, int, int]]) -> Iterator:
         view = self.view

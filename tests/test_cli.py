@@ -8,7 +8,7 @@ import pytest
 from clutterbench.cli import main
 
 SUBCOMMANDS = ["datagen", "datagen clutters", "datagen directions", "datagen dynamics", "datagen grasps", "datagen all",
-               "datagen regenerate", "data", "train", "eval", "view", "demo"]
+               "datagen regenerate", "data", "train", "eval", "view", "zoo", "demo"]
 
 
 @pytest.mark.parametrize("cmd", SUBCOMMANDS)

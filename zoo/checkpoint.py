@@ -48,8 +48,16 @@ def save_checkpoint(model: torch.nn.Module, directory: str | os.PathLike, traini
 
 
 def load_checkpoint(directory: str | os.PathLike) -> torch.nn.Module:
-    """Rebuild the model from ``config.json`` and load its weights (strict); eval mode."""
+    """Rebuild the model from ``config.json`` and load its weights (strict); eval mode.
+
+    ``directory`` is a checkpoint folder or a zoo name (``ARCH.TAG`` from ``zoo/index.json``), whose
+    files are verified against the index first."""
     directory = Path(directory)
+    if not directory.exists() and "/" not in str(directory) and str(directory).count(".") == 1:
+        from .hub import load_index, resolve
+
+        if str(directory) in load_index()["models"]:
+            directory = resolve(str(directory))
     for name in (CONFIG, WEIGHTS):
         if not (directory / name).is_file():
             raise CheckpointError(f"{directory} is not a checkpoint: {name} is missing (train one with `clutterbench train`)")
@@ -57,7 +65,14 @@ def load_checkpoint(directory: str | os.PathLike) -> torch.nn.Module:
         config = json.load(f)
     if str(config.get("format_version", "")).split(".")[0] != CHECKPOINT_FORMAT.split(".")[0]:
         raise CheckpointError(f"{directory} has checkpoint format {config.get('format_version')!r}; this clutterbench reads {CHECKPOINT_FORMAT}")
-    model = create_model(config["arch"], **config["model"])
+    from ..models import UnknownModelError
+
+    try:
+        model = create_model(config["arch"], **config["model"])
+    except UnknownModelError as e:
+        raise CheckpointError(f"{directory} holds architecture {config['arch']!r}, which this clutterbench does not have ({e})") from None
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"the config in {directory} does not fit architecture {config['arch']!r} of this clutterbench: {e}") from None
     state = load_file(str(directory / WEIGHTS))
     try:
         model.load_state_dict(state, strict=True)

@@ -1,0 +1,77 @@
+"""The zoo index: publish a checkpoint, list it, pull it over HTTP with every sha256 checked, load it
+by name; tampering and unknown names are caught."""
+
+import json
+import threading
+
+import pytest
+import torch
+
+from clutterbench.cli import main
+from clutterbench.datasets.store import serve
+from clutterbench.zoo import hub
+from clutterbench.zoo.checkpoint import CheckpointError, load_checkpoint
+from clutterbench.zoo.train import TrainConfig, train
+
+SMALL = dict(sa_centers=[32, 8], sa_neighbors=[16, 8], sa_mlps=[[16, 32], [32, 64]], global_mlp=[64], fp_mlps=[[64], [64], [64]], head_hidden=[32])
+
+
+@pytest.fixture
+def zoo_env(tmp_path, monkeypatch):
+    monkeypatch.setenv("CLUTTERBENCH_ZOO_INDEX", str(tmp_path / "index.json"))
+    monkeypatch.setenv("CLUTTERBENCH_ZOO", str(tmp_path / "cache"))
+    return tmp_path
+
+
+def test_push_list_pull_load(tiny, zoo_env, capsys):
+    ck = zoo_env / "ck"
+    train("ldp-particle", tiny["dynamics"], ck, TrainConfig(max_steps=2, batch_size=4), overrides=SMALL, progress=False)
+    remote = zoo_env / "remote"
+    assert main(["zoo", "push", "ldp-particle.tiny", "--checkpoint", str(ck), "--to", str(remote)]) == 0
+    idx = json.loads((zoo_env / "index.json").read_text())
+    e = idx["models"]["ldp-particle.tiny"]
+    assert e["role"] == "dynamics" and e["data"] == "demo-dynamics@0.1.0" and set(e["files"]) == set(hub.FILES)
+    capsys.readouterr()
+    assert main(["zoo", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "| ldp-particle.tiny | dynamics |" in out and "| no (zoo pull) |" in out
+    with pytest.raises(CheckpointError, match="not in the local cache.*zoo pull ldp-particle.tiny"):
+        load_checkpoint("ldp-particle.tiny")
+    server = serve(remote, port=0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        assert main(["zoo", "pull", "ldp-particle.tiny", "--from", url, "--quiet"]) == 0
+    finally:
+        server.shutdown()
+        server.server_close()
+    a, b = load_checkpoint("ldp-particle.tiny"), load_checkpoint(ck)
+    x = [torch.randn(2, 64, 3), torch.randn(2, 64, 3), torch.nn.functional.normalize(torch.randn(2, 3), dim=1)]
+    assert torch.equal(a.predict_proba(*x), b.predict_proba(*x))
+    assert main(["zoo", "info", "ldp-particle.tiny"]) == 0
+    assert "# ldp-particle" in capsys.readouterr().out
+    # a tampered file in the cache is refused before loading
+    w = zoo_env / "cache" / "ldp-particle.tiny" / "model.safetensors"
+    data = bytearray(w.read_bytes())
+    data[len(data) // 2] ^= 1
+    w.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="does not match the index: model.safetensors has sha256"):
+        load_checkpoint("ldp-particle.tiny")
+
+
+def test_bad_names_and_limits(tiny, zoo_env, monkeypatch, capsys):
+    assert main(["zoo", "info", "ldp-magic.x"]) == 2
+    assert "unknown zoo model 'ldp-magic.x'" in capsys.readouterr().err
+    ck = zoo_env / "ck"
+    train("ldp-particle", tiny["dynamics"], ck, TrainConfig(max_steps=1, batch_size=4), overrides=SMALL, progress=False)
+    with pytest.raises(ValueError, match="must start with the checkpoint's architecture 'ldp-particle'"):
+        hub.push(ck, "rd-gnn.x", str(zoo_env / "r"))
+    with pytest.raises(ValueError, match="must look like ARCH.TAG"):
+        hub.push(ck, "ldp-particle", str(zoo_env / "r"))
+    monkeypatch.setattr(hub, "REPO_ROOT", zoo_env)
+    monkeypatch.setattr(hub, "MAX_EMBEDDED_BYTES", 1000)
+    with pytest.raises(ValueError, match="embedded zoo models must be at most"):
+        hub.push(ck, "ldp-particle.big", str(zoo_env / "weights"))
+    monkeypatch.setattr(hub, "MAX_EMBEDDED_BYTES", 5 * 1024 * 1024)
+    e = hub.push(ck, "ldp-particle.small", str(zoo_env / "weights"))
+    assert e["url"] == "repo:weights" and hub.resolve("ldp-particle.small") == zoo_env / "weights" / "ldp-particle.small"
