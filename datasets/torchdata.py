@@ -642,15 +642,72 @@ def _index_vectorised(buf: np.ndarray) -> _TarIndex | None:
     exactly to the next header) rules out look-alike blocks inside payloads. Anything else (GNU long
     names, name prefixes, per-member pax paths, truncation, a repeated field, ...) returns None.
     """
-    n = len(buf)
-    nblk = n // _BLOCK
+    nblk = len(buf) // _BLOCK
     if nblk == 0:
         return None
+    cand = _predicted_headers(buf, nblk)
+    if cand is not None:
+        index = _index_candidates(buf, nblk, cand)
+        if index is not None:
+            return index
     cand = np.flatnonzero(_column(buf, nblk, 256, "<u8") == _MAGIC_AT_256)
+    return _index_candidates(buf, nblk, cand)
+
+
+def _predicted_headers(buf: np.ndarray, nblk: int) -> np.ndarray | None:
+    """Header blocks of a shard whose samples all span the same blocks, predicted from the first
+    sample (read header by header) and its stride, up to the first predicted sample that lacks the
+    magic; None if the first sample is unusual. ``_index_candidates`` verifies the prediction."""
+    mv = memoryview(buf)
+    magic = _MAGIC_AT_256.to_bytes(8, "little")
+    rel: list[int] = []
+    key = pax = boundary = None
+    blk = 0
+    while blk < nblk:
+        hdr = mv[blk * _BLOCK:(blk + 1) * _BLOCK]
+        if hdr[256:264].tobytes() != magic:
+            return None
+        try:
+            size = int(hdr[124:135].tobytes(), 8)
+        except ValueError:
+            return None
+        if hdr[156] == 120:  # pax header of the next member
+            if pax is not None:
+                return None
+            pax = blk
+        elif hdr[156] in (48, 0, 55):
+            k = hdr[:100].tobytes().split(b"\x00", 1)[0].split(b".", 1)[0]
+            if key is None:
+                key = k
+            elif k != key:
+                boundary = pax if pax is not None else blk
+                break
+            if pax is not None:
+                rel.append(pax)
+                pax = None
+            rel.append(blk)
+        else:
+            return None
+        blk += 1 + (size + _BLOCK - 1) // _BLOCK
+    if boundary is None:
+        return None
+    blk = boundary
+    stride = blk  # sample 1 starts where the first sample's last member ended
+    ns = nblk // stride
+    cand = (np.arange(ns)[:, None] * stride + np.asarray(rel)[None, :])
+    cand = cand[cand[:, -1] < nblk]
+    ok = (_column(buf, nblk, 256, "<u8")[cand] == _MAGIC_AT_256).all(1)
+    ns = int(np.argmin(ok)) if not ok.all() else len(ok)
+    return cand[:ns].ravel() if ns else None
+
+
+def _index_candidates(buf: np.ndarray, nblk: int, cand: np.ndarray) -> _TarIndex | None:
+    """``_index_vectorised`` from candidate header blocks (ascending; the true headers must be a prefix of them)."""
     if len(cand) == 0 or cand[0] != 0:
         return None
-    digits = _column(buf, nblk, 124, np.dtype((np.void, 11)))[cand].view(np.uint8).reshape(-1, 11) - np.uint8(48)
-    if (digits > 7).any() or (_column(buf, nblk, 264, np.uint8)[cand] != 48).any():
+    head = _column(buf, nblk, 0, np.dtype((np.void, 160)))[cand].view(np.uint8).reshape(-1, 160)  # name .. typeflag
+    digits = head[:, 124:135] - np.uint8(48)
+    if (digits > 7).any():
         return None
     size = (digits @ _OCTAL_WEIGHTS).astype(np.int64)
     nxt = cand + 1 + (size + _BLOCK - 1) // _BLOCK
@@ -659,65 +716,73 @@ def _index_vectorised(buf: np.ndarray) -> _TarIndex | None:
     end = int(nxt[last])
     if end >= nblk or buf[end * _BLOCK:(end + 1) * _BLOCK].any():  # the chain must stop at an end-of-archive block
         return None
-    cand, size = cand[:last + 1], size[:last + 1]
-    kind = _column(buf, nblk, 156, np.uint8)[cand]
+    cand, size, head = cand[:last + 1], size[:last + 1], head[:last + 1]
+    kind = head[:, 156]
     regular = (kind == 48) | (kind == 0) | (kind == 55)
-    pax = kind == 120
-    if not (regular | pax).all():
-        return None
-    if pax.any():
+    if not regular.all():
+        pax = kind == 120
+        if not (regular | pax).all():
+            return None
         p = np.flatnonzero(pax)
         if p[-1] == len(cand) - 1 or not regular[p + 1].all():
             return None
         s0 = int(size[p[0]])
         if s0 > _BLOCK or (size[p] != s0).any():
             return None
-        records = _column(buf, nblk, 0, np.dtype((np.void, s0)))[cand[p] + 1] if s0 else None
-        if s0 and not (records == records[0]).all():
-            return None
-        try:
-            if s0 and _pax_records(records[0].tobytes()) != (None, None):
+        if s0:
+            records = _column(buf, nblk, 0, np.dtype((np.void, s0)))[cand[p] + 1]
+            if not (records == records[0]).all():
                 return None
-        except ValueError:
-            return None
+            try:
+                if _pax_records(records[0].tobytes()) != (None, None):
+                    return None
+            except ValueError:
+                return None
     members, msize = cand[regular], size[regular]
     if _column(buf, nblk, 345, np.uint8)[members].any():  # ustar name prefixes
         return None
-    names = _column(buf, nblk, 0, np.dtype((np.void, 100)))[members].view(np.uint8).reshape(-1, 100)
+    names = head[regular, :100]
     start = (members + 1) * _BLOCK
     index = _group_periodic(names, start, msize)
     return index if index is not None else _group_general(names, start, msize)
+
+
+_KEY_HASH = np.random.default_rng(0).random(100) + 1.0  # weights telling consecutive keys apart (equal hashes only cost a fallback)
 
 
 def _group_periodic(names: np.ndarray, start: np.ndarray, size: np.ndarray) -> _TarIndex | None:
     """Group member names (rows of 100 bytes) when every sample has the same fields in the same order
     and all keys have one length (our writer's shards); None otherwise."""
     nm = len(names)
-    if (names == 47).any():  # a '/' moves the split point
+    row0 = names[0].tobytes()
+    d = row0.find(b".")
+    if d <= 0:
         return None
-    row0 = names[0]
-    dots = np.flatnonzero(row0 == 46)
-    if not len(dots) or dots[0] == 0:
+    key0 = row0[:d + 1]
+    per = 1
+    while per < nm and names[per, :d + 1].tobytes() == key0:  # members of the first sample
+        per += 1
+    if nm % per or b"/" in names[:per].tobytes():
         return None
-    d = int(dots[0])
-    keycols = names[:, :d]
-    same = (keycols == row0[:d]).all(1)
-    per = int(np.argmin(same)) if not same.all() else nm
-    if nm % per:
+    ns = nm // per
+    keyb = np.ascontiguousarray(names[:, :d])
+    raw = keyb.tobytes()
+    if b"." in raw or b"\x00" in raw or b"/" in raw or not (names[:, d] == 46).all():
         return None
-    g = names.reshape(nm // per, per, 100)
-    if not (names[:, d] == 46).all() or (keycols == 46).any() or (keycols == 0).any():
+    tails = np.ascontiguousarray(names[:, d:]).tobytes()
+    if tails != tails[:per * (100 - d)] * ns:  # the first sample's field sequence everywhere
         return None
-    if not (g[:, :, d:] == g[0, :, d:]).all():  # the first sample's field sequence everywhere
+    kb = keyb.reshape(ns, per, d)
+    if per > 1 and not (kb[:, 1:] == kb[:, :1]).all():
         return None
-    keys = np.ascontiguousarray(g[:, 0, :d])
-    if not (g[:, 1:, :d] == keys[:, None, :]).all() or (len(keys) > 1 and not (keys[1:] != keys[:-1]).any(1).all()):
+    h = kb[:, 0].astype(np.float64) @ _KEY_HASH[:d]
+    if ns > 1 and (h[1:] == h[:-1]).any():  # consecutive samples with one key (or a hash tie): the sequential walk decides
         return None
-    fields = [g[0, j, d + 1:].tobytes().split(b"\x00", 1)[0].decode("utf-8", "surrogateescape") for j in range(per)]
+    fields = [names[j, d + 1:].tobytes().split(b"\x00", 1)[0].decode("utf-8", "surrogateescape") for j in range(per)]
     if len(set(fields)) != per or not all(fields):
         return None
-    return _TarIndex([k.decode("utf-8", "surrogateescape") for k in keys.view(f"S{d}").ravel().tolist()], fields,
-                     start.reshape(-1, per), size.reshape(-1, per))
+    keys = [k.decode("utf-8", "surrogateescape") for k in keyb[::per].view(f"S{d}").ravel().tolist()]
+    return _TarIndex(keys, fields, start.reshape(ns, per), size.reshape(ns, per))
 
 
 def _group_general(names: np.ndarray, start: np.ndarray, size: np.ndarray) -> _TarIndex | None:
@@ -1041,11 +1106,12 @@ def _json_dtype(d: Any) -> np.dtype:
     return np.dtype(d)
 
 
-def _readinto_all(f, dest: np.ndarray) -> int:
+def _readinto_all(f, dest: np.ndarray, chunk: int = 1 << 20) -> int:
+    """Fill ``dest`` from ``f`` (1 MiB reads: measured a little faster than one big read); bytes read."""
     view = memoryview(dest)
     n = 0
     while n < len(view):
-        got = f.readinto(view[n:])
+        got = f.readinto(view[n:n + chunk])
         if not got:
             break
         n += got
@@ -1197,8 +1263,9 @@ class _Pool:
     field. When shards join, the rows left and the new ones are shuffled together.
     """
 
-    def __init__(self, store: _Store, specs: _Specs, fields: list[tuple[str, str]], json_fields: list[tuple[str, np.dtype]]) -> None:
-        self.store, self.specs, self.fields = store, specs, fields
+    def __init__(self, store: _Store, specs: _Specs, fields: list[tuple[str, str]], json_fields: list[tuple[str, np.dtype]],
+                 batch_size: int) -> None:
+        self.store, self.specs, self.fields, self.batch_size = store, specs, fields, batch_size
         self.json_names = [n for n, _ in json_fields]
         self.table = np.empty((0, 3 + 2 * len(fields)), np.int64)
         self.json = {n: np.empty(0, d) for n, d in json_fields}
@@ -1231,14 +1298,18 @@ class _Pool:
         self._new = []
         table = np.concatenate(tables)
         json_cols = {n: np.concatenate(p) if len(p) > 1 else p[0] for n, p in json_parts.items()}
-        if rng is not None and len(table) > 1:
-            perm = rng.permutation(len(table))
+        perm = rng.permutation(len(table)) if rng is not None and len(table) > 1 else None
+        one_space = len(table) == 0 or bool((table[:, 2] == table[0, 2]).all())
+        if perm is not None and not one_space:  # group each batch's rows by space: one gather per space, then one concatenate
+            spaces = table[perm, 2]
+            perm = perm[np.argsort((np.arange(len(perm)) // self.batch_size) * (int(spaces.max()) + 1) + spaces, kind="stable")]
+        if perm is not None:
             table = table[perm]
             json_cols = {n: v[perm] for n, v in json_cols.items()}
             keys = [keys[i] for i in perm.tolist()]
         self.table, self.json, self.keys, self.pos = table, json_cols, keys, 0
+        self.one_space = one_space
         if len(table):
-            self.one_space = bool((table[:, 2] == table[0, 2]).all())
             self.uniform = [bool(table[0, 4 + 2 * i] >= 0 and (table[:, 4 + 2 * i] == table[0, 4 + 2 * i]).all())
                             for i in range(len(self.fields))]
             slots = table[:, 0]
@@ -1266,6 +1337,14 @@ class _Pool:
             if not nbytes:
                 return np.empty((b,) + shape, dtype)
             return self.store.window(int(rows[0, 2]), nbytes)[off].view(dtype).reshape((b,) + shape)
+        spaces = rows[:, 2]
+        if self.uniform[i]:  # one layout, several spaces, rows grouped by space (see settle)
+            dtype, shape, nbytes = self.specs.items[int(spec[0])]
+            if not nbytes:
+                return np.empty((b,) + shape, dtype)
+            cuts = [0, *(np.flatnonzero(spaces[1:] != spaces[:-1]) + 1).tolist(), b]
+            parts = [self.store.window(int(spaces[lo]), nbytes)[off[lo:hi]] for lo, hi in zip(cuts[:-1], cuts[1:])]
+            return (np.concatenate(parts) if len(parts) > 1 else parts[0]).view(dtype).reshape((b,) + shape)
         ids = np.unique(spec).tolist()
         slow_rows = np.flatnonzero(spec < 0).tolist()
         slow = [held[int(rows[r, 0])].slow[i][int(rows[r, 1])] for r in slow_rows]
@@ -1275,7 +1354,6 @@ class _Pool:
             raise ValueError(f"field {name!r} has shapes {shapes} in one batch; expected one shape (shards whose arrays differ cannot share a batch)")
         shape = shapes[0]
         out = np.empty((b,) + shape, np.result_type(*[d for d, _, _ in layouts], *[a.dtype for a in slow]))
-        spaces = rows[:, 2]
         for s in ids:
             if s < 0:
                 continue
@@ -1371,18 +1449,19 @@ class ShardBatches(_ShardSplit):
         hold = self.shuffle_shards_in_memory if self.shuffle else 1
         store = _Store(self.io, region, min(hold + 1, len(plan)))  # + 1: the next shard joins before the last rows are taken
         specs = _Specs()
-        pool = _Pool(store, specs, self.fields, self.json_fields)
-        pending = plan[::-1]
+        pool = _Pool(store, specs, self.fields, self.json_fields, self.batch_size)
         held: dict[int, _Slot] = {}
-        sid = 0
+        sid = nxt = advised = 0
         try:
             while True:
                 loaded = False
-                while pending and (len(held) < hold or pool.left < self.batch_size):
-                    path, stride, offset = pending.pop()
+                while nxt < len(plan) and (len(held) < hold or pool.left < self.batch_size):
+                    while self.readahead and advised < min(nxt + hold + 1, len(plan)):  # keep the kernel reading ahead
+                        _readahead(plan[advised][0])
+                        advised += 1
+                    path, stride, offset = plan[nxt]
+                    nxt += 1
                     slot = self._load(store, specs, path, stride, offset)
-                    if self.readahead and pending:
-                        _readahead(pending[-1][0])
                     if slot.count == 0:
                         store.release(slot.space, slot.base)
                         continue

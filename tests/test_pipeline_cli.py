@@ -43,5 +43,7 @@ def test_demo_runs_and_prints_the_table(tmp_path, capsys):
     out = capsys.readouterr().out
     for m in ("naive", "wo-dp", "oracle"):
         assert f"| {m} |" in out
+    for kind in ("clutters", "directions", "dynamics"):  # the demo rebuilds the committed datasets byte for byte
+        assert f"demo-{kind}@0.1.0: byte for byte the committed dataset" in out
     res = json.loads((tmp_path / "demo" / "eval" / "results.json").read_text())
     assert res["metrics"]["oracle"]["success_rate"] >= res["metrics"]["naive"]["success_rate"]
