@@ -30,3 +30,15 @@ def tiny(tiny_store):
     from clutterbench.datasets.registry import open_dataset
 
     return {k: open_dataset(f"demo-{k}@{TINY_VERSION}", store=tiny_store) for k in ("clutters", "directions", "dynamics", "grasps")}
+
+
+@pytest.fixture(autouse=True)
+def _empty_registry(tmp_path_factory, monkeypatch):
+    """Tests make their own datasets (often named demo-*@0.1.0 with tiny configs): keep the repository's
+    committed registry out of their way unless a test asks for it (see `real_registry`)."""
+    monkeypatch.setenv("CLUTTERBENCH_REGISTRY", str(tmp_path_factory.mktemp("registry")))
+
+
+@pytest.fixture
+def real_registry(monkeypatch):
+    monkeypatch.delenv("CLUTTERBENCH_REGISTRY", raising=False)

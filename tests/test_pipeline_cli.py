@@ -36,7 +36,7 @@ def test_cli_end_to_end(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_demo_runs_and_prints_the_table(tmp_path, capsys):
+def test_demo_runs_and_prints_the_table(tmp_path, capsys, real_registry):
     from clutterbench.demo import run_demo
 
     assert run_demo(tmp_path / "demo", quiet=True) == 0

@@ -13,6 +13,7 @@ import pytest
 import torch
 from clutterbench.datasets.shards import ShardSetWriter
 from clutterbench.datasets.torchdata import (
+    ShardBatches,
     ShardIterable,
     collate,
     decode_npy,
@@ -20,6 +21,7 @@ from clutterbench.datasets.torchdata import (
     grasps_view,
     identity,
     load_scenes,
+    pairs_batches,
     pairs_view,
     read_shard,
     scenes_view,
@@ -381,3 +383,217 @@ def test_worker_batches_match_in_process_batches(shard_sets):
     assert list(copy) == list(batch) and copy["key"] == batch["key"]
     assert all(torch.equal(copy[k], batch[k]) and copy[k].dtype == batch[k].dtype for k in batch if k != "key")
     copy["pts_i"] += 1  # rebuilt tensors are writable
+
+
+# --- ShardBatches (batched fast path) ----------------------------------------------------------
+
+
+PAIR_FIELDS = ("pts_i", "pts_j", "direction", "moved")
+
+
+def batch_rows(batches) -> dict[str, dict[str, torch.Tensor]]:
+    """key -> {field: row} over batches (every key once)."""
+    rows = {}
+    for b in batches:
+        assert set(b) == {*PAIR_FIELDS, "key"} and all(len(b[f]) == len(b["key"]) for f in PAIR_FIELDS)
+        for i, key in enumerate(b["key"]):
+            assert key not in rows, key
+            rows[key] = {f: b[f][i] for f in PAIR_FIELDS}
+    return rows
+
+
+def batch_keys(ds, num_workers: int) -> list[str]:
+    return [k for b in DataLoader(ds, batch_size=None, num_workers=num_workers) for k in b["key"]]
+
+
+@pytest.mark.parametrize("n_shards", [1, 3, 7])
+@pytest.mark.parametrize("num_workers", [0, 2])
+@pytest.mark.parametrize("world_size", [1, 2, 3])
+def test_shard_batches_epoch_is_exact_cover(shard_sets, n_shards, num_workers, world_size):
+    paths, counts, keys = shard_sets[n_shards]
+    adjacent = {k for p in paths for s in read_shard(p) if s["json"]["adjacent"] for k in [s["__key__"]]}
+    for adjacent_only, expected in ((False, keys), (True, adjacent)):
+        got = []
+        for rank in range(world_size):
+            ds = pairs_batches(paths, batch_size=4, adjacent_only=adjacent_only, seed=3, rank=rank, world_size=world_size, samples=counts)
+            ds.set_epoch(1)
+            got += batch_keys(ds, num_workers)
+        assert len(got) == len(expected) and sorted(got) == sorted(expected), (adjacent_only, ds.num_samples())
+
+
+def test_shard_batches_equal_shard_iterable_with_pairs_view(shard_sets):
+    paths = shard_sets[7][0] + shard_sets[3][0]  # tiny shards (fewer samples than a batch) and bigger ones
+    for adjacent_only in (True, False):
+        ref = batch_rows(DataLoader(ShardIterable(paths, view=pairs_view(adjacent_only), seed=1), batch_size=6, collate_fn=collate))
+        for io in ("read", "mmap"):
+            batches = list(pairs_batches(paths, batch_size=16, adjacent_only=adjacent_only, seed=5, io=io))
+            assert all(len(b["key"]) == 16 for b in batches[:-1]) and 0 < len(batches[-1]["key"]) <= 16
+            b0 = batches[0]
+            assert b0["pts_i"].dtype == torch.float32 and b0["pts_i"].shape == (16, R, 3) and b0["direction"].shape == (16, 3)
+            assert b0["moved"].dtype == torch.float32 and b0["moved"].shape == (16,)
+            got = batch_rows(batches)
+            assert got.keys() == ref.keys()
+            for key, row in ref.items():
+                for f in PAIR_FIELDS:
+                    assert torch.equal(got[key][f], row[f]) and got[key][f].dtype == row[f].dtype, (key, f)
+    # without shuffle: ShardIterable's order, in full batches across shard boundaries
+    plain = pairs_batches(paths, batch_size=7, shuffle=False)
+    assert batch_keys(plain, 0) == loader_keys(ShardIterable(paths, view=pairs_view(), shuffle=False), 0)
+    assert [len(b["key"]) for b in plain][:-1] == [7] * (len(batch_keys(plain, 0)) // 7 - (len(batch_keys(plain, 0)) % 7 == 0))
+
+
+def test_shard_batches_drop_last_and_worker_batches(shard_sets):
+    paths, _, keys = shard_sets[3]
+    sizes = [len(b["key"]) for b in DataLoader(pairs_batches(paths, batch_size=8, adjacent_only=False, drop_last=True),
+                                                 batch_size=None, num_workers=2)]
+    assert set(sizes) == {8} and len(keys) - 2 * 8 < sum(sizes) <= len(keys)  # each worker drops less than a batch
+    (batch,) = list(pairs_batches(shard_sets[1][0], batch_size=64, adjacent_only=False, shuffle=False))
+    copy = pickle.loads(pickle.dumps(batch))  # what a worker sends
+    assert copy["key"] == batch["key"] and all(torch.equal(copy[f], batch[f]) for f in PAIR_FIELDS)
+
+
+@pytest.mark.parametrize("num_workers", [0, 2])
+def test_shard_batches_order_is_seeded_per_epoch(shard_sets, num_workers):
+    paths, _, keys = shard_sets[7]
+
+    def run(ds):
+        return [(b["key"], b["pts_i"]) for b in DataLoader(ds, batch_size=None, num_workers=num_workers)]
+
+    ds = pairs_batches(paths, batch_size=5, adjacent_only=False, seed=11)
+    first, again = run(ds), run(ds)
+    assert [k for k, _ in first] == [k for k, _ in again] and all(torch.equal(a, b) for (_, a), (_, b) in zip(first, again))
+    order = [k for ks, _ in first for k in ks]
+    assert sorted(order) == sorted(keys) and order != keys
+    ds.set_epoch(1)
+    other = [k for ks, _ in run(ds) for k in ks]
+    assert sorted(other) == sorted(order) and other != order
+    ds.set_epoch(0)
+    assert [k for ks, _ in run(ds) for k in ks] == order
+    assert [k for ks, _ in run(pairs_batches(paths, batch_size=5, adjacent_only=False, seed=12)) for k in ks] != order
+
+
+def _raw_pairs(key: str, pts_i: bytes, moved) -> dict[str, bytes]:
+    return {"direction.npy": _npy(np.ones(3, np.float32)), "json": json.dumps({"moved": moved, "adjacent": True}).encode(),
+            "pts_i.npy": pts_i, "pts_j.npy": _npy(np.zeros((R, 3), np.float32))}
+
+
+def _npy_v2(a: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, a, version=(2, 0))
+    return buf.getvalue()
+
+
+def test_shard_batches_heterogeneous_npy_headers_fall_back(tmp_path):
+    rng = np.random.default_rng(4)
+    arrays = [rng.random((R, 3), dtype=np.float32) for _ in range(9)]
+    payloads = [_npy(a) for a in arrays]
+    payloads[2] = _npy_v2(arrays[2])  # same array, another header (format 2.0)
+    payloads[5] = _npy(np.asfortranarray(arrays[5]))  # Fortran order: decoded one by one
+    payloads[7] = _npy(arrays[7].astype(np.float64))  # another dtype: promoted in the batch, like torch.stack
+    w = ShardSetWriter(tmp_path, "dynamics", "train", 100)
+    for i, p in enumerate(payloads):
+        w.write_raw(f"c{i:09d}_o00_o01_d00", _raw_pairs(f"c{i:09d}", p, i % 2 == 1))
+    paths = [tmp_path / s.file for s in w.close()]
+    (batch,) = list(pairs_batches(paths, batch_size=64, shuffle=False))
+    assert batch["key"] == [f"c{i:09d}_o00_o01_d00" for i in range(9)]
+    assert batch["pts_i"].dtype == torch.float64
+    for i, a in enumerate(arrays):
+        want = a.astype(np.float64) if i != 7 else a.astype(np.float64)
+        assert np.array_equal(batch["pts_i"][i].numpy(), want), i
+    assert batch["moved"].tolist() == [float(i % 2) for i in range(9)]
+    # a different shape cannot share a batch: the error names the field
+    w = ShardSetWriter(tmp_path / "bad", "dynamics", "train", 100) if (tmp_path / "bad").mkdir() is None else None
+    for i in range(3):
+        w.write_raw(f"c{i:09d}_o00_o01_d00", _raw_pairs("", _npy(np.zeros((R + i % 2, 3), np.float32)), False))
+    bad = [tmp_path / "bad" / s.file for s in w.close()]
+    with pytest.raises(ValueError, match="field 'pts_i' has shapes"):
+        list(pairs_batches(bad, batch_size=4, shuffle=False))
+    assert [len(b["key"]) for b in pairs_batches(bad, batch_size=1, shuffle=False)] == [1, 1, 1]
+
+
+def test_shard_batches_truncated_or_incomplete_shard_is_named(shard_sets, tmp_path):
+    data = shard_sets[3][0][0].read_bytes()
+    for cut_at in (len(data) // 2 + 100, len(data) // 2 // 512 * 512):
+        cut = tmp_path / "cut.tar"
+        cut.write_bytes(data[:cut_at])
+        with pytest.raises(ValueError, match=r"shard .*cut\.tar ends inside a tar"):
+            list(pairs_batches([cut]))
+    w = ShardSetWriter(tmp_path, "dynamics", "train", 100)
+    w.write_raw("c000000000_o00_o01_d00", {"json": b'{"moved":true}', "pts_i.npy": _npy(np.zeros((R, 3), np.float32))})
+    (path,) = [tmp_path / s.file for s in w.close()]
+    with pytest.raises(ValueError, match=rf"shard .*{path.name} has no 'direction.npy' members"):
+        list(pairs_batches([path], adjacent_only=False))
+    with pytest.raises(ValueError, match="has no json field 'speed'"):
+        list(ShardBatches([path], fields=["pts_i.npy"], json_fields={"speed": torch.float32}))
+
+
+def test_shard_batches_json_scan_matches_json(tmp_path):
+    metas = [{"moved": True, "adjacent": False, "x": {"moved": False}}, {"adjacent": True, "moved": 0, "note": "a:{b}[c]"},
+             {"moved": 2.5e-3, "k": [1, {"adjacent": False}], "note": 'moved":1'}, {"moved": None, "adjacent": 1},
+             {"note": "no adjacent key", "moved": -7}, {"moved": 1e300, "adjacent": True, "s": "\u00e9\\\""}]
+    w = ShardSetWriter(tmp_path, "t", "train", 100)
+    for i, m in enumerate(metas):
+        w.write(f"k{i}", {"a.npy": np.full(2, i, np.int16), "json": m})
+    paths = [tmp_path / s.file for s in w.close()]
+    for flt in (None, {"adjacent": True}, lambda m: m["moved"] is not None and m["moved"] > 0):
+        ds = ShardBatches(paths, fields=["a.npy"], json_fields={"moved": torch.float64}, filter=flt, batch_size=64, shuffle=False)
+        kept = [i for i, m in enumerate(metas) if flt is None or (flt(m) if callable(flt) else m.get("adjacent", True) == True)]
+        (b,) = list(ds)
+        assert b["key"] == [f"k{i}" for i in kept] and b["a"].tolist() == [[i, i] for i in kept]
+        want = [np.nan if metas[i]["moved"] is None else float(metas[i]["moved"]) for i in kept]
+        np.testing.assert_array_equal(b["moved"].numpy(), np.array(want))
+    # compact writer JSON takes the vectorised scan; spaced JSON takes json.loads: same values
+    compact = [json.dumps(m, separators=(",", ":")).encode() for m in metas[:5]]
+    spaced = [json.dumps(m).encode() for m in metas[:5]]
+    for payloads in (compact, spaced):
+        w = ShardSetWriter(tmp_path / str(len(payloads[0])), "t", "train", 100) if (tmp_path / str(len(payloads[0]))).mkdir() is None else None
+        for i, p in enumerate(payloads):
+            w.write_raw(f"k{i}", {"a.npy": _npy(np.zeros(1, np.uint8)), "json": p})
+        (b,) = list(ShardBatches([w.dir / s.file for s in w.close()], fields={"z": "a.npy"}, json_fields=["moved"],
+                                 filter={"adjacent": True}, shuffle=False))
+        assert b["key"] == ["k1", "k2", "k3", "k4"] and b["moved"].dtype == torch.float32 and b["z"].shape == (4, 1)
+
+
+def test_vectorised_index_matches_sequential_walk(shard_sets, record_sets, tmp_path):
+    from clutterbench.datasets.torchdata import _index_sequential, _index_vectorised
+
+    paths = [*shard_sets[3][0], *shard_sets[7][0], *(p for ps in record_sets.values() for p in ps)]
+    for fmt in (tarfile.USTAR_FORMAT, tarfile.GNU_FORMAT, tarfile.PAX_FORMAT):  # other writers: vectorised or sequential, same result
+        path = tmp_path / f"f{fmt}.tar"
+        with tarfile.open(path, "w", format=fmt) as tar:
+            for name, data in [("a.x.npy", b"1"), ("a.json", b"{}"), ("sub/b.x.npy", b"22"), ("noext", b""), ("c.x.npy", b"333")]:
+                info = tarfile.TarInfo(name)
+                info.size = len(data)
+                tar.addfile(info, io.BytesIO(data))
+        paths.append(path)
+    vectorised = 0
+    for p in paths:
+        buf = np.fromfile(p, np.uint8)
+        seq = _index_sequential(buf, p)
+        assert seq.keys == [s["__key__"] for s in read_shard(p)]
+        vec = _index_vectorised(buf)
+        if vec is None:
+            continue
+        vectorised += 1
+        order = [vec.fields.index(f) for f in seq.fields]
+        assert vec.keys == seq.keys and sorted(vec.fields) == seq.fields
+        assert np.array_equal(vec.start[:, order], seq.start) and np.array_equal(vec.size[:, order], seq.size)
+    assert vectorised >= len(paths) - 3  # every ShardSetWriter shard takes the vectorised path
+
+
+def test_shard_batches_bad_arguments(shard_sets):
+    paths = shard_sets[3][0]
+    with pytest.raises(ValueError, match="batch_size 0"):
+        ShardBatches(paths, fields=["pts_i.npy"], batch_size=0)
+    with pytest.raises(ValueError, match="shuffle_shards_in_memory 0"):
+        ShardBatches(paths, fields=["pts_i.npy"], shuffle_shards_in_memory=0)
+    with pytest.raises(ValueError, match="io 'aio'"):
+        ShardBatches(paths, fields=["pts_i.npy"], io="aio")
+    with pytest.raises(ValueError, match="repeat"):
+        ShardBatches(paths, fields=["pts_i.npy"], json_fields=["pts_i"])
+    with pytest.raises(ValueError, match="one string"):
+        ShardBatches(paths, fields="pts_i.npy")
+    with pytest.raises(ValueError, match=r"rank 3 must be in \[0, world_size 2\)"):
+        pairs_batches(paths, rank=3, world_size=2)
+    with pytest.raises(ValueError, match="empty"):
+        pairs_batches([])

@@ -139,3 +139,22 @@ def test_regenerate_from_a_manifest_byte_for_byte(tiny, tmp_path, capsys):
     bad.write_text(json.dumps(m))
     assert main(["datagen", "regenerate", "demo-dynamics@0.1.0", "--manifest", str(bad), *st]) == 1
     assert f"shard {m['shards'][0]['file']} rebuilt with sha256" in capsys.readouterr().err
+
+
+def test_the_committed_registry_is_consistent(real_registry):
+    """Every committed manifest reads with this format, names itself, and its lineage points at
+    committed parents whose manifest bytes hash to what the child recorded."""
+    from clutterbench.datasets.manifest import load_manifest
+    from clutterbench.datasets.registry import committed_manifest_path, manifest_sha256
+
+    names = committed()
+    assert ("demo-dynamics", "0.1.0") in names
+    for name, version in names:
+        path = committed_manifest_path(name, version)
+        m = load_manifest(path.parent)
+        assert (m["name"], m["version"]) == (name, version) and m["kind"] == name.rsplit("-", 1)[1]
+        assert m["shards"] and all(len(s["sha256"]) == 64 for s in m["shards"])
+        for p in m["lineage"]:
+            parent = committed_manifest_path(p["name"], p["version"])
+            assert parent.is_file(), f"{name}@{version}: parent {p['name']}@{p['version']} is not committed"
+            assert manifest_sha256(parent) == p["manifest_sha256"], f"{name}@{version}: lineage hash of {p['name']}"
