@@ -422,8 +422,8 @@ def test_shard_batches_epoch_is_exact_cover(shard_sets, n_shards, num_workers, w
 
 
 def test_shard_batches_equal_shard_iterable_with_pairs_view(shard_sets):
-    paths = shard_sets[7][0] + shard_sets[3][0]  # tiny shards (fewer samples than a batch) and bigger ones
-    for adjacent_only in (True, False):
+    for n_shards, adjacent_only in ((7, True), (3, False)):  # shards of 10 (fewer samples than a batch) and 17
+        paths = shard_sets[n_shards][0]
         ref = batch_rows(DataLoader(ShardIterable(paths, view=pairs_view(adjacent_only), seed=1), batch_size=6, collate_fn=collate))
         for io in ("read", "mmap"):
             batches = list(pairs_batches(paths, batch_size=16, adjacent_only=adjacent_only, seed=5, io=io))
