@@ -827,7 +827,9 @@ def _group_general(names: np.ndarray, start: np.ndarray, size: np.ndarray) -> _T
 
 
 def _index_sequential(buf: np.ndarray, path: Path) -> _TarIndex:
-    """The index by walking the headers one at a time, with ``_iter_raw_fast``'s rules and errors."""
+    """The index by walking the headers one at a time, with ``_iter_raw_fast``'s rules and errors, and
+    stricter at the end: a file must end with an end-of-archive block (a shard cut at a member
+    boundary is refused rather than read as a shorter shard)."""
     mv = memoryview(buf)
     n = len(buf)
     keys: list[str] = []
@@ -843,7 +845,8 @@ def _index_sequential(buf: np.ndarray, path: Path) -> _TarIndex:
         if n - pos < _BLOCK:
             if mv[pos:n].tobytes().strip(b"\x00"):
                 raise ValueError(f"shard {path} ends inside a tar header at byte {pos}; expected a complete tar file")
-            break
+            raise ValueError(f"shard {path} ends at byte {n} without an end-of-archive block; expected a complete tar file "
+                             "(truncated? re-download or regenerate it)")
         hdr = mv[pos:pos + _BLOCK].tobytes()
         magic = hdr[257:265]
         if magic not in _USTAR:

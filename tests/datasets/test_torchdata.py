@@ -512,16 +512,23 @@ def test_shard_batches_heterogeneous_npy_headers_fall_back(tmp_path):
 
 
 def test_shard_batches_truncated_or_incomplete_shard_is_named(shard_sets, tmp_path):
-    data = shard_sets[3][0][0].read_bytes()
-    for cut_at in (len(data) // 2 + 100, len(data) // 2 // 512 * 512):
+    from clutterbench.datasets.torchdata import _index_tar
+
+    path = shard_sets[3][0][0]
+    data = path.read_bytes()
+    index = _index_tar(np.fromfile(path, np.uint8), path)
+    member_end = -(-int((index.start[4] + index.size[4]).max()) // 512) * 512  # right after the 5th sample
+    for cut_at, says in ((len(data) // 2 + 100, "ends inside a tar (member|header)"), (member_end + 300, "ends inside a tar header"),
+                         (member_end, "ends at byte .* without an end-of-archive block")):
         cut = tmp_path / "cut.tar"
         cut.write_bytes(data[:cut_at])
-        with pytest.raises(ValueError, match=r"shard .*cut\.tar ends inside a tar"):
-            list(pairs_batches([cut]))
+        for io_ in ("read", "mmap"):
+            with pytest.raises(ValueError, match=rf"shard .*cut\.tar {says}"):
+                list(pairs_batches([cut], io=io_))
     w = ShardSetWriter(tmp_path, "dynamics", "train", 100)
     w.write_raw("c000000000_o00_o01_d00", {"json": b'{"moved":true}', "pts_i.npy": _npy(np.zeros((R, 3), np.float32))})
     (path,) = [tmp_path / s.file for s in w.close()]
-    with pytest.raises(ValueError, match=rf"shard .*{path.name} has no 'direction.npy' members"):
+    with pytest.raises(ValueError, match=rf"shard .*{path.name} has no 'pts_j.npy' members"):
         list(pairs_batches([path], adjacent_only=False))
     with pytest.raises(ValueError, match="has no json field 'speed'"):
         list(ShardBatches([path], fields=["pts_i.npy"], json_fields={"speed": torch.float32}))
@@ -561,7 +568,7 @@ def test_vectorised_index_matches_sequential_walk(shard_sets, record_sets, tmp_p
     for fmt in (tarfile.USTAR_FORMAT, tarfile.GNU_FORMAT, tarfile.PAX_FORMAT):  # other writers: vectorised or sequential, same result
         path = tmp_path / f"f{fmt}.tar"
         with tarfile.open(path, "w", format=fmt) as tar:
-            for name, data in [("a.x.npy", b"1"), ("a.json", b"{}"), ("sub/b.x.npy", b"22"), ("noext", b""), ("c.x.npy", b"333")]:
+            for name, data in [("a.x.bin", b"1"), ("a.json", b"{}"), ("sub/b.x.bin", b"22"), ("noext", b""), ("c.x.bin", b"333")]:
                 info = tarfile.TarInfo(name)
                 info.size = len(data)
                 tar.addfile(info, io.BytesIO(data))

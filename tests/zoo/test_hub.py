@@ -75,3 +75,17 @@ def test_bad_names_and_limits(tiny, zoo_env, monkeypatch, capsys):
     monkeypatch.setattr(hub, "MAX_EMBEDDED_BYTES", 5 * 1024 * 1024)
     e = hub.push(ck, "ldp-particle.small", str(zoo_env / "weights"))
     assert e["url"] == "repo:weights" and hub.resolve("ldp-particle.small") == zoo_env / "weights" / "ldp-particle.small"
+
+
+def test_every_committed_zoo_model_verifies_and_loads():
+    """The embedded defaults in zoo/weights match the committed index and load with their cards."""
+    idx = hub.load_index()["models"]
+    assert "ldp-particle.demo" in idx
+    for name, e in idx.items():
+        if not e["url"].startswith("repo:"):
+            continue
+        d = hub.resolve(name)
+        assert sum(f["bytes"] for f in e["files"].values()) <= hub.MAX_EMBEDDED_BYTES
+        model = load_checkpoint(name)
+        assert model.arch == e["arch"] and sum(p.numel() for p in model.parameters()) == e["params"]
+        assert (d / "card.md").read_text().startswith(f"# {e['arch']}")
