@@ -1,13 +1,20 @@
-"""Loader throughput: ShardIterable + pairs_view through a DataLoader against reading the raw shard bytes.
+"""Loader throughput: ShardIterable + pairs_view and the batched ShardBatches against reading the raw shard bytes.
 
     .venv/bin/python bench/loader.py [--shards DIR] [--num-shards 8] [--per-shard 500] [--points 256] [--repeats 5] [--workers 0,2]
+                                     [--cold-repeats 3] [--no-cold]
 
 Without ``--shards`` it writes dynamics-format shards (random clouds, every pair adjacent) once to a
-temporary directory. The page cache is warmed first, then every figure comes from the same run, each
-the best of ``--repeats`` (the machine is shared). Rows: raw bytes (``read`` in 1 MiB chunks), the
-shard reader alone (fast and ``tarfile`` engines, and webdataset's ``.decode()`` for reference), and
-the DataLoader with shuffling (buffer 1000) and ``collate`` at each worker count, with worker start-up
-inside the timing and, for workers > 0, again with persistent workers (steady state). MB/s counts shard file bytes; the ratio is to the raw read.
+temporary directory. Warm table: the page cache is warmed first, then every figure comes from the
+same run, each the best of ``--repeats`` (the machine is shared). Rows: raw bytes (``read`` in 1 MiB
+chunks), the shard reader alone (fast and ``tarfile`` engines, and webdataset's ``.decode()`` for
+reference), the DataLoader over ShardIterable with shuffling (buffer 1000) and ``collate`` at each
+worker count, and ``pairs_batches`` (ShardBatches: ready batches through ``ds.loader()``, i.e.
+``DataLoader(ds, batch_size=None, collate_fn=identity)``) with ``io="read"`` and ``io="mmap"`` at
+each worker count, shuffling across 2 shards held in memory; worker start-up is inside the timing and,
+for workers > 0, again with persistent workers (steady state). Cold table (only as root with a
+writable ``/proc/sys/vm/drop_caches``): ``sync; echo 1 > drop_caches`` before every timed run, raw
+read against ShardBatches, the realistic case of training from disk. MB/s counts shard file bytes;
+the ratio is to the raw read of the same table. The project's aim is a ratio >= 0.8.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from clutterbench.datasets.shards import ShardSetWriter, read_samples
 from clutterbench.datasets.torchdata import (
     ShardIterable,
     collate,
+    pairs_batches,
     pairs_view,
     read_shard,
 )
@@ -60,10 +68,27 @@ def read_raw(paths: list[Path]) -> int:
     return total
 
 
-def best(fn: Callable[[], int], repeats: int) -> tuple[float, int]:
-    """(best wall seconds, samples) over ``repeats`` calls of ``fn`` (which returns its sample count)."""
+DROP_CACHES = Path("/proc/sys/vm/drop_caches")
+AIM = 0.8
+
+
+def can_drop_caches() -> bool:
+    return os.geteuid() == 0 and DROP_CACHES.exists() and os.access(DROP_CACHES, os.W_OK)
+
+
+def drop_caches() -> None:
+    """``sync; echo 1 > /proc/sys/vm/drop_caches``: the next reads come from the disk."""
+    os.sync()
+    DROP_CACHES.write_text("1\n")
+
+
+def best(fn: Callable[[], int], repeats: int, cold: bool = False) -> tuple[float, int]:
+    """(best wall seconds, samples) over ``repeats`` calls of ``fn`` (which returns its sample count);
+    with ``cold`` the page cache is dropped before each call (not timed)."""
     times, count = [], 0
     for _ in range(repeats):
+        if cold:
+            drop_caches()
         t0 = time.perf_counter()
         count = fn()
         times.append(time.perf_counter() - t0)
@@ -79,7 +104,10 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5, help="timings per row; the best is reported")
     p.add_argument("--workers", default="0,2", help="DataLoader num_workers values, comma separated")
     p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--cold-repeats", type=int, default=3, help="timings per cold-cache row (each after dropping the page cache)")
+    p.add_argument("--no-cold", action="store_true", help="skip the cold-cache table")
     a = p.parse_args()
+    workers = [int(x) for x in a.workers.split(",")]
     with tempfile.TemporaryDirectory(prefix="clutterbench-loader-") as tmp:
         if a.shards is not None:
             paths, source = find_shards(a.shards), str(a.shards)
@@ -100,22 +128,63 @@ def main() -> None:
                 return lambda: sum(len(b["key"]) for b in dl)
             return lambda: sum(len(b["key"]) for b in DataLoader(ds, **kw))
 
-        rows = [("raw read, 1 MiB chunks", *best(lambda: read_raw(paths) and samples, a.repeats))]
-        rows.append(("read_shard (fast reader, no torch)", *best(lambda: sum(1 for q in paths for _ in read_shard(q)), a.repeats)))
-        rows.append(("read_shard engine=tarfile (reference)", *best(lambda: sum(1 for q in paths for _ in read_shard(q, engine="tarfile")), min(a.repeats, 2))))
-        rows.append(("webdataset .decode() (shards.read_samples)", *best(lambda: sum(1 for _ in read_samples(paths)), min(a.repeats, 2))))
-        for w in (int(x) for x in a.workers.split(",")):
-            rows.append((f"ShardIterable+pairs_view, DataLoader workers={w}, bs={a.batch_size}", *best(loader(w), a.repeats)))
+        def batches(workers: int, io: str = "read", persistent: bool = False, plain: bool = False) -> Callable[[], int]:
+            ds = pairs_batches(paths, batch_size=a.batch_size, seed=0, io=io)
+            if plain:  # DataLoader(ds, batch_size=None): torch's default_convert walks each batch
+                return lambda: sum(len(b["key"]) for b in DataLoader(ds, batch_size=None, num_workers=workers))
+            if persistent:
+                dl = ds.loader(num_workers=workers, persistent_workers=True)
+                sum(1 for _ in dl)
+                return lambda: sum(len(b["key"]) for b in dl)
+            return lambda: sum(len(b["key"]) for b in ds.loader(num_workers=workers))
+
+        warm = [("raw read, 1 MiB chunks", *best(lambda: read_raw(paths) and samples, a.repeats))]
+        warm.append(("read_shard (fast reader, no torch)", *best(lambda: sum(1 for q in paths for _ in read_shard(q)), a.repeats)))
+        warm.append(("read_shard engine=tarfile (reference)", *best(lambda: sum(1 for q in paths for _ in read_shard(q, engine="tarfile")), min(a.repeats, 2))))
+        warm.append(("webdataset .decode() (shards.read_samples)", *best(lambda: sum(1 for _ in read_samples(paths)), min(a.repeats, 2))))
+        for w in workers:
+            warm.append((f"ShardIterable+pairs_view, DataLoader workers={w}, bs={a.batch_size}", *best(loader(w), a.repeats)))
             if w:
-                rows.append(("  same, persistent workers (start-up not timed)", *best(loader(w, persistent=True), a.repeats)))
-    raw_mbs = nbytes / rows[0][1] / 1e6
+                warm.append(("  same, persistent workers (start-up not timed)", *best(loader(w, persistent=True), a.repeats)))
+        for w in workers:
+            for io in ("read", "mmap"):
+                warm.append((f"ShardBatches io={io}, .loader(num_workers={w}), bs={a.batch_size}", *best(batches(w, io), a.repeats)))
+                if w:
+                    warm.append(("  same, persistent workers (start-up not timed)", *best(batches(w, io, persistent=True), a.repeats)))
+                elif io == "read":
+                    warm.append(("  same, plain DataLoader(ds, batch_size=None) (default_convert)", *best(batches(w, io, plain=True), a.repeats)))
+        warm.append(("raw read again (drift check)", *best(lambda: read_raw(paths) and samples, a.repeats)))
+        cold = []
+        cold_note = ""
+        if a.no_cold:
+            cold_note = "cold-cache table skipped (--no-cold)"
+        elif not can_drop_caches():
+            cold_note = f"cold-cache table skipped: needs root and a writable {DROP_CACHES}"
+        else:
+            cold.append(("raw read, 1 MiB chunks, cold", *best(lambda: read_raw(paths) and samples, a.cold_repeats, cold=True)))
+            for w in workers:
+                for io in ("read", "mmap"):
+                    cold.append((f"ShardBatches io={io}, workers={w}, bs={a.batch_size}, cold", *best(batches(w, io), a.cold_repeats, cold=True)))
+            cold.append(("raw read again, cold (drift check)", *best(lambda: read_raw(paths) and samples, a.cold_repeats, cold=True)))
     print(f"{source}: {samples} samples, {nbytes / 1e6:.1f} MB ({nbytes / samples / 1e3:.1f} kB/sample); "
-          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; best of {a.repeats}\n")
-    print("| path | samples/s | MB/s | us/sample | ratio to raw |")
-    print("|---|---|---|---|---|")
-    for name, sec, n in rows:
-        mbs = nbytes / sec / 1e6
-        print(f"| {name} | {n / sec:,.0f} | {mbs:,.0f} | {1e6 * sec / n:.1f} | {mbs / raw_mbs:.3f} |")
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; warm: best of {a.repeats}, cold: best of {a.cold_repeats}")
+    met = []
+    for title, rows in (("warm page cache (shard files already in memory)", warm), ("cold page cache (dropped before every run)", cold)):
+        if not rows:
+            continue
+        raw_mbs = nbytes / rows[0][1] / 1e6
+        print(f"\n{title}\n")
+        print("| path | samples/s | MB/s | us/sample | ratio to raw |")
+        print("|---|---|---|---|---|")
+        for name, sec, n in rows:
+            mbs = nbytes / sec / 1e6
+            ratio = mbs / raw_mbs
+            print(f"| {name} | {n / sec:,.0f} | {mbs:,.0f} | {1e6 * sec / n:.1f} | {ratio:.3f} |")
+            if ratio >= AIM and not name.startswith("raw"):
+                met.append(f"{title.split(' (')[0]}: {name.strip()} ({ratio:.2f}x)")
+    if cold_note:
+        print(f"\n{cold_note}")
+    print(f"\nrows meeting the {AIM}x aim: " + ("; ".join(met) if met else "none"))
 
 
 if __name__ == "__main__":

@@ -16,15 +16,26 @@ The reader parses tar headers itself (ustar, pax and GNU long names) from 4 MiB 
 (4 members, 14 kB) against about 400 us for ``tarfile`` + ``np.load`` or webdataset's ``.decode()``
 (``bench/loader.py``). ``read_shard(path, engine="tarfile")`` is the reference built on
 ``tarfile``'s streaming mode; both give the same samples.
+
+``ShardBatches`` is the batched fast path: the same split, but it yields ready batches (stacked
+tensors) built per shard with numpy passes instead of per-sample Python: a whole-shard read, a
+vectorised tar index, one npy header parse per field and shard, memcpy-speed gathers and a
+vectorised scan for JSON scalars. About 6-9 us per dynamics sample on the 2-CPU bench machine
+against about 40 us for ``ShardIterable`` + ``pairs_view`` + ``collate`` (``bench/loader.py``):
+
+    ds = pairs_batches(shard_paths(d, load_manifest(d), "dynamics", "train"), batch_size=64, seed=0)
+    for epoch in range(epochs):
+        ds.set_epoch(epoch)
+        for batch in ds.loader(num_workers=2): ...   # batch["pts_i"]: (64, r, 3) f32, batch["key"]: list
 """
 
 from __future__ import annotations
 
 import io
+import itertools
 import json
 import mmap
 import os
-import re
 import tarfile
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -32,7 +43,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch
-from torch.utils.data import IterableDataset, get_worker_info
+from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 __all__ = [
     "Batch",
@@ -645,19 +656,26 @@ def _index_vectorised(buf: np.ndarray) -> _TarIndex | None:
     nblk = len(buf) // _BLOCK
     if nblk == 0:
         return None
+    heads = _column(buf, nblk, 0, np.dtype((np.void, _HEAD)))
     cand = _predicted_headers(buf, nblk)
-    if cand is not None:
-        index = _index_candidates(buf, nblk, cand)
+    if cand is not None:  # (samples, headers per sample) up to the end of the buffer: keep the samples before the first without magic
+        head = heads[cand.ravel()].view(np.uint8).reshape(cand.shape + (_HEAD,))
+        ok = (head[:, :, 256:264].copy().view("<u8")[..., 0] == _MAGIC_AT_256).all(1)
+        ns = int(np.argmin(ok)) if not ok.all() else len(ok)
+        index = _index_candidates(buf, nblk, cand[:ns].ravel(), head[:ns].reshape(-1, _HEAD)) if ns else None
         if index is not None:
             return index
     cand = np.flatnonzero(_column(buf, nblk, 256, "<u8") == _MAGIC_AT_256)
-    return _index_candidates(buf, nblk, cand)
+    return _index_candidates(buf, nblk, cand, heads[cand].view(np.uint8).reshape(-1, _HEAD))
+
+
+_HEAD = 264  # header bytes read per member: name .. typeflag .. magic
 
 
 def _predicted_headers(buf: np.ndarray, nblk: int) -> np.ndarray | None:
     """Header blocks of a shard whose samples all span the same blocks, predicted from the first
-    sample (read header by header) and its stride, up to the first predicted sample that lacks the
-    magic; None if the first sample is unusual. ``_index_candidates`` verifies the prediction."""
+    sample (read header by header) and its stride: (samples that fit in the buffer, headers per
+    sample); None if the first sample is unusual. ``_index_candidates`` verifies the prediction."""
     mv = memoryview(buf)
     magic = _MAGIC_AT_256.to_bytes(8, "little")
     rel: list[int] = []
@@ -693,19 +711,15 @@ def _predicted_headers(buf: np.ndarray, nblk: int) -> np.ndarray | None:
         return None
     blk = boundary
     stride = blk  # sample 1 starts where the first sample's last member ended
-    ns = nblk // stride
-    cand = (np.arange(ns)[:, None] * stride + np.asarray(rel)[None, :])
-    cand = cand[cand[:, -1] < nblk]
-    ok = (_column(buf, nblk, 256, "<u8")[cand] == _MAGIC_AT_256).all(1)
-    ns = int(np.argmin(ok)) if not ok.all() else len(ok)
-    return cand[:ns].ravel() if ns else None
+    cand = np.arange(nblk // stride)[:, None] * stride + np.asarray(rel)[None, :]
+    return cand[cand[:, -1] < nblk]
 
 
-def _index_candidates(buf: np.ndarray, nblk: int, cand: np.ndarray) -> _TarIndex | None:
-    """``_index_vectorised`` from candidate header blocks (ascending; the true headers must be a prefix of them)."""
+def _index_candidates(buf: np.ndarray, nblk: int, cand: np.ndarray, head: np.ndarray) -> _TarIndex | None:
+    """``_index_vectorised`` from candidate header blocks with the magic (ascending; the true headers must be
+    a prefix of them) and their first ``_HEAD`` bytes."""
     if len(cand) == 0 or cand[0] != 0:
         return None
-    head = _column(buf, nblk, 0, np.dtype((np.void, 160)))[cand].view(np.uint8).reshape(-1, 160)  # name .. typeflag
     digits = head[:, 124:135] - np.uint8(48)
     if (digits > 7).any():
         return None
@@ -1182,6 +1196,8 @@ class _Store:
             return self._add(arr), 0, arr
         with open(path, "rb", buffering=0) as f:
             size = os.fstat(f.fileno()).st_size
+            if size == 0:
+                return self._add(np.empty(0, np.uint8)), 0, np.empty(0, np.uint8)
             try:
                 os.posix_fadvise(f.fileno(), 0, 0, os.POSIX_FADV_SEQUENTIAL)
             except (OSError, AttributeError):
@@ -1240,7 +1256,7 @@ class _Store:
 class _Slot:
     """One held shard: where it is and what the consumer takes from it (``count`` samples, in file order)."""
 
-    __slots__ = ("path", "space", "base", "count", "keys", "off", "spec", "slow", "json", "last")
+    __slots__ = ("base", "count", "json", "keys", "last", "off", "path", "slow", "space", "spec")
 
     def __init__(self, path: Path, space: int, base: int) -> None:
         self.path, self.space, self.base = path, space, base
@@ -1346,7 +1362,7 @@ class _Pool:
             if not nbytes:
                 return np.empty((b,) + shape, dtype)
             cuts = [0, *(np.flatnonzero(spaces[1:] != spaces[:-1]) + 1).tolist(), b]
-            parts = [self.store.window(int(spaces[lo]), nbytes)[off[lo:hi]] for lo, hi in zip(cuts[:-1], cuts[1:])]
+            parts = [self.store.window(int(spaces[lo]), nbytes)[off[lo:hi]] for lo, hi in itertools.pairwise(cuts)]
             return (np.concatenate(parts) if len(parts) > 1 else parts[0]).view(dtype).reshape((b,) + shape)
         ids = np.unique(spec).tolist()
         slow_rows = np.flatnonzero(spec < 0).tolist()
@@ -1374,34 +1390,45 @@ class _Pool:
 class ShardBatches(_ShardSplit):
     """Ready batches (stacked tensors) from shard files, an exact cover per epoch over ranks x workers.
 
-    The batched fast path for training: ``DataLoader(ds, batch_size=None, num_workers=k)``. Each
-    batch is a ``Batch`` dict with, for every npy field, a tensor stacking it over the batch (shape
-    ``(b, *array shape)``), every json field as a ``(b,)`` tensor, and ``key`` (list of sample keys);
-    ``b`` is ``batch_size`` except for each consumer's last batch (dropped with ``drop_last``).
+    The batched fast path for training: ``ds.loader(num_workers=k)``, i.e. ``DataLoader(ds,
+    batch_size=None, num_workers=k, collate_fn=identity)`` (a plain ``DataLoader(ds,
+    batch_size=None)`` works too, about 1 us per sample slower). Each batch is a ``Batch`` dict
+    with, for every npy field, a tensor stacking it over the batch (``(b, *array shape)``), every
+    json field as a ``(b,)`` tensor, and ``key`` (list of sample keys); ``b`` is ``batch_size``
+    except for each consumer's last batch (dropped with ``drop_last``: each rank x worker then drops
+    fewer than ``batch_size`` samples). Arrays of one field with different shapes cannot share a
+    batch (ValueError naming the field); different dtypes are promoted, like ``torch.stack``.
 
     ``fields``: the npy members to stack, e.g. ``("pts_i.npy", "pts_j.npy", "direction.npy")``; each
     batch names them without ``.npy`` (``pts_i``) unless given as a mapping ``{name: member}``.
-    ``json_fields``: top-level scalars of each sample's ``json`` member to return, as a mapping
-    ``{name: dtype}`` (torch or numpy dtype; a list of names means float32), e.g.
-    ``{"moved": torch.float32}``. ``filter`` keeps samples by their json: a mapping ``{name:
-    value}`` keeps those whose json has that value or lacks the name (``{"adjacent": True}`` is
-    ``pairs_view()``'s rule), a callable gets the parsed json dict and returns whether to keep it.
+    ``json_fields``: top-level scalars (numbers, booleans, null) of each sample's ``json_member``
+    to return, as a mapping ``{name: dtype}`` (torch or numpy dtype; a list of names means
+    float32), e.g. ``{"moved": torch.float32}``. ``filter`` keeps samples by their json: a mapping
+    ``{name: value}`` keeps those whose json has that value or lacks the name (``{"adjacent":
+    True}`` is ``pairs_view()``'s rule), a callable gets the parsed json dict and says whether to
+    keep it. ``pairs_batches`` sets all three for dynamics pairs.
 
-    The split is ``ShardIterable``'s (``split_plan`` over consumer = rank * num_workers + worker, the
-    same shard order per (seed, epoch)), and the filter runs after it, so over all ranks and workers
-    every sample passing the filter is in exactly one batch per epoch. With ``shuffle`` a consumer
-    holds ``shuffle_shards_in_memory`` shards at a time (more when they hold fewer than a batch)
-    and draws its batches from all their samples in an order seeded by (seed, epoch, consumer);
-    when a shard's last sample is taken the next shard joins and the samples left are reshuffled
-    with its samples. Without ``shuffle``, samples come in plan and file order.
+    The split is ``ShardIterable``'s (``split_plan`` over consumer = rank * num_workers + worker,
+    the same shard order per (seed, epoch)), and the filter runs after it, so over all ranks and
+    workers every sample passing the filter is in exactly one batch per epoch. With ``shuffle`` a
+    consumer holds ``shuffle_shards_in_memory`` shards at a time (more while they have fewer
+    samples left than a batch) and draws its batches from all their samples in an order seeded by
+    (seed, epoch, consumer); when a shard's last sample is taken the next shard joins and the
+    samples left are reshuffled with its samples. Without ``shuffle``, samples come in plan and
+    file order, in full batches across shard boundaries.
 
-    Speed: a shard is read whole into memory (``io="read"``: one ``readinto`` into a reused arena;
-    ``io="mmap"``: a read-only map, no copy), its tar headers are indexed in a few numpy passes
-    (``_index_vectorised``; unusual tar files take a per-header walk), each npy field's header is
-    parsed once per shard and checked per sample by comparing header bytes, and a batch field is
-    one memcpy-speed gather. JSON scalars and the filter come from one regular-expression scan per
-    shard, not ``json.loads`` (which they fall back to for escapes, non-scalar values or callables).
-    With ``readahead`` the next planned shard is handed to the kernel's readahead when one is read.
+    Speed (``bench/loader.py``): a shard is read whole (``io="read"``: ``readinto`` a reused arena,
+    so a batch gathers from all held shards at once; ``io="mmap"``: a read-only shared map, no copy
+    into user memory, one gather per held shard). Its tar headers are indexed in a few numpy passes
+    (``_index_vectorised``: headers predicted from the first sample's layout, else found by their
+    magic, then checked as a chain; other tar files take a per-header walk with ``read_shard``'s
+    rules). Each npy field's header is parsed once per shard and checked per sample by comparing
+    header bytes (other headers: another gather group, or ``decode_npy`` per sample), and a batch
+    field is one memcpy-speed gather. JSON scalars and the filter come from one vectorised byte
+    scan per shard (compact JSON as our writer makes it; escapes, spaces, non-scalar values and
+    callables fall back to ``json.loads`` per sample). With ``readahead`` the kernel is asked to read
+    the next shards of the plan ahead (``posix_fadvise``), overlapping disk reads with the work.
+    Shards must be complete: a file without its end-of-archive block is refused.
     """
 
     def __init__(self, shards: list[str | os.PathLike], fields: Sequence[str] | Mapping[str, str], batch_size: int = 64,
@@ -1419,8 +1446,8 @@ class ShardBatches(_ShardSplit):
         if io not in ("read", "mmap"):
             raise ValueError(f"io {io!r} is unknown; expected 'read' or 'mmap'")
         if isinstance(fields, str):
-            raise ValueError(f"fields {fields!r} is one string; expected a sequence of npy member names")
-        items = list(fields.items()) if isinstance(fields, Mapping) else [(f[:-4] if f.endswith(".npy") else f, f) for f in fields]
+            raise TypeError(f"fields {fields!r} is one string; expected a sequence of npy member names")
+        items = list(fields.items()) if isinstance(fields, Mapping) else [(f.removesuffix(".npy"), f) for f in fields]
         if isinstance(json_fields, Mapping):
             jf = [(str(n), _json_dtype(d)) for n, d in json_fields.items()]
         else:
@@ -1439,6 +1466,13 @@ class ShardBatches(_ShardSplit):
         self.json_member = json_member
         self.io = io
         self.readahead = readahead
+
+    def loader(self, num_workers: int = 0, **kwargs) -> DataLoader:
+        """``DataLoader(self, batch_size=None, num_workers=num_workers, collate_fn=identity, **kwargs)``: batches as
+        they are made. (Leaving out ``collate_fn`` works too, but torch's ``default_convert`` then walks every
+        batch, key list included: about 1 us per sample.)"""
+        kwargs.setdefault("collate_fn", identity)
+        return DataLoader(self, batch_size=None, num_workers=num_workers, **kwargs)
 
     def __iter__(self) -> Iterator[Batch]:
         c, n = self.consumer()

@@ -24,11 +24,14 @@ def main() -> None:
     print("| scenario | clutters | objects mean [min, max] | offer a target with support set >= 2 | target support set, median | "
           "chain depth of target: histogram | rejected piles | null rollout max (mm / deg) |")
     print("|---|---|---|---|---|---|---|---|")
+    null_t, null_r = [], []
     for ref in a.datasets:
         ds = open_dataset(ref, store=a.store)
         clutters = ds.parent("clutters", a.store)
         eps = [e for split in ("train", "test") for e in load_episodes(ds, split, store=a.store)]
         n_obj = [e["json"]["n"] for e in eps]
+        null_t += [e["json"]["null_translation_max"] * 1000 for e in eps]
+        null_r += [np.rad2deg(e["json"]["null_rotation_max"]) for e in eps]
         sizes = [len(e["graph"]["json"]["support_set"]) for e in eps]
         depths = collections.Counter(e["graph"]["json"]["support_depth"] for e in eps)
         offers = sum(s["offers_target_2"] for s in ds.manifest["splits"].values())
@@ -39,7 +42,14 @@ def main() -> None:
         total = rej + len(eps)
         print(f"| {ds.manifest['scenario']} | {len(eps)} | {np.mean(n_obj):.1f} [{min(n_obj)}, {max(n_obj)}] | "
               f"{offers / len(eps):.0%} | {np.median(sizes):.0f} | {h} | {rej} of {total} ({rej / total:.0%}) | {nt:.2f} / {nr:.2f} |")
+    t, r = np.array(null_t), np.array(null_r)
+    print(f"\nnull rollouts (largest change of any object per clutter, {len(t)} clutters): translation median "
+          f"{np.median(t):.2f} mm, 95th percentile {np.percentile(t, 95):.2f} mm, max {t.max():.2f} mm; rotation median "
+          f"{np.median(r):.2f} deg, 95th percentile {np.percentile(r, 95):.2f} deg, max {r.max():.2f} deg "
+          f"(thresholds: 10 mm / 10 deg)")
 
 
 if __name__ == "__main__":
     main()
+
+

@@ -425,8 +425,8 @@ def test_shard_batches_equal_shard_iterable_with_pairs_view(shard_sets):
     for n_shards, adjacent_only in ((7, True), (3, False)):  # shards of 10 (fewer samples than a batch) and 17
         paths = shard_sets[n_shards][0]
         ref = batch_rows(DataLoader(ShardIterable(paths, view=pairs_view(adjacent_only), seed=1), batch_size=6, collate_fn=collate))
-        for io in ("read", "mmap"):
-            batches = list(pairs_batches(paths, batch_size=16, adjacent_only=adjacent_only, seed=5, io=io))
+        for io_ in ("read", "mmap"):
+            batches = list(pairs_batches(paths, batch_size=16, adjacent_only=adjacent_only, seed=5, io=io_))
             assert all(len(b["key"]) == 16 for b in batches[:-1]) and 0 < len(batches[-1]["key"]) <= 16
             b0 = batches[0]
             assert b0["pts_i"].dtype == torch.float32 and b0["pts_i"].shape == (16, R, 3) and b0["direction"].shape == (16, 3)
@@ -498,11 +498,11 @@ def test_shard_batches_heterogeneous_npy_headers_fall_back(tmp_path):
     assert batch["key"] == [f"c{i:09d}_o00_o01_d00" for i in range(9)]
     assert batch["pts_i"].dtype == torch.float64
     for i, a in enumerate(arrays):
-        want = a.astype(np.float64) if i != 7 else a.astype(np.float64)
-        assert np.array_equal(batch["pts_i"][i].numpy(), want), i
+        assert np.array_equal(batch["pts_i"][i].numpy(), a.astype(np.float64)), i
     assert batch["moved"].tolist() == [float(i % 2) for i in range(9)]
     # a different shape cannot share a batch: the error names the field
-    w = ShardSetWriter(tmp_path / "bad", "dynamics", "train", 100) if (tmp_path / "bad").mkdir() is None else None
+    (tmp_path / "bad").mkdir()
+    w = ShardSetWriter(tmp_path / "bad", "dynamics", "train", 100)
     for i in range(3):
         w.write_raw(f"c{i:09d}_o00_o01_d00", _raw_pairs("", _npy(np.zeros((R + i % 2, 3), np.float32)), False))
     bad = [tmp_path / "bad" / s.file for s in w.close()]
@@ -525,6 +525,10 @@ def test_shard_batches_truncated_or_incomplete_shard_is_named(shard_sets, tmp_pa
         for io_ in ("read", "mmap"):
             with pytest.raises(ValueError, match=rf"shard .*cut\.tar {says}"):
                 list(pairs_batches([cut], io=io_))
+    (tmp_path / "empty.tar").write_bytes(b"")
+    for io_ in ("read", "mmap"):
+        with pytest.raises(ValueError, match=r"shard .*empty\.tar ends at byte 0 without an end-of-archive block"):
+            list(pairs_batches([tmp_path / "empty.tar"], io=io_))
     w = ShardSetWriter(tmp_path, "dynamics", "train", 100)
     w.write_raw("c000000000_o00_o01_d00", {"json": b'{"moved":true}', "pts_i.npy": _npy(np.zeros((R, 3), np.float32))})
     (path,) = [tmp_path / s.file for s in w.close()]
@@ -535,30 +539,40 @@ def test_shard_batches_truncated_or_incomplete_shard_is_named(shard_sets, tmp_pa
 
 
 def test_shard_batches_json_scan_matches_json(tmp_path):
-    metas = [{"moved": True, "adjacent": False, "x": {"moved": False}}, {"adjacent": True, "moved": 0, "note": "a:{b}[c]"},
-             {"moved": 2.5e-3, "k": [1, {"adjacent": False}], "note": 'moved":1'}, {"moved": None, "adjacent": 1},
-             {"note": "no adjacent key", "moved": -7}, {"moved": 1e300, "adjacent": True, "s": "\u00e9\\\""}]
-    w = ShardSetWriter(tmp_path, "t", "train", 100)
-    for i, m in enumerate(metas):
-        w.write(f"k{i}", {"a.npy": np.full(2, i, np.int16), "json": m})
-    paths = [tmp_path / s.file for s in w.close()]
-    for flt in (None, {"adjacent": True}, lambda m: m["moved"] is not None and m["moved"] > 0):
-        ds = ShardBatches(paths, fields=["a.npy"], json_fields={"moved": torch.float64}, filter=flt, batch_size=64, shuffle=False)
-        kept = [i for i, m in enumerate(metas) if flt is None or (flt(m) if callable(flt) else m.get("adjacent", True) == True)]
-        (b,) = list(ds)
-        assert b["key"] == [f"k{i}" for i in kept] and b["a"].tolist() == [[i, i] for i in kept]
-        want = [np.nan if metas[i]["moved"] is None else float(metas[i]["moved"]) for i in kept]
-        np.testing.assert_array_equal(b["moved"].numpy(), np.array(want))
-    # compact writer JSON takes the vectorised scan; spaced JSON takes json.loads: same values
-    compact = [json.dumps(m, separators=(",", ":")).encode() for m in metas[:5]]
-    spaced = [json.dumps(m).encode() for m in metas[:5]]
-    for payloads in (compact, spaced):
-        w = ShardSetWriter(tmp_path / str(len(payloads[0])), "t", "train", 100) if (tmp_path / str(len(payloads[0]))).mkdir() is None else None
-        for i, p in enumerate(payloads):
-            w.write_raw(f"k{i}", {"a.npy": _npy(np.zeros(1, np.uint8)), "json": p})
-        (b,) = list(ShardBatches([w.dir / s.file for s in w.close()], fields={"z": "a.npy"}, json_fields=["moved"],
-                                 filter={"adjacent": True}, shuffle=False))
-        assert b["key"] == ["k1", "k2", "k3", "k4"] and b["moved"].dtype == torch.float32 and b["z"].shape == (4, 1)
+    from clutterbench.datasets.torchdata import _index_tar, _scan_json
+
+    scannable = [  # compact writer JSON: the vectorised scan reads these (nesting, arrays, braces in strings, null, numbers)
+        {"moved": True, "adjacent": False, "x": {"moved": False, "adjacent": True}}, {"adjacent": True, "moved": 0, "note": "{b}[c]"},
+        {"moved": 2.5e-3, "k": [1, {"adjacent": False}, "moved"], "note": "moved"}, {"moved": None, "adjacent": 1},
+        {"note": "no adjacent key", "moved": -7}, {"moved": 1e300, "adjacent": True, "deep": [[{"moved": 3}]]}]
+    fallback = [  # json.loads reads these: a colon in a string, escapes
+        {"moved": 1, "adjacent": True, "note": "a:b"}, {"moved": 0.5, "note": 'say "moved":2'}, {"moved": 4, "adjacent": False, "s": "\u00e9"}]
+    for n, metas in enumerate((scannable, fallback)):
+        (tmp_path / str(n)).mkdir()
+        w = ShardSetWriter(tmp_path / str(n), "t", "train", 100)
+        for i, m in enumerate(metas):
+            w.write(f"k{i}", {"a.npy": np.full(2, i, np.int16), "json": m})
+        paths = [w.dir / s.file for s in w.close()]
+        index = _index_tar(np.fromfile(paths[0], np.uint8), paths[0])
+        col = index.fields.index("json")
+        scan = _scan_json(np.fromfile(paths[0], np.uint8), index.start[:, col], index.size[:, col], ["moved", "adjacent"])
+        assert (scan is not None) == (n == 0)
+        for flt in (None, {"adjacent": True}, lambda m: m["moved"] is not None and m["moved"] > 0):
+            ds = ShardBatches(paths, fields=["a.npy"], json_fields={"moved": torch.float64}, filter=flt, batch_size=64, shuffle=False)
+            kept = [i for i, m in enumerate(metas) if flt is None or (flt(m) if callable(flt) else m.get("adjacent", True) == True)]
+            (b,) = list(ds)
+            assert b["key"] == [f"k{i}" for i in kept] and b["a"].tolist() == [[i, i] for i in kept]
+            want = [np.nan if metas[i]["moved"] is None else float(metas[i]["moved"]) for i in kept]
+            np.testing.assert_array_equal(b["moved"].numpy(), np.array(want))
+    # JSON with spaces (another writer) takes json.loads: same values
+    (tmp_path / "spaced").mkdir()
+    w = ShardSetWriter(tmp_path / "spaced", "t", "train", 100)
+    for i, m in enumerate(scannable[:5]):
+        w.write_raw(f"k{i}", {"a.npy": _npy(np.zeros(1, np.uint8)), "json": json.dumps(m).encode()})
+    (b,) = list(ShardBatches([w.dir / s.file for s in w.close()], fields={"z": "a.npy"}, json_fields=["moved"],
+                             filter={"adjacent": True}, shuffle=False))
+    assert b["key"] == ["k1", "k2", "k3", "k4"] and b["moved"].dtype == torch.float32 and b["z"].shape == (4, 1)
+    np.testing.assert_array_equal(b["moved"].numpy(), np.array([0, 2.5e-3, np.nan, -7], np.float32))
 
 
 def test_vectorised_index_matches_sequential_walk(shard_sets, record_sets, tmp_path):
@@ -573,6 +587,10 @@ def test_vectorised_index_matches_sequential_walk(shard_sets, record_sets, tmp_p
                 info.size = len(data)
                 tar.addfile(info, io.BytesIO(data))
         paths.append(path)
+    w = ShardSetWriter(tmp_path, "uneven", "train", 100)  # one sample's json spans two blocks: no fixed stride, the scan finds the headers
+    for i in range(5):
+        w.write(f"k{i}", {"a.npy": np.zeros(3), "json": {"note": "x" * (600 if i == 2 else 5)}})
+    paths += [tmp_path / s.file for s in w.close()]
     vectorised = 0
     for p in paths:
         buf = np.fromfile(p, np.uint8)
@@ -598,7 +616,7 @@ def test_shard_batches_bad_arguments(shard_sets):
         ShardBatches(paths, fields=["pts_i.npy"], io="aio")
     with pytest.raises(ValueError, match="repeat"):
         ShardBatches(paths, fields=["pts_i.npy"], json_fields=["pts_i"])
-    with pytest.raises(ValueError, match="one string"):
+    with pytest.raises(TypeError, match="one string"):
         ShardBatches(paths, fields="pts_i.npy")
     with pytest.raises(ValueError, match=r"rank 3 must be in \[0, world_size 2\)"):
         pairs_batches(paths, rank=3, world_size=2)
