@@ -272,7 +272,7 @@ def cmd_train(a) -> int:
     state = out.with_name(out.name + STATE_SUFFIX)
     if out.exists() and any(out.iterdir()) and not a.force:
         raise UsageError(f"checkpoint folder {out} already exists; pass --force to replace it or choose another --out")
-    if a.resume and not (state / "last").is_dir():
+    if a.resume and not ((state / "last").is_dir() or (state / "last.old").is_dir()):
         raise UsageError(f"nothing to resume: {state / 'last'} does not exist; run without --resume")
     if out.exists() and a.force:
         shutil.rmtree(out)

@@ -649,9 +649,11 @@ def _index_vectorised(buf: np.ndarray) -> _TarIndex | None:
     Regular is what ``ShardSetWriter`` (webdataset's ``TarWriter``) writes: POSIX ustar headers with
     the magic, 11 octal size digits and no name prefix, for regular files, each one optionally after a
     pax header whose records set neither path nor size, all pax headers alike, then an end-of-archive
-    block. Headers are the 512-byte blocks with the magic; the chain check (each header's size leads
-    exactly to the next header) rules out look-alike blocks inside payloads. Anything else (GNU long
-    names, name prefixes, per-member pax paths, truncation, a repeated field, ...) returns None.
+    block. The header blocks are predicted from the first sample's layout when every sample spans
+    the same blocks (``_predicted_headers``), else found as the blocks with the magic; either way the
+    chain check (each header's size leads exactly to the next header, the last to a zero block)
+    rules out look-alike blocks inside payloads. Anything else (GNU long names, name prefixes,
+    per-member pax paths, truncation, a repeated field, ...) returns None.
     """
     nblk = len(buf) // _BLOCK
     if nblk == 0:

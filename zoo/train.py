@@ -103,8 +103,20 @@ def _save_state(path: Path, model, opt, state: dict) -> None:
                 scalars[f"{idx}.{name}"] = v
     save_file(tensors or {"_empty": torch.zeros(0)}, str(tmp / "optimizer.safetensors"))
     write_json_atomic(tmp / "state.json", {**state, "optimizer_groups": sd["param_groups"], "optimizer_scalars": scalars})
-    shutil.rmtree(path, ignore_errors=True)
+    # swap without a moment where neither the old nor the new state exists (a kill can land anywhere)
+    old = path.with_name(path.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if path.exists():
+        os.replace(path, old)
     os.replace(tmp, path)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _state_path(state_dir: Path, name: str) -> Path | None:
+    for p in (state_dir / name, state_dir / f"{name}.old"):
+        if (p / "state.json").is_file():
+            return p
+    return None
 
 
 def _load_state(path: Path, model, opt) -> dict:
@@ -171,13 +183,14 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
            "primary_metric": list(task.primary)}
 
     start_epoch, step, best, history, losses = 0, 0, None, [], []
-    if resume and (state_dir / "last" / "state.json").is_file():
+    last = _state_path(state_dir, "last") if resume else None
+    if last is not None:
         old = json.loads((state_dir / "run.json").read_text())
         now = json.loads(json.dumps(run))  # tuples -> lists, as stored
         if {k: v for k, v in old.items() if k != "world_size"} != {k: v for k, v in now.items() if k != "world_size"}:
             raise ValueError(f"cannot resume {state_dir}: it was started with a different config or dataset; "
                              "rerun without --resume (and --force) to start over")
-        st = _load_state(state_dir / "last", model, opt)
+        st = _load_state(last, model, opt)
         start_epoch, step, best, losses = st["epoch"], st["step"], st["best"], st["losses"]
         history = [json.loads(x) for x in (state_dir / "history.jsonl").read_text().splitlines() if x.strip()]
     elif rank == 0:
@@ -245,9 +258,10 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
         return {}
 
     best_model = create_model(arch, **overrides)
-    best_model.load_state_dict(load_file(str(state_dir / "best" / "model.safetensors")))
+    best_dir = _state_path(state_dir, "best")
+    best_model.load_state_dict(load_file(str(best_dir / "model.safetensors")))
     best_model.eval()
-    best_epoch = json.loads((state_dir / "best" / "state.json").read_text())["epoch"] - 1
+    best_epoch = json.loads((best_dir / "state.json").read_text())["epoch"] - 1
     metrics = {"best_epoch": best_epoch, "epochs_run": len(history), "steps": step,
                "train_loss_first10": float(np.mean(losses[:10])), "train_loss_last10": float(np.mean(losses[-10:])),
                "train": task.evaluate(best_model, train_set), "history": history, "loss_curve": losses,

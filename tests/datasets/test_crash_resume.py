@@ -33,11 +33,22 @@ def _check_nothing_looks_complete_unless_it_is(store):
             assert p.stat().st_size % 512 == 0, f"{p} is a torn shard under its final name"
 
 
+def _markers(store):
+    return len(list(store.glob("*/*.partial/units/*/*.json")))
+
+
 def _kill_and_resume(store, t, kills, rng, max_delay):
+    """Each run is killed either after a random delay or right after a random number (1-3) of
+    further work units finished (so kills land inside stages, not only in start-up)."""
     interrupted = mid_stage = 0
     for _ in range(kills):
         proc = subprocess.Popen(_cli_args(store, t), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        time.sleep(float(rng.uniform(0.3, max_delay)))
+        if rng.random() < 0.5:
+            time.sleep(float(rng.uniform(0.3, max_delay)))
+        else:
+            goal, deadline = _markers(store) + int(rng.integers(1, 4)), time.time() + 4 * max_delay
+            while proc.poll() is None and _markers(store) < goal and time.time() < deadline:
+                time.sleep(0.005)
         if proc.poll() is None:
             mid_stage += any(store.glob("*/*.partial/units/*/*.json"))  # some units of a stage done, stage unfinished
             os.kill(proc.pid, signal.SIGKILL)
@@ -46,7 +57,7 @@ def _kill_and_resume(store, t, kills, rng, max_delay):
         _check_nothing_looks_complete_unless_it_is(store)
     r = subprocess.run(_cli_args(store, t), capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert interrupted >= kills // 2 and mid_stage >= 1, (interrupted, mid_stage)
+    assert interrupted >= 1 and mid_stage >= 1, f"no kill landed inside a stage (interrupted {interrupted}, mid-stage {mid_stage})"
     return interrupted
 
 

@@ -12,9 +12,18 @@ from clutterbench.zoo.tasks import task_for
 from clutterbench.zoo.train import TrainConfig, train
 
 
-@pytest.mark.parametrize("arch", list_models())
-def test_trains_and_round_trips(arch, tiny, tmp_path):
+@pytest.fixture
+def one_thread():
+    """Small models run faster on one thread; restored after, since float sums (and so weight
+    bytes) depend on the thread count and other tests compare bytes across processes."""
+    n = torch.get_num_threads()
     torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.mark.parametrize("arch", list_models())
+def test_trains_and_round_trips(arch, tiny, tmp_path, one_thread):
     task = task_for(create_model(arch))
     out = tmp_path / f"{arch}.tiny"
     m = train(arch, tiny[task.kind], out, TrainConfig(epochs=2, max_steps=2, batch_size=2, val_fraction=0.0), progress=False)

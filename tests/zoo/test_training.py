@@ -95,8 +95,10 @@ def test_killed_training_resumes_to_the_same_weights(tiny, tmp_path):
             break
         time.sleep(0.01)
     proc.wait()
-    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
+    assert proc.returncode == -signal.SIGKILL, f"the run was not killed (rc {proc.returncode}): {proc.stderr.read().decode()[-2000:]}"
     assert not cut.exists(), "a killed run leaves no checkpoint folder"
+    if not state.is_file():  # killed inside the swap: the previous state is kept as last.old
+        state = state.parent.with_name("last.old") / "state.json"
     done = json.loads(state.read_text())["epoch"]
     assert 1 <= done < 6
     with pytest.raises(ValueError, match="different config"):
