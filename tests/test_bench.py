@@ -1,0 +1,25 @@
+"""The bench scripts run end to end on tiny inputs and print their tables (their figures are
+measured by hand on a quiet machine; these only keep the scripts from rotting)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("script, args, expect", [
+    ("datagen.py", ["--scenarios", "demo", "--clutters", "1", "--directions", "3", "--grasps", "1"],
+     ["| demo | directions |", "paper scale"]),
+    ("models.py", ["--archs", "ldp-object", "--steps", "1", "--repeats", "1"],
+     ["| ldp-object |", "| farthest point sampling |", "| ball query |"]),
+    ("loader.py", ["--num-shards", "2", "--per-shard", "20", "--repeats", "1", "--no-cold", "--workers", "0"],
+     ["raw"]),
+])
+def test_bench_script_runs(script, args, expect):
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / script), *args], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for e in expect:
+        assert e in r.stdout, f"{e!r} missing from bench/{script} output:\n{r.stdout}"
