@@ -50,7 +50,7 @@ def main() -> None:
             serial = run_stages(cfg, Path(tmp) / "serial", 1, stages)
             for stage, wall, physx, info in serial:
                 n = info["clutters"]
-                ro = info.get("rollouts", 0)
+                ro = info.get("rollouts", info.get("grasps", 0))  # a grasp is one gripper rollout
                 per_clutter[stage].append(wall / n)
                 print(f"| {sc} | {stage} | {n} | {wall:.1f} | {wall / n:.2f} | {ro / wall:.1f} | {physx / wall:.0%} |")
             if a.parallel > 1:
