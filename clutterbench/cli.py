@@ -78,7 +78,7 @@ def _open(ref, store):
 
 def cmd_datagen(a) -> int:
     from .datagen.pipeline import PARENTS, generate_all, generate_stage, regenerate, compare_manifests
-    from .datasets.registry import committed_manifest_path, open_dataset, parse_ref
+    from .datasets.registry import committed_manifest_path, parse_ref
 
     run = dict(workers=a.workers, executor=a.executor, progress=not a.quiet)
     if a.stage == "all":

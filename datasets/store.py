@@ -74,7 +74,7 @@ _SHA256 = re.compile(r"[0-9a-fA-F]{64}")
 # ----------------------------------------------------------------------------------------------
 
 
-from .registry import default_store  # noqa: E402  (one definition of the store location)
+from .registry import default_store  # noqa: E402,F401  (re-exported: one definition of the store location)
 
 
 def manifest_sha256(manifest: dict) -> str:

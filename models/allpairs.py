@@ -31,10 +31,10 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 
-from .ldp import ldp_loss
-from .pointnet2 import NORMS, PointNet2Seg, farthest_point_sample, index_points
+from .ldp import DynamicsPredictor, mlp_head
+from .pointnet2 import NORMS, PointNet2Seg
 from .registry import register_model
 
 __all__ = ["IN_CHANNELS", "AllPairs", "AllPairsConfig", "allpairs"]
@@ -112,7 +112,7 @@ class AllPairsConfig:
             raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
 
 
-class AllPairs(nn.Module):
+class AllPairs(DynamicsPredictor):
     """Any-pair dynamics predictor (architecture ``"allpairs"``, role ``dynamics``).
 
     Attributes:
@@ -121,7 +121,6 @@ class AllPairs(nn.Module):
     """
 
     arch: str = "allpairs"
-    ROLE = "dynamics"
 
     def __init__(self, config: AllPairsConfig | None = None) -> None:
         super().__init__()
@@ -136,15 +135,7 @@ class AllPairs(nn.Module):
             fp_mlps=config.fp_mlps,
             norm=config.norm,
         )
-        layers: list[nn.Module] = []
-        width = self.backbone.out_channels
-        for hidden in config.head_hidden:
-            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
-            if config.dropout > 0:
-                layers.append(nn.Dropout(config.dropout))
-            width = hidden
-        layers.append(nn.Linear(width, 1))
-        self.head = nn.Sequential(*layers)
+        self.head = mlp_head(self.backbone.out_channels, config.head_hidden, config.dropout)
 
     def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:
         """Merge the two objects into the network's input cloud (encoding in the module docstring).
@@ -202,27 +193,6 @@ class AllPairs(nn.Module):
         per_point = self.backbone(xyz, feats)  # (B, r_i + r_j, C)
         return self.head(per_point.mean(dim=1)).squeeze(-1)
 
-    def predict_proba(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
-        """``(B,)`` probabilities that ``O_j`` moves; eval mode, no grad, training flag restored."""
-        was_training = self.training
-        self.eval()
-        try:
-            with torch.no_grad():
-                return torch.sigmoid(self(pts_i, pts_j, direction))
-        finally:
-            self.train(was_training)
-
-    @staticmethod
-    def loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
-        """Mean BCE-with-logits over ``(B,)`` logits and ``{0, 1}`` labels; see :func:`clutterbench.models.ldp.ldp_loss`."""
-        return ldp_loss(logits, labels, pos_weight)
-
-    def sample_particles(self, points: Tensor) -> Tensor:
-        """Farthest-point-sample ``config.num_particles`` particles: ``(B, N, 3)``/``(N, 3)`` -> ``(B, r, 3)``/``(r, 3)``."""
-        squeeze = points.dim() == 2
-        pts = points.unsqueeze(0) if squeeze else points
-        out = index_points(pts, farthest_point_sample(pts, self.config.num_particles))
-        return out.squeeze(0) if squeeze else out
 
 
 @register_model("allpairs", config_cls=AllPairsConfig)

@@ -22,7 +22,7 @@ from torch import Tensor, nn
 from .pointnet2 import NORMS, PointNet2Seg, farthest_point_sample, index_points
 from .registry import register_model
 
-__all__ = ["LDPParticle", "LDPParticleConfig", "ldp_loss", "ldp_particle"]
+__all__ = ["DynamicsPredictor", "mlp_head", "LDPParticle", "LDPParticleConfig", "ldp_loss", "ldp_particle"]
 
 # direction (3) + one-hot source flag (is O_i, is O_j)
 IN_CHANNELS = 5
@@ -112,7 +112,55 @@ def ldp_loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None =
     return F.binary_cross_entropy_with_logits(logits, labels, pos_weight=pos_weight)
 
 
-class LDPParticle(nn.Module):
+def mlp_head(width: int, hidden, dropout: float, out: int = 1) -> nn.Sequential:
+    """``Linear -> ReLU (-> Dropout)`` per hidden width, then ``Linear(width, out)``."""
+    layers: list[nn.Module] = []
+    for h in hidden:
+        layers += [nn.Linear(width, h), nn.ReLU(inplace=True)]
+        if dropout > 0:
+            layers.append(nn.Dropout(dropout))
+        width = h
+    layers.append(nn.Linear(width, out))
+    return nn.Sequential(*layers)
+
+
+class DynamicsPredictor(nn.Module):
+    """What every ``dynamics`` model shares: ``forward(pts_i, pts_j, direction) -> logits`` is the
+    subclass's; probabilities, the BCE loss and particle sampling are here."""
+
+    ROLE = "dynamics"
+
+    def predict_proba(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
+        """``(B,)`` probabilities that ``O_j`` moves; eval mode, no grad, training flag restored."""
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.no_grad():
+                return torch.sigmoid(self(pts_i, pts_j, direction))
+        finally:
+            self.train(was_training)
+
+    @staticmethod
+    def loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
+        """BCE-with-logits loss; see :func:`ldp_loss`."""
+        return ldp_loss(logits, labels, pos_weight)
+
+    def sample_particles(self, points: Tensor) -> Tensor:
+        """Farthest-point-sample ``config.num_particles`` particles from each object cloud.
+
+        Args:
+            points: ``(B, N, 3)`` or ``(N, 3)`` surface points, ``N >= num_particles``.
+
+        Returns:
+            ``(B, r, 3)`` or ``(r, 3)`` particles (deterministic: FPS starts at index 0).
+        """
+        squeeze = points.dim() == 2
+        pts = points.unsqueeze(0) if squeeze else points
+        out = index_points(pts, farthest_point_sample(pts, self.config.num_particles))
+        return out.squeeze(0) if squeeze else out
+
+
+class LDPParticle(DynamicsPredictor):
     """Particle-based Local Dynamics Predictor (architecture ``"ldp-particle"``).
 
     Attributes:
@@ -121,7 +169,6 @@ class LDPParticle(nn.Module):
     """
 
     arch: str = "ldp-particle"
-    ROLE = "dynamics"
     CARD = {"intended_use": "The paper's local dynamics predictor: for a pair of objects adjacent in the observation, "
                             "P(j moves | i is retrieved along d). The recursive broadcaster queries it level by level "
                             "from the target outwards to build the support graph.",
@@ -142,15 +189,7 @@ class LDPParticle(nn.Module):
             fp_mlps=config.fp_mlps,
             norm=config.norm,
         )
-        layers: list[nn.Module] = []
-        width = self.backbone.out_channels
-        for hidden in config.head_hidden:
-            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
-            if config.dropout > 0:
-                layers.append(nn.Dropout(config.dropout))
-            width = hidden
-        layers.append(nn.Linear(width, 1))
-        self.head = nn.Sequential(*layers)
+        self.head = mlp_head(self.backbone.out_channels, config.head_hidden, config.dropout)
 
     def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:
         """Merge the two objects into the network's input cloud.
@@ -201,34 +240,6 @@ class LDPParticle(nn.Module):
         per_point = self.backbone(xyz, feats)  # (B, 2r, C)
         return self.head(per_point.mean(dim=1)).squeeze(-1)
 
-    def predict_proba(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
-        """``(B,)`` probabilities that ``O_j`` moves; eval mode, no grad, training flag restored."""
-        was_training = self.training
-        self.eval()
-        try:
-            with torch.no_grad():
-                return torch.sigmoid(self(pts_i, pts_j, direction))
-        finally:
-            self.train(was_training)
-
-    @staticmethod
-    def loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
-        """BCE-with-logits loss; see :func:`ldp_loss`."""
-        return ldp_loss(logits, labels, pos_weight)
-
-    def sample_particles(self, points: Tensor) -> Tensor:
-        """Farthest-point-sample ``config.num_particles`` particles from each object cloud.
-
-        Args:
-            points: ``(B, N, 3)`` or ``(N, 3)`` surface points, ``N >= num_particles``.
-
-        Returns:
-            ``(B, r, 3)`` or ``(r, 3)`` particles (deterministic: FPS starts at index 0).
-        """
-        squeeze = points.dim() == 2
-        pts = points.unsqueeze(0) if squeeze else points
-        out = index_points(pts, farthest_point_sample(pts, self.config.num_particles))
-        return out.squeeze(0) if squeeze else out
 
 
 @register_model("ldp-particle", config_cls=LDPParticleConfig)

@@ -28,10 +28,9 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 
-from .ldp import ldp_loss
-from .pointnet2 import farthest_point_sample, index_points
+from .ldp import DynamicsPredictor, mlp_head
 from .registry import register_model
 
 __all__ = ["DESCRIPTOR_DIM", "PAIR_DIM", "LDPObject", "LDPObjectConfig", "ldp_object", "object_descriptor"]
@@ -97,7 +96,7 @@ def object_descriptor(pts: Tensor, length_scale: float) -> tuple[Tensor, Tensor,
     return desc, centroid, lo, hi
 
 
-class LDPObject(nn.Module):
+class LDPObject(DynamicsPredictor):
     """Object-level Local Dynamics Predictor (architecture ``"ldp-object"``, role ``dynamics``).
 
     Attributes:
@@ -106,20 +105,11 @@ class LDPObject(nn.Module):
     """
 
     arch: str = "ldp-object"
-    ROLE = "dynamics"
 
     def __init__(self, config: LDPObjectConfig | None = None) -> None:
         super().__init__()
         self.config = config = config if config is not None else LDPObjectConfig()
-        layers: list[nn.Module] = []
-        width = PAIR_DIM
-        for hidden in config.hidden:
-            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
-            if config.dropout > 0:
-                layers.append(nn.Dropout(config.dropout))
-            width = hidden
-        layers.append(nn.Linear(width, 1))
-        self.mlp = nn.Sequential(*layers)
+        self.mlp = mlp_head(PAIR_DIM, config.hidden, config.dropout)
 
     def pair_features(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
         """The MLP input: descriptors of both objects, their relative placement and ``d``.
@@ -164,27 +154,6 @@ class LDPObject(nn.Module):
         """
         return self.mlp(self.pair_features(pts_i, pts_j, direction)).squeeze(-1)
 
-    def predict_proba(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
-        """``(B,)`` probabilities that ``O_j`` moves; eval mode, no grad, training flag restored."""
-        was_training = self.training
-        self.eval()
-        try:
-            with torch.no_grad():
-                return torch.sigmoid(self(pts_i, pts_j, direction))
-        finally:
-            self.train(was_training)
-
-    @staticmethod
-    def loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
-        """Mean BCE-with-logits over ``(B,)`` logits and ``{0, 1}`` labels; see :func:`clutterbench.models.ldp.ldp_loss`."""
-        return ldp_loss(logits, labels, pos_weight)
-
-    def sample_particles(self, points: Tensor) -> Tensor:
-        """Farthest-point-sample ``config.num_particles`` particles: ``(B, N, 3)``/``(N, 3)`` -> ``(B, r, 3)``/``(r, 3)``."""
-        squeeze = points.dim() == 2
-        pts = points.unsqueeze(0) if squeeze else points
-        out = index_points(pts, farthest_point_sample(pts, self.config.num_particles))
-        return out.squeeze(0) if squeeze else out
 
 
 @register_model("ldp-object", config_cls=LDPObjectConfig)
