@@ -537,6 +537,10 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
     if out.exists():
         if not out.is_dir():
             raise ValueError(f"output {out} exists and is not a directory")
+        # a run killed while moving shards or writing the manifest leaves temporary files: ours to remove
+        for p in out.iterdir():
+            if p.name.endswith((".partial", ".tmp")) and (_is_shard_name(p.name.rsplit(".", 1)[0]) or p.name.startswith(MANIFEST)):
+                p.unlink()
         foreign = [p.name for p in out.iterdir() if not _is_shard_name(p.name)]
         if foreign:
             raise ValueError(f"output directory {out} is not empty and holds no clutterbench manifest "
