@@ -179,7 +179,7 @@ def cmd_data(a) -> int:
         try:
             server.serve_forever()
         except KeyboardInterrupt:
-            pass
+            print("stopped")
         finally:
             server.server_close()
         return 0

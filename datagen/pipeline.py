@@ -297,7 +297,7 @@ class SerialExecutor:
         return fn(*args)
 
     def shutdown(self):
-        pass
+        """Nothing to release: jobs run in this process (serial) or belong to the Ray cluster."""
 
 
 class PoolExecutor:
@@ -345,7 +345,7 @@ class RayExecutor:
         return self.ray.get(handle)
 
     def shutdown(self):
-        pass
+        """Nothing to release: jobs run in this process (serial) or belong to the Ray cluster."""
 
 
 EXECUTORS = ("local", "ray")

@@ -483,7 +483,7 @@ def download_dataset(
 
 
 class _Forbidden(Exception):
-    pass
+    """A request for a path outside the served directory (answered 403)."""
 
 
 class RangeNotSatisfiable(Exception):

@@ -31,6 +31,7 @@ against about 40 us for ``ShardIterable`` + ``pairs_view`` + ``collate`` (``benc
 
 from __future__ import annotations
 
+import contextlib
 import io
 import itertools
 import json
@@ -1146,7 +1147,7 @@ def _readahead(path: Path) -> None:
     try:
         os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_WILLNEED)
     except (OSError, AttributeError):
-        pass
+        return  # read-ahead is only a hint; platforms without it read normally
     finally:
         os.close(fd)
 
@@ -1200,10 +1201,8 @@ class _Store:
             size = os.fstat(f.fileno()).st_size
             if size == 0:
                 return self._add(np.empty(0, np.uint8)), 0, np.empty(0, np.uint8)
-            try:
+            with contextlib.suppress(OSError, AttributeError):  # an optional hint; reads work the same without it
                 os.posix_fadvise(f.fileno(), 0, 0, os.POSIX_FADV_SEQUENTIAL)
-            except (OSError, AttributeError):
-                pass
             if size <= self.region:
                 if not self.free:
                     self._grow()

@@ -23,7 +23,7 @@ CHECKPOINT_FORMAT = "0.1.0"
 
 
 class CheckpointError(RuntimeError):
-    pass
+    """A checkpoint is missing, corrupt or incompatible; the message names the fix."""
 
 
 def save_checkpoint(model: torch.nn.Module, directory: str | os.PathLike, training: dict, metrics: dict) -> Path:

@@ -8,6 +8,7 @@ best-checkpoint selection; the dataset's ``test`` split stays untouched until th
 
 from __future__ import annotations
 
+import abc
 import hashlib
 
 import numpy as np
@@ -44,7 +45,7 @@ class TaskLoss(torch.nn.Module):
         return self.task.loss(self.model, batch, pos_weight=self.pos_weight)
 
 
-class Task:
+class Task(abc.ABC):
     """Interface. ``data`` objects are dicts of numpy arrays with a ``keys`` column. ``loss`` gets
     the bare model (the trainer wraps :class:`TaskLoss` in DDP)."""
 
@@ -55,8 +56,9 @@ class Task:
     def __init__(self, arch: str):
         self.arch = arch
 
+    @abc.abstractmethod
     def load(self, ds: Dataset, split: str) -> dict:
-        raise NotImplementedError
+        """Implemented by each role's task."""
 
     def size(self, data: dict) -> int:
         return len(data["keys"])
@@ -79,15 +81,17 @@ class Task:
         """Model config fields the dataset fixes (applied unless the user set them)."""
         return {}
 
+    @abc.abstractmethod
     def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
-        raise NotImplementedError
+        """Implemented by each role's task."""
 
     def batch(self, data: dict, idx: np.ndarray) -> dict:
         return {k: torch.from_numpy(v[idx]) for k, v in data.items() if k != "keys"}
 
     @torch.no_grad()
+    @abc.abstractmethod
     def evaluate(self, model, data: dict) -> dict:
-        raise NotImplementedError
+        """Implemented by each role's task."""
 
 
 class DynamicsTask(Task):
