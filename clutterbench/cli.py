@@ -282,32 +282,80 @@ def cmd_train(a) -> int:
     if not m:  # a DDP rank other than 0
         return 0
     print(f"checkpoint {out}: best epoch {m['best_epoch']} of {m['epochs_run']}, train loss {m['train_loss_first10']:.3f} -> "
-          f"{m['train_loss_last10']:.3f}" + (f", val f1 {m['val']['f1']:.3f}" if "val" in m else "")
-          + (f", test acc {m['test']['accuracy']:.3f} (n={m['test']['samples']})" if "test" in m else ""))
+          f"{m['train_loss_last10']:.3f}" + "".join(f", {split} {_metric_summary(m[split])}" for split in ("val", "test") if split in m))
     print(f"training state and per-epoch history: {state}")
     return 0
 
 
+_SUMMARY_KEYS = ("accuracy", "f1", "direction_success", "score_l1", "safe_f1", "value_l1", "target_direction_success")
+
+
+def _metric_summary(split: dict) -> str:
+    """The headline metrics a split has (they depend on the task), e.g. 'accuracy 0.84, f1 0.82 (n=1044)'."""
+    parts = [f"{k} {split[k]:.3f}" for k in _SUMMARY_KEYS if isinstance(split.get(k), (int, float))]
+    return ", ".join(parts) + (f" (n={split['samples']})" if "samples" in split else "")
+
+
 def cmd_eval(a) -> int:
     from .eval.env import EpisodeConfig
-    from .eval.methods import create_method
-    from .eval.runner import evaluate
+    from .eval.methods import method_needs
+    from .eval.runner import ChecksConfig, evaluate, evaluate_scenarios
 
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     if not methods:
         raise UsageError("--methods must name at least one method")
-    checkpoints = {}
-    if a.checkpoint:
-        from .zoo.checkpoint import load_checkpoint
+    method_needs(methods)  # unknown names fail before any work
+    overrides = {}
+    for item in a.checkpoint:
+        if "=" not in item:
+            raise UsageError(f"--checkpoint {item!r} must look like ARCH=REF, e.g. ldp-particle=runs/zoo/ldp-particle.desk")
+        arch, ref = item.split("=", 1)
+        overrides[arch.strip()] = ref.strip()
+    cfg = EpisodeConfig(max_steps=a.max_steps, observation=a.observation, execution=a.execution)
+    checks = ChecksConfig(relation_sources=a.relation_sources, direction_q=a.direction_q)
+    kw = dict(episodes=a.episodes, cfg=cfg, rerun=not a.no_rerun, progress=not a.quiet, store=a.store, checks=checks,
+              workers=a.workers, executor=a.executor, with_affordance=not a.no_affordance)
+    if a.spec:
+        from .datagen.clutter import UnstableClutter, settle_spec, spec_from_user_json
+        from .eval.runner import evaluate_spec, resolve_checkpoints
 
-        checkpoints["dynamics"] = load_checkpoint(a.checkpoint)
-    for m in methods:
-        create_method(m, checkpoints)  # names and needed checkpoints are checked before any episode
-    cfg = EpisodeConfig(max_steps=a.max_steps, observation=a.observation)
-    r = evaluate(a.data, methods, a.out, episodes=a.episodes, checkpoints=checkpoints, cfg=cfg, rerun=not a.no_rerun,
-                 progress=not a.quiet, store=a.store)
-    print(r["table"])
-    print(f"results: {Path(a.out) / 'results.json'}" + ("" if a.no_rerun else f", recordings: {Path(a.out) / 'recordings'}"))
+        if a.target is None:
+            raise UsageError("--spec needs --target, the object id to retrieve")
+        path = Path(a.spec)
+        try:
+            spec = spec_from_user_json(json.loads(path.read_text()), str(path))
+        except FileNotFoundError:
+            raise UsageError(f"clutter spec {path} does not exist") from None
+        except json.JSONDecodeError as e:
+            raise UsageError(f"clutter spec {path} is not valid JSON ({e.msg} at line {e.lineno})") from None
+        try:  # as `clutterbench scene` does: the episode starts from poses at which the rebuilt scene stays still
+            spec = settle_spec(spec, str(path))
+        except UnstableClutter as e:
+            raise UsageError(str(e)) from None
+        if not a.target < len(spec.objects):
+            raise UsageError(f"--target {a.target} is not an object id of {path}; expected 0..{len(spec.objects) - 1}")
+        archs = method_needs(methods) + (["affordance"] if a.execution == "gripper" and not a.no_affordance else [])
+        ck = resolve_checkpoints(archs, spec.scenario, a.zoo_tag, overrides)
+        kw.pop("episodes"), kw.pop("store")
+        r = evaluate_spec(spec, a.target, methods, a.out, name=path.stem, checkpoints=ck, **kw)
+        print(r["table"])
+        print(f"results: {Path(a.out) / 'results.md'}, {Path(a.out) / 'results.csv'}")
+    elif a.scenarios:
+        scen = [s.strip() for s in a.scenarios.split(",") if s.strip()]
+        r = evaluate_scenarios(scen, methods, a.out, version=a.version, checkpoint_overrides=overrides, zoo_tag=a.zoo_tag, **kw)
+        print(r["markdown"])
+        print(f"results: {Path(a.out) / 'results.md'}, {Path(a.out) / 'results.csv'}, plots: {Path(a.out) / 'plots'}")
+    else:
+        from .eval.runner import resolve_checkpoints
+
+        archs = method_needs(methods) + (["affordance"] if a.execution == "gripper" and not a.no_affordance else [])
+        scenario = Path(a.data.split("@")[0]).name.rsplit("-", 1)[0]
+        ck = resolve_checkpoints(archs, scenario, a.zoo_tag, overrides)
+        r = evaluate(a.data, methods, a.out, checkpoints=ck, **kw)
+        print(r["table"])
+        print(f"results: {Path(a.out) / 'results.md'}, {Path(a.out) / 'results.csv'}")
+    if not a.no_rerun:
+        print(f"recordings: {Path(a.out)}/**/recordings/<method>/<episode>.rrd (open one with `clutterbench view FILE`)")
     return 0
 
 
@@ -496,7 +544,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "epoch; --resume continues an interrupted run. Distributed: torchrun --nproc_per_node N "
                                    "-m clutterbench.cli train ... (gloo on CPU).")
     t.add_argument("arch", help="architecture name (see `clutterbench train --help`)")
-    t.add_argument("--data", required=True, help="dynamics dataset, <scenario>-dynamics@VERSION or a directory")
+    t.add_argument("--data", required=True, help="dataset NAME@VERSION or a directory, of the kind the architecture's "
+                   "role trains on: <s>-dynamics (ldp-*, allpairs), <s>-directions (rd-gnn, direction-cvae, "
+                   "safepicking), <s>-grasps (affordance)")
     t.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
     t.add_argument("--out", required=True, help="checkpoint folder to write (config.json, model.safetensors, metrics.json)")
     t.add_argument("--epochs", type=_positive("epochs"), default=10, help="passes over the training split (default: 10)")
@@ -511,20 +561,43 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     t.set_defaults(fn=cmd_train)
 
-    from .eval.methods import METHODS
+    from .eval.methods import METHODS, PAPER_METHODS
 
     e = sub.add_parser("eval", help="run retrieval episodes for several methods and compare them",
-                       description="Methods: " + "; ".join(f"{k}: {v.doc.rstrip('.')}" for k, v in sorted(METHODS.items())),
-                       epilog="An existing --out is resumed: finished episodes are read back, not rerun.")
-    e.add_argument("--data", required=True, help="directions dataset, <scenario>-directions@VERSION or a directory "
-                                                 "(its test clutters and targets are the episodes)")
+                       description="Runs every method through the same episode runner on the test clutters of "
+                                   "<scenario>-directions datasets and prints the paper's metrics per scenario. Methods: "
+                                   + "; ".join(f"{k}: {v.doc.rstrip('.')}" for k, v in METHODS.items()),
+                       epilog="Checkpoints: for each architecture a method needs, --checkpoint ARCH=REF, else "
+                              "ARCH.<--zoo-tag>, else ARCH.<scenario> when the zoo has it, else ARCH.demo. "
+                              "An existing --out is resumed: finished episodes are read back, not rerun.")
+    src = e.add_mutually_exclusive_group(required=True)
+    src.add_argument("--scenarios", help="comma-separated scenarios; episodes come from <scenario>-directions@--version")
+    src.add_argument("--data", help="one directions dataset, NAME@VERSION or a directory")
+    src.add_argument("--spec", help="a user-written clutter spec JSON (docs/clutter-spec.md); needs --target")
+    e.add_argument("--target", type=_nonnegative("target"), help="with --spec: the object id to retrieve")
+    e.add_argument("--version", default="0.1.0", help="dataset version for --scenarios (default: 0.1.0)")
     e.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
-    e.add_argument("--methods", default="naive,wo-dp,oracle", help="comma-separated method names (default: naive,wo-dp,oracle)")
-    e.add_argument("--checkpoint", help="dynamics predictor checkpoint folder (needed by wo-dp)")
-    e.add_argument("--out", required=True, help="run folder (config.json, episodes/, recordings/, results.json)")
-    e.add_argument("--episodes", type=_positive("episodes"), help="number of test clutters (default: all)")
+    e.add_argument("--methods", default=",".join(PAPER_METHODS),
+                   help=f"comma-separated method names (default: {','.join(PAPER_METHODS)})")
+    e.add_argument("--checkpoint", action="append", default=[], metavar="ARCH=REF",
+                   help="checkpoint for an architecture: a folder or a zoo name (repeatable)")
+    e.add_argument("--zoo-tag", help="use ARCH.TAG from the zoo for every architecture")
+    e.add_argument("--out", required=True, help="run folder (config.json, episodes/, recordings/, results.*, plots/)")
+    e.add_argument("--episodes", type=_positive("episodes"), help="test clutters per scenario (default: all)")
     e.add_argument("--max-steps", type=_positive("max-steps"), default=12, help="step limit per episode (default: 12)")
+    e.add_argument("--execution", default="kinematic", choices=["kinematic", "gripper"],
+                   help="kinematic: the object is moved along the direction, as in the probes that made the "
+                        "training data (default); gripper: the floating parallel-jaw gripper grasps where the "
+                        "affordance predictor says, then retrieves along the direction")
+    e.add_argument("--no-affordance", action="store_true", help="gripper execution with the top-down heuristic grasp")
     e.add_argument("--observation", default="raycast", help="observation backend: raycast (default) or sapien (needs Vulkan)")
+    e.add_argument("--relation-sources", type=_nonnegative("relation-sources"), default=4,
+                   help="source objects probed per step to score relation predictions (0: off; default 4)")
+    e.add_argument("--direction-q", type=_nonnegative("direction-q"), default=9,
+                   help="hemisphere directions probed per step to score the chosen direction (0: off; default 9)")
+    e.add_argument("--workers", type=_positive("workers"), default=1, help="parallel episode workers (default: 1)")
+    e.add_argument("--executor", default="local", choices=["local", "ray"],
+                   help="local process pool (default) or Ray (RAY_ADDRESS for a cluster)")
     e.add_argument("--no-rerun", action="store_true", help="do not write .rrd recordings")
     e.add_argument("--quiet", action="store_true", help="no progress bars")
     e.set_defaults(fn=cmd_eval)

@@ -1,5 +1,6 @@
 """The main job on the embedded default: generate a small dataset, train the particle LDP briefly,
-and compare methods on the held-out clutters."""
+and compare every method (ours, its ablations, the baselines and the bounds) on the held-out
+clutters, with the zoo's embedded ``*.demo`` checkpoints for the other models."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from pathlib import Path
 
 from .datagen.pipeline import GenConfig, generate_all
 from .eval.env import EpisodeConfig
-from .eval.runner import evaluate
+from .eval.methods import PAPER_METHODS, method_needs
+from .eval.runner import ChecksConfig, evaluate, resolve_checkpoints
 from .zoo.checkpoint import CONFIG, load_checkpoint
 from .zoo.train import TrainConfig, train
 
@@ -22,7 +24,7 @@ DEMO_TRAIN = TrainConfig(epochs=7, batch_size=32, lr=3e-3, seed=0)
 # A compact PointNet++ (about 4x faster than the default) so the demo trains in ~2 min on 2 cores.
 DEMO_MODEL = dict(sa_centers=[64, 16], sa_neighbors=[16, 16], sa_mlps=[[32, 64], [64, 128]], global_mlp=[128],
                   fp_mlps=[[64], [64], [64]], head_hidden=[64])
-DEMO_METHODS = ["naive", "wo-dp", "oracle-up", "oracle"]
+DEMO_METHODS = PAPER_METHODS + ["oracle-up"]
 
 
 def _compare_with_registry(data: dict) -> list[str]:
@@ -57,13 +59,14 @@ def run_demo(out: Path, fresh: bool = False, quiet: bool = False) -> int:
     ckpt = out / "ldp-particle.demo"
     if not (ckpt / CONFIG).is_file():
         train("ldp-particle", data["dynamics"], ckpt, DEMO_TRAIN, overrides=DEMO_MODEL, progress=not quiet)
-    model = load_checkpoint(ckpt)
+    load_checkpoint(ckpt)
     times["train_s"] = time.perf_counter() - t
     metrics = json.loads((ckpt / "metrics.json").read_text())
 
     t = time.perf_counter()
-    r = evaluate(data["directions"], DEMO_METHODS, out / "eval", checkpoints={"dynamics": model}, cfg=EpisodeConfig(),
-                 progress=not quiet, store=store)
+    checkpoints = resolve_checkpoints(method_needs(DEMO_METHODS), "demo", overrides={"ldp-particle": str(ckpt)})
+    r = evaluate(data["directions"], DEMO_METHODS, out / "eval", checkpoints=checkpoints, cfg=EpisodeConfig(),
+                 progress=not quiet, store=store, checks=ChecksConfig(), workers=min(2, os.cpu_count() or 1))
     times["eval_s"] = time.perf_counter() - t
 
     print()
@@ -74,6 +77,7 @@ def run_demo(out: Path, fresh: bool = False, quiet: bool = False) -> int:
     for line in reproduced:
         print(line)
     print()
+    print("checkpoints: " + ", ".join(f"{a}={v}" for a, v in checkpoints.items()))
     print(r["table"])
     print()
     print("stage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()))

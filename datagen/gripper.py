@@ -115,6 +115,10 @@ class Gripper:
     def opening(self) -> float:
         return float(self.art.qpos[6] + self.art.qpos[7])
 
+    def remove(self) -> None:
+        """Take the gripper out of the scene (after a grasp in a live episode)."""
+        self.sim.scene.remove_articulation(self.art)
+
     LINK_NAMES = frozenset(["root", *(name for name, _, _ in _WRIST_CHAIN), "finger_l", "finger_r"])
 
     def touching(self) -> set[str]:
@@ -138,14 +142,25 @@ class GraspResult:
     reason: str
 
 
-def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, point: np.ndarray, rot: np.ndarray,
-                  direction: np.ndarray = np.array([0.0, 0.0, 1.0]), cfg: GraspConfig = GraspConfig(),
-                  th: Thresholds = Thresholds(), present: np.ndarray | None = None, opening: float = MAX_OPENING) -> GraspResult:
-    """Approach along rot's z axis to ``point`` on object ``obj`` with the fingers ``opening`` apart
-    (see :func:`pre_opening`), close, retrieve along ``direction``."""
+@dataclasses.dataclass
+class GraspOutcome:
+    """What :func:`execute_grasp` saw: the object still in the scene, the gripper still in it."""
+
+    success: bool
+    lifted: float
+    opening: float
+    reason: str
+    gripper: "Gripper"
+
+
+def execute_grasp(sim: Sim, obj: int, point: np.ndarray, rot: np.ndarray, direction: np.ndarray,
+                  cfg: GraspConfig = GraspConfig(), opening: float = MAX_OPENING) -> GraspOutcome:
+    """Run one grasp in a live scene: a gripper is added at the pre-grasp pose, approaches along
+    rot's z axis to ``point``, closes and retrieves along ``direction``, then holds.
+
+    The gripper (and the object, whatever happened) stay in ``sim``; the caller measures and then
+    removes them (:meth:`Gripper.remove`, :meth:`Sim.remove`)."""
     opening = float(min(MAX_OPENING, opening))
-    sim = Sim.from_poses(geoms, poses, present)
-    before = sim.poses()
     g = Gripper(sim)
     approach = rot[:, 2]
     pads = np.asarray(point, float) + approach * cfg.depth
@@ -153,10 +168,8 @@ def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, poin
     goal = g.wrist_q(pads, rot)
     g.set_wrist(start, opening, teleport=True)
     sim.step_awake(2)
-    n = len(geoms)
     if g.touching():
-        dt, dr = pose_change(before, sim.poses())
-        return GraspResult(False, 0.0, opening, np.nan_to_num(dt), np.nan_to_num(dr), np.zeros(n, bool), "pre-grasp pose in collision")
+        return GraspOutcome(False, 0.0, opening, "pre-grasp pose in collision", g)
     for s in range(1, cfg.approach_steps + 1):
         g.set_wrist(start + (goal - start) * s / cfg.approach_steps, opening)
         sim.step_awake()
@@ -174,18 +187,43 @@ def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, poin
             j.set_drive_target(float(t))
         sim.step_awake()
     sim.step_awake(r.hold)
-    after = sim.poses()
-    dt, dr = pose_change(before, after)
+    lifted = float(np.dot(sim.poses()[obj, :3] - obj_start, d))
+    ok = lifted >= cfg.success_fraction * r.distance and held > 0.002
+    reason = "held" if ok else ("fingers closed on nothing" if held <= 0.002 else f"object slipped (followed {lifted * 100:.1f} cm)")
+    return GraspOutcome(bool(ok), lifted, held, reason, g)
+
+
+def pregrasp_in_collision(geoms: list[ObjectGeometry], poses: np.ndarray, present: np.ndarray | None, point: np.ndarray,
+                          rot: np.ndarray, cfg: GraspConfig = GraspConfig(), opening: float = MAX_OPENING) -> bool:
+    """Would the gripper at the pre-grasp pose touch anything? Checked in a scene rebuilt from
+    ``poses``, so a live episode is not pushed around by a gripper placed inside its objects."""
+    sim = Sim.from_poses(geoms, poses, present)
+    g = Gripper(sim)
+    start = g.wrist_q(np.asarray(point, float) - rot[:, 2] * (cfg.pregrasp + FINGER_HALF[2]), rot)
+    g.set_wrist(start, float(min(MAX_OPENING, opening)), teleport=True)
+    sim.step_awake(2)
+    return bool(g.touching())
+
+
+def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, point: np.ndarray, rot: np.ndarray,
+                  direction: np.ndarray = np.array([0.0, 0.0, 1.0]), cfg: GraspConfig = GraspConfig(),
+                  th: Thresholds = Thresholds(), present: np.ndarray | None = None, opening: float = MAX_OPENING) -> GraspResult:
+    """Approach along rot's z axis to ``point`` on object ``obj`` with the fingers ``opening`` apart
+    (see :func:`pre_opening`), close, retrieve along ``direction``, in a scene rebuilt from ``poses``."""
+    sim = Sim.from_poses(geoms, poses, present)
+    before = sim.poses()
+    out = execute_grasp(sim, obj, point, rot, direction, cfg, opening)
+    dt, dr = pose_change(before, sim.poses())
     dt, dr = np.nan_to_num(dt), np.nan_to_num(dr)
-    lifted = float(np.dot(after[obj, :3] - obj_start, d))
+    n = len(geoms)
+    if out.reason == "pre-grasp pose in collision":
+        return GraspResult(False, 0.0, out.opening, dt, dr, np.zeros(n, bool), out.reason)
     others = np.ones(n, bool)
     others[obj] = False
     if present is not None:
         others &= np.asarray(present, bool)
     moved = others & th.moved(dt, dr)
-    ok = lifted >= cfg.success_fraction * r.distance and held > 0.002
-    reason = "held" if ok else ("fingers closed on nothing" if held <= 0.002 else f"object slipped (followed {lifted * 100:.1f} cm)")
-    return GraspResult(bool(ok), lifted, held, dt, dr, moved, reason)
+    return GraspResult(out.success, out.lifted, out.opening, dt, dr, moved, out.reason)
 
 
 def frame_with_opening(approach: np.ndarray, opening: np.ndarray) -> np.ndarray:
@@ -245,4 +283,4 @@ def sample_grasps(points: np.ndarray, count: int, rng: np.random.Generator, max_
     return out
 
 
-__all__ = ["GraspConfig", "GraspResult", "Gripper", "frame_with_opening", "grasp_frame", "grasp_rollout", "pre_opening", "sample_grasps"]
+__all__ = ["GraspConfig", "GraspOutcome", "GraspResult", "Gripper", "execute_grasp", "frame_with_opening", "grasp_frame", "grasp_rollout", "pre_opening", "pregrasp_in_collision", "sample_grasps"]

@@ -335,11 +335,12 @@ class RayExecutor:
                 ray.init(address=os.environ["RAY_ADDRESS"], log_to_driver=False)
             else:
                 ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        self.remote = ray.remote(num_cpus=1)(_run_unit)
+        self._remotes: dict = {}
 
     def submit(self, fn, *args):
-        assert fn is _run_unit
-        return self.remote.remote(*args)
+        if fn not in self._remotes:  # a module-level function (the generator's units, the evaluator's episodes)
+            self._remotes[fn] = self.ray.remote(num_cpus=1)(fn)
+        return self._remotes[fn].remote(*args)
 
     def result(self, handle):
         return self.ray.get(handle)

@@ -8,20 +8,31 @@ import time
 import numpy as np
 
 from ..datagen.clutter import ClutterSpec
+from ..datagen.gripper import GraspConfig, execute_grasp, pregrasp_in_collision
 from ..datagen.observe import BACKENDS, Camera, Observation, adjacency, observe
 from ..datagen.sim import PullConfig, Sim, Thresholds, pose_change
+
+EXECUTIONS = ("kinematic", "gripper")
 
 
 @dataclasses.dataclass(frozen=True)
 class EpisodeConfig:
     """``max_steps``: actions allowed before the episode fails; ``settle_steps``: steps the rebuilt
-    scene runs before the first observation; ``execution``: how an action is carried out."""
+    scene runs before the first observation; ``execution``: how an action is carried out:
+
+    - ``kinematic``: the object is moved ``pull.distance`` along the direction (as the probes that
+      made the training data), held, then taken away;
+    - ``gripper``: the floating parallel-jaw gripper approaches along the grasp pose to the grasp
+      point, closes and retrieves along the direction (``grasp``); a held object is taken away,
+      a failed grasp leaves it in the scene (the step counts, the episode goes on).
+    """
 
     max_steps: int = 12
     settle_steps: int = 60
     num_points: int = 4096
     adjacency_eps: float = 0.04
     execution: str = "kinematic"
+    grasp: GraspConfig = GraspConfig()
     observation: str = "raycast"
     depth_noise: float = 0.0  # m
     views: int = 1
@@ -32,11 +43,15 @@ class EpisodeConfig:
 
 @dataclasses.dataclass
 class Action:
-    """Retrieve object ``obj`` along unit ``direction``; ``info`` is logged with the step."""
+    """Retrieve object ``obj`` along unit ``direction``; ``info`` is logged with the step.
+
+    ``grasp``: ``{"point": (3,), "rotation": (3,3), "opening": m}`` for ``gripper`` execution (the
+    runner's grasp planner fills it in when the method leaves it out)."""
 
     obj: int
     direction: np.ndarray
     info: dict = dataclasses.field(default_factory=dict)
+    grasp: dict | None = None
 
 
 @dataclasses.dataclass
@@ -47,6 +62,8 @@ class StepResult:
     rotation: list
     moved: list  # ids of non-manipulated objects that moved
     displacement_cm: float  # summed translation above the noise floor of the non-manipulated objects
+    retrieved: bool = True  # the object left the scene (always so in kinematic execution)
+    grasp: dict | None = None  # gripper execution: point, rotation, opening, success, reason
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -56,8 +73,8 @@ class RetrievalEnv:
     """Holds one live SAPIEN scene for a whole episode (physics carries over between steps)."""
 
     def __init__(self, spec: ClutterSpec, target: int, cfg: EpisodeConfig = EpisodeConfig(), seed: int = 0):
-        if cfg.execution != "kinematic":
-            raise ValueError(f"execution mode {cfg.execution!r} is not available yet; expected 'kinematic'")
+        if cfg.execution not in EXECUTIONS:
+            raise ValueError(f"unknown execution mode {cfg.execution!r}; expected one of {', '.join(EXECUTIONS)}")
         if cfg.observation not in BACKENDS:
             raise ValueError(f"unknown observation backend {cfg.observation!r}; expected one of {sorted(BACKENDS)}")
         self.spec, self.target, self.cfg, self.seed = spec, int(target), cfg, int(seed)
@@ -98,28 +115,57 @@ class RetrievalEnv:
     def step(self, action: Action) -> StepResult:
         if not self.present[action.obj]:
             raise ValueError(f"object {action.obj} was already retrieved")
+        if self.cfg.execution == "gripper" and action.grasp is None:
+            raise ValueError(f"gripper execution needs a grasp for object {action.obj} (Action.grasp)")
         t = time.perf_counter()
-        # Measured like a probe (after the pull and hold, object still held), then the object is
+        # Measured like a probe (after the retrieval and hold, object still held), then the object is
         # taken away and whatever rode on it falls: both segments count, as path lengths.
         before = self.poses()
-        self.sim.pull(action.obj, action.direction, self.cfg.pull)
-        held = self.poses()
-        self.sim.remove(action.obj)
+        d = np.asarray(action.direction, float)
+        d = d / np.linalg.norm(d)
+        grasp_info, retrieved = None, True
+        if self.cfg.execution == "kinematic":
+            self.sim.pull(action.obj, d, self.cfg.pull)
+            held = self.poses()
+            self.sim.remove(action.obj)
+        else:
+            g = action.grasp
+            point, rot, opening = np.asarray(g["point"], float), np.asarray(g["rotation"], float), float(g.get("opening", 0.09))
+            grasp_info = {"point": point.tolist(), "rotation": rot.tolist(), "opening": opening}
+            if pregrasp_in_collision(self.geoms, before, self.present, point, rot, self.cfg.grasp, opening):
+                # the hand cannot get there: nothing in the live scene is touched
+                grasp_info.update(success=False, reason="pre-grasp pose in collision", lifted_m=0.0)
+                res = StepResult(int(action.obj), d.tolist(), _nan_list(np.where(self.present, 0.0, np.nan)),
+                                 _nan_list(np.where(self.present, 0.0, np.nan)), [], 0.0, False, grasp_info)
+                self.steps.append(res)
+                self.timing["act"] += time.perf_counter() - t
+                return res
+            out = execute_grasp(self.sim, action.obj, point, rot, d, self.cfg.grasp, opening)
+            held = self.poses()
+            retrieved = out.success
+            if retrieved:
+                self.sim.remove(action.obj)
+            out.gripper.remove()
+            grasp_info.update(success=bool(out.success), reason=out.reason, lifted_m=float(out.lifted))
         self.sim.step_awake(self.cfg.pull.hold)
         after = self.poses()
         dt1, dr1 = pose_change(before, held)
         dt2, dr2 = pose_change(held, after)
         dt, dr = dt1 + dt2, dr1 + dr2
-        others = self.present.copy()  # the manipulated object is gone now
+        others = self.present.copy()
+        others[action.obj] = False  # the manipulated object: gone, or still in the gripper's failed grasp
         th = self.cfg.thresholds
         moved = np.flatnonzero(others & th.moved(np.nan_to_num(dt), np.nan_to_num(dr))).tolist()
         disp = float(np.sum(np.where(others & (np.nan_to_num(dt) > th.floor), np.nan_to_num(dt), 0.0)) * 100)
         dt[~others] = dr[~others] = np.nan
-        d = np.asarray(action.direction, float)
-        res = StepResult(int(action.obj), (d / np.linalg.norm(d)).tolist(), _nan_list(dt), _nan_list(dr), moved, disp)
+        res = StepResult(int(action.obj), d.tolist(), _nan_list(dt), _nan_list(dr), moved, disp, bool(retrieved), grasp_info)
         self.steps.append(res)
         self.timing["act"] += time.perf_counter() - t
         return res
+
+    def state_key(self) -> bytes:
+        """Bytes that identify the current physical state (poses and which objects are present)."""
+        return self.poses().tobytes() + self.present.tobytes()
 
 
 def _nan_list(a: np.ndarray) -> list:

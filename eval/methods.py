@@ -1,11 +1,16 @@
-"""Retrieval methods: policies composed from a direction source, a dynamics source and the solver.
+"""Retrieval methods: policies composed from zoo models, the simulator and the clutter solver.
 
-Every method is a registry entry ``name -> factory(checkpoints) -> Policy``. A policy sees the
-environment only through :meth:`Policy.reset` and :meth:`Policy.act`, so a new method plugs in
-without touching the runner::
+Every method is a registry entry ``name -> factory(models) -> Policy`` that names the zoo
+architectures it needs (``needs``); the runner loads one checkpoint per architecture and passes
+them in as ``models[arch]``. A policy sees the environment only through :meth:`Policy.reset` (the
+episode's env) and :meth:`Policy.act`, so a new method plugs in without touching the runner::
 
-    @register_method("my-method", needs=("dynamics",))
-    def _make(checkpoints): return MyPolicy(...)
+    @register_method("my-method", needs=("ldp-particle",))
+    def _make(models): return SolverPolicy("my-method", UpDirection(), LDPDynamics(models["ldp-particle"]))
+
+Besides the action, a policy reports the relation predictions it made during the last ``act``
+(``relations``: ``(i, j, d, moved?)``) so the runner can score them against the simulator, and the
+number of predictor queries (``queries``).
 """
 
 from __future__ import annotations
@@ -24,13 +29,24 @@ from .solver import SolverConfig, SupportGraph, broadcast, next_to_retrieve
 UP = np.array([0.0, 0.0, 1.0])
 
 
+def _torch_generator(*seeds: int):
+    import torch
+
+    g = torch.Generator()
+    g.manual_seed(int(np.random.SeedSequence([int(s) & 0xFFFFFFFF for s in seeds]).generate_state(1)[0]))
+    return g
+
+
 class Policy(abc.ABC):
     """A retrieval method: sees the world through ``reset`` (the episode's env) and ``act``."""
 
     name = "policy"
+    exact_relations = False  # relations come from the simulator itself (the oracle)
 
     def reset(self, env: RetrievalEnv) -> None:
         self.env = env
+        self.relations: list[tuple[int, int, np.ndarray, bool]] = []
+        self._queries = 0
 
     @abc.abstractmethod
     def act(self, obs: Observation) -> Action:
@@ -39,7 +55,7 @@ class Policy(abc.ABC):
     @property
     def queries(self) -> int:
         """Predictor queries made so far in this episode."""
-        return 0
+        return self._queries
 
 
 class NaivePolicy(Policy):
@@ -48,19 +64,50 @@ class NaivePolicy(Policy):
     name = "naive"
 
     def act(self, obs: Observation) -> Action:
-        return Action(self.env.target, UP.copy(), {"reason": "naive: target straight up"})
+        self.relations = []
+        return Action(self.env.target, UP.copy(), {"log": ["naive: target straight up"]})
 
 
 # ---------------------------------------------------------------------------- direction sources
 
 class UpDirection:
-    """w/o DP: always retrieve straight up."""
+    """w/o DP (and the baselines without a direction model): always retrieve straight up."""
+
+    queries = 0
 
     def bind(self, env: RetrievalEnv, obs: Observation) -> None:
-        pass
+        """Nothing to prepare: the answer does not depend on the scene."""
 
     def __call__(self, i: int) -> np.ndarray:
         return UP.copy()
+
+
+class CVAEDirection:
+    """The retrieval direction predictor: ``k`` cVAE proposals for object i in the observed scene,
+    the best-scored one wins (paper §IV-C). Proposals are seeded by (episode seed, step, object)."""
+
+    def __init__(self, model, k: int = 16):
+        self.model, self.k, self.queries = model, int(k), 0
+
+    def bind(self, env: RetrievalEnv, obs: Observation) -> None:
+        import torch
+
+        self.env, self.step = env, len(env.steps)
+        self.points = torch.from_numpy(np.ascontiguousarray(obs.points, np.float32))[None]
+        self.labels = torch.from_numpy(np.asarray(obs.labels, np.int64))[None]
+
+    def __call__(self, i: int) -> np.ndarray:
+        import torch
+
+        mask = self.labels == int(i)
+        if not bool(mask.any()):
+            return UP.copy()  # hidden: nothing to condition on
+        self.queries += 1
+        with torch.no_grad():
+            d = self.model.select(self.points, mask, self.k, generator=_torch_generator(self.env.seed, self.step, i))
+        d = d[0] if isinstance(d, tuple) else d
+        d = d.reshape(3).double().numpy()
+        return d / np.linalg.norm(d)
 
 
 class OracleDirection:
@@ -69,6 +116,7 @@ class OracleDirection:
     def __init__(self, q: int = 9):
         self.dirs = hemisphere_directions(q)
         self.rollouts = 0
+        self.queries = 0
 
     def bind(self, env: RetrievalEnv, obs: Observation) -> None:
         self.env = env
@@ -87,11 +135,12 @@ class OracleDirection:
 # ---------------------------------------------------------------------------- dynamics sources
 
 class LDPDynamics:
-    """A trained local dynamics predictor queried on particles of the current observation."""
+    """A trained local dynamics predictor (``ldp-particle``, ``ldp-object``) queried on particles
+    of the current observation; one call = one batch (a frontier level of the solver)."""
 
-    def __init__(self, model, particles: int):
+    def __init__(self, model):
         self.model = model
-        self.r = particles
+        self.r = int(getattr(model.config, "num_particles", 256))
 
     def bind(self, env: RetrievalEnv, obs: Observation) -> None:
         self.obs = obs
@@ -108,7 +157,8 @@ class LDPDynamics:
         pi = torch.from_numpy(np.stack([self.particles(i) for i, _, _ in queries]))
         pj = torch.from_numpy(np.stack([self.particles(j) for _, j, _ in queries]))
         d = torch.from_numpy(np.stack([np.asarray(q[2], np.float32) for q in queries]))
-        return self.model.predict_proba(pi, pj, d).numpy()
+        with torch.no_grad():
+            return self.model.predict_proba(pi, pj, d).numpy()
 
 
 class OracleDynamics:
@@ -132,14 +182,20 @@ class OracleDynamics:
         return np.asarray(out)
 
 
+def _heights(obs: Observation) -> dict[int, float]:
+    return {int(k): float(obs.object_points(k)[:, 2].mean()) for k in obs.visible()}
+
+
 # ---------------------------------------------------------------------------- solver policy
 
 class SolverPolicy(Policy):
-    """Recursive broadcasting from the target, graph adjustment before each retrieval (``ga``),
-    then the leaf-first order."""
+    """Ours and its ablations: recursive broadcasting from the target (RB), graph adjustment before
+    each retrieval (``ga``), then the leaf-first order."""
 
-    def __init__(self, name: str, direction, dynamics, ga: bool = True, cfg: SolverConfig = SolverConfig()):
+    def __init__(self, name: str, direction, dynamics, ga: bool = True, cfg: SolverConfig = SolverConfig(),
+                 exact: bool = False):
         self.name, self.direction, self.dynamics, self.ga, self.cfg = name, direction, dynamics, ga, cfg
+        self.exact_relations = exact
 
     def reset(self, env: RetrievalEnv) -> None:
         super().reset(env)
@@ -147,7 +203,7 @@ class SolverPolicy(Policy):
 
     @property
     def queries(self) -> int:
-        return 0 if self.graph is None else self.graph.queries
+        return (0 if self.graph is None else self.graph.queries) + getattr(self.direction, "queries", 0)
 
     def act(self, obs: Observation) -> Action:
         env = self.env
@@ -155,10 +211,16 @@ class SolverPolicy(Policy):
         adj = env.adjacency(obs)
         self.direction.bind(env, obs)
         self.dynamics.bind(env, obs)
-        centre_z = {int(k): float(obs.object_points(k)[:, 2].mean()) for k in obs.visible()}
+        heights = _heights(obs)
+        self.relations = []
+
+        def dynamics(queries):
+            p = np.asarray(self.dynamics(queries), dtype=np.float64).reshape(-1)
+            self.relations.extend((i, j, np.asarray(d, float), bool(pk > self.cfg.threshold)) for (i, j, d), pk in zip(queries, p))
+            return p
 
         def run(start):
-            return broadcast(self.graph, start, self.direction, lambda i: np.flatnonzero(adj[i]), self.dynamics,
+            return broadcast(self.graph, start, self.direction, lambda i: np.flatnonzero(adj[i]), dynamics,
                              self.cfg, present=lambda k: bool(present[k]))
 
         log = []
@@ -169,7 +231,7 @@ class SolverPolicy(Policy):
         for k in [k for k in self.graph.nodes if not present[k]]:
             self.graph.remove_node(k)
         for _ in range(env.n + 1):
-            k = next_to_retrieve(self.graph, lambda k: centre_z.get(k, -np.inf))
+            k = next_to_retrieve(self.graph, lambda k: heights.get(k, -np.inf))
             if not self.ga:
                 break
             before = self.graph.edges()
@@ -185,63 +247,223 @@ class SolverPolicy(Policy):
         return Action(k, d, {"graph": self.graph.to_json(), "log": log})
 
 
+# ---------------------------------------------------------------------------- whole-graph policies
+
+def plan_from_relations(moves: np.ndarray, target: int, candidates: np.ndarray, heights: dict[int, float]) -> tuple[int, list[tuple[int, int]]]:
+    """Pick the next object from a predicted relation matrix ``moves[i, j]`` ("retrieving i moves j").
+
+    The graph is the part reachable from the target over edges among ``candidates`` (present,
+    visible objects), with a cycle guard; the next object is a leaf (it moves nothing still in the
+    graph), the highest first, the target when nothing else is left."""
+    g = SupportGraph(int(target))
+    cand = {int(c) for c in candidates} | {int(target)}
+    frontier, seen = [int(target)], {int(target)}
+    while frontier:
+        nxt = []
+        for i in frontier:
+            for j in sorted(cand):
+                if j != i and moves[i, j]:
+                    g.add_edge(i, j)
+                    if j not in seen:
+                        seen.add(j)
+                        nxt.append(j)
+        frontier = nxt
+    return next_to_retrieve(g, lambda k: heights.get(k, -np.inf)), g.edges()
+
+
+class AllPairsPolicy(Policy):
+    """w/o RB: one model answers, for every ordered pair of present visible objects, whether
+    retrieving i (along its predicted direction) moves j, directly or through others; no recursion.
+    The relation matrix is predicted again on every observation."""
+
+    def __init__(self, name: str, model, direction, threshold: float = 0.5):
+        self.name, self.model, self.direction, self.threshold = name, model, direction, threshold
+        self.dynamics = LDPDynamics(model)
+
+    def act(self, obs: Observation) -> Action:
+        env = self.env
+        self.direction.bind(env, obs)
+        self.dynamics.bind(env, obs)
+        vis = [int(k) for k in obs.visible() if env.present[k]]
+        dirs = {i: np.asarray(self.direction(i), float) for i in vis}
+        queries = [(i, j, dirs[i]) for i in vis for j in vis if i != j]
+        moves = np.zeros((env.n, env.n), bool)
+        if queries:
+            p = np.asarray(self.dynamics(queries)).reshape(-1)
+            self._queries += len(queries)
+            for (i, j, _), pk in zip(queries, p):
+                moves[i, j] = pk > self.threshold
+        self.relations = [(i, j, d, bool(moves[i, j])) for i, j, d in queries]
+        k, edges = plan_from_relations(moves, env.target, np.array(vis), _heights(obs))
+        d = dirs.get(k, UP)
+        graph = {"target": env.target, "edges": [list(e) for e in edges], "queries": self.queries}
+        return Action(k, d, {"graph": graph, "log": [f"all-pairs graph from target {env.target}: edges {edges}",
+                                                     f"retrieve {k} along {np.round(d, 3).tolist()}"]})
+
+
+class GraphModelPolicy(Policy):
+    """RD-GNN: a GNN over every observed object classifies all pairwise relations at once; plan
+    from the predicted graph (re-predicted on every observation); no direction model, so straight up."""
+
+    def __init__(self, name: str, model, threshold: float = 0.5):
+        self.name, self.model, self.threshold = name, model, threshold
+
+    def act(self, obs: Observation) -> Action:
+        import torch
+
+        env = self.env
+        pts = torch.from_numpy(np.ascontiguousarray(obs.points, np.float32))[None]
+        lab = torch.from_numpy(np.asarray(obs.labels, np.int64))[None]
+        with torch.no_grad():
+            p = self.model.predict_proba(pts, lab, torch.tensor([env.n])).numpy()[0]
+        self._queries += 1
+        vis = [int(k) for k in obs.visible() if env.present[k]]
+        moves = np.zeros((env.n, env.n), bool)
+        m = p.shape[0]
+        for i in vis:
+            for j in vis:
+                if i != j and i < m and j < m:
+                    moves[i, j] = p[i, j] > self.threshold
+        self.relations = [(i, j, UP.copy(), bool(moves[i, j])) for i in vis for j in vis if i != j]
+        k, edges = plan_from_relations(moves, env.target, np.array(vis), _heights(obs))
+        graph = {"target": env.target, "edges": [list(e) for e in edges], "queries": self.queries}
+        return Action(k, UP.copy(), {"graph": graph, "log": [f"RD-GNN graph from target {env.target}: edges {edges}",
+                                                             f"retrieve {k} straight up"]})
+
+
+class SafePickingPolicy(Policy):
+    """SafePicking adapted to multi-step retrieval (see :mod:`clutterbench.models.safepicking`): the
+    learned value of extracting each object along each of M discrete motions; retrieve the target
+    when its best value clears the model's threshold, else the best-valued object near it."""
+
+    def __init__(self, name: str, model):
+        self.name, self.model = name, model
+        self.motions = hemisphere_directions(int(model.config.num_motions))
+
+    def act(self, obs: Observation) -> Action:
+        import torch
+
+        env = self.env
+        pts = torch.from_numpy(np.ascontiguousarray(obs.points, np.float32))[None]
+        lab = torch.from_numpy(np.asarray(obs.labels, np.int64))[None]
+        valid = torch.zeros(1, env.n, dtype=torch.bool)
+        vis = [int(k) for k in obs.visible() if env.present[k]]
+        valid[0, vis] = True
+        obj, motion = self.model.act(pts, lab, env.n, valid, torch.tensor([env.target]))
+        self._queries += 1
+        self.relations = []
+        k, m = int(obj[0]), int(motion[0])
+        d = self.motions[m].copy()
+        return Action(k, d, {"log": [f"safepicking: retrieve {k} along motion {m} {np.round(d, 3).tolist()}"]})
+
+
 # ---------------------------------------------------------------------------- registry
 
 @dataclasses.dataclass(frozen=True)
 class MethodEntry:
     name: str
     factory: Callable[[dict], Policy]
-    needs: tuple[str, ...]
+    needs: tuple[str, ...]  # zoo architectures, e.g. ("ldp-particle", "direction-cvae")
     doc: str
+    group: str  # "ours", "ablation", "baseline", "bound", "diagnostic"
 
 
 METHODS: dict[str, MethodEntry] = {}
 
 
-def register_method(name: str, needs: tuple[str, ...] = (), doc: str = ""):
+def register_method(name: str, needs: tuple[str, ...] = (), doc: str = "", group: str = "baseline"):
     def deco(fn):
-        METHODS[name] = MethodEntry(name, fn, tuple(needs), doc or (fn.__doc__ or "").strip())
+        METHODS[name] = MethodEntry(name, fn, tuple(needs), doc or (fn.__doc__ or "").strip(), group)
         return fn
 
     return deco
 
 
 def list_methods() -> list[str]:
-    return sorted(METHODS)
+    return list(METHODS)
 
 
-def create_method(name: str, checkpoints: dict | None = None) -> Policy:
-    """Build a fresh policy; ``checkpoints`` maps a role ('dynamics', ...) to a loaded model."""
+def method_needs(names) -> list[str]:
+    """The zoo architectures the named methods need, in first-use order."""
+    out: list[str] = []
+    for n in names:
+        if n not in METHODS:
+            raise ValueError(f"unknown method {n!r}; known methods: {', '.join(list_methods())}")
+        out += [a for a in METHODS[n].needs if a not in out]
+    return out
+
+
+def create_method(name: str, models: dict | None = None) -> Policy:
+    """Build a fresh policy; ``models`` maps a zoo architecture ('ldp-particle', ...) to a loaded model."""
     if name not in METHODS:
         raise ValueError(f"unknown method {name!r}; known methods: {', '.join(list_methods())}")
     entry = METHODS[name]
-    checkpoints = checkpoints or {}
-    missing = [r for r in entry.needs if r not in checkpoints]
+    models = models or {}
+    missing = [a for a in entry.needs if a not in models]
     if missing:
-        raise ValueError(f"method {name!r} needs a {' and a '.join(missing)} checkpoint (pass --checkpoint)")
-    return entry.factory(checkpoints)
+        raise ValueError(f"method {name!r} needs a {' and a '.join(missing)} checkpoint "
+                         f"(pass --checkpoint {missing[0]}=PATH or --zoo-tag TAG)")
+    return entry.factory(models)
 
 
-@register_method("naive")
-def _naive(ck):
+@register_method("ours", needs=("ldp-particle", "direction-cvae"), group="ours")
+def _ours(m):
+    """Direction predictor + particle LDP + recursive broadcasting + graph adjustment (the paper's method)."""
+    return SolverPolicy("ours", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-particle"]))
+
+
+@register_method("wo-dp", needs=("ldp-particle",), group="ablation")
+def _wo_dp(m):
+    """Ours w/o DP: the direction is always straight up."""
+    return SolverPolicy("wo-dp", UpDirection(), LDPDynamics(m["ldp-particle"]))
+
+
+@register_method("wo-pr", needs=("ldp-object", "direction-cvae"), group="ablation")
+def _wo_pr(m):
+    """Ours w/o PR: the LDP sees object-level features (ldp-object) instead of particles."""
+    return SolverPolicy("wo-pr", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-object"]))
+
+
+@register_method("wo-rb", needs=("allpairs", "direction-cvae"), group="ablation")
+def _wo_rb(m):
+    """Ours w/o RB: one model predicts every pair's relation (direct or indirect); no recursion."""
+    return AllPairsPolicy("wo-rb", m["allpairs"], CVAEDirection(m["direction-cvae"]))
+
+
+@register_method("wo-ga", needs=("ldp-particle", "direction-cvae"), group="ablation")
+def _wo_ga(m):
+    """Ours w/o GA: the first support graph is used for the whole episode."""
+    return SolverPolicy("wo-ga", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-particle"]), ga=False)
+
+
+@register_method("rd-gnn", needs=("rd-gnn",), group="baseline")
+def _rd_gnn(m):
+    """RD-GNN baseline: a GNN predicts the whole relation graph; plan from it; retrieve straight up."""
+    return GraphModelPolicy("rd-gnn", m["rd-gnn"])
+
+
+@register_method("safepicking", needs=("safepicking",), group="baseline")
+def _safepicking(m):
+    """SafePicking baseline: object-level pose map, learned values over discrete extraction motions, multi-step."""
+    return SafePickingPolicy("safepicking", m["safepicking"])
+
+
+@register_method("oracle", group="bound")
+def _oracle(m):
+    """The simulator answers the direction and dynamics queries on the current state (upper bound)."""
+    return SolverPolicy("oracle", OracleDirection(), OracleDynamics(), exact=True)
+
+
+@register_method("naive", group="bound")
+def _naive(m):
     """Pull the target straight up (lower bound)."""
     return NaivePolicy()
 
 
-@register_method("wo-dp", needs=("dynamics",))
-def _wo_dp(ck):
-    """Ours w/o DP: particle LDP + recursive broadcasting + graph adjustment, direction always up."""
-    model = ck["dynamics"]
-    return SolverPolicy("wo-dp", UpDirection(), LDPDynamics(model, model.config.num_particles))
-
-
-@register_method("oracle")
-def _oracle(ck):
-    """The simulator answers the direction and dynamics queries on the current state (upper bound)."""
-    return SolverPolicy("oracle", OracleDirection(), OracleDynamics())
-
-
-@register_method("oracle-up")
-def _oracle_up(ck):
+@register_method("oracle-up", group="diagnostic")
+def _oracle_up(m):
     """Simulator dynamics with the direction fixed to up: isolates the LDP's errors in wo-dp."""
-    return SolverPolicy("oracle-up", UpDirection(), OracleDynamics())
+    return SolverPolicy("oracle-up", UpDirection(), OracleDynamics(), exact=True)
+
+
+PAPER_METHODS = ["ours", "wo-dp", "wo-pr", "wo-rb", "wo-ga", "rd-gnn", "safepicking", "oracle", "naive"]

@@ -5,6 +5,7 @@ Entities, on the ``step`` timeline:
 - ``world/points``         the observed cloud, class id = object id (coloured per object)
 - ``world/support``        3-D arrows from supporter to supported object (centroids)
 - ``world/action``         the chosen retrieval direction at the manipulated object
+- ``world/grasp``          gripper execution: the grasp point and the approach axis (green: held)
 - ``graph``                the support graph as graph nodes and edges
 - ``displacement/obj_<k>`` each object's translation in that step (cm)
 - ``log``                  the decisions as text
@@ -59,12 +60,24 @@ class EpisodeRecorder:
         if action.obj in cent:
             rec.log("world/action", rr.Arrows3D(origins=[cent[action.obj]], vectors=[np.asarray(action.direction) * 0.1],
                                                 colors=[[255, 0, 0]], labels=[f"retrieve {action.obj}"]))
+        grasp = getattr(action, "grasp", None)
+        if grasp is not None:
+            p = np.asarray(grasp["point"], float)
+            z = np.asarray(grasp["rotation"], float)[:, 2]
+            ok = bool(result.grasp["success"]) if result is not None and result.grasp else None
+            colour = [0, 255, 0] if ok else ([255, 128, 0] if ok is False else [200, 200, 200])
+            rec.log("world/grasp", rr.Arrows3D(origins=[p - 0.08 * z], vectors=[0.08 * z], colors=[colour],
+                                               labels=[f"grasp {action.obj}" + ("" if ok is None else (": held" if ok else ": failed"))]))
+        else:
+            rec.log("world/grasp", rr.Clear(recursive=False))
         for line in log or []:
             rec.log("log", rr.TextLog(line))
         if result is not None:
             for o, dt in enumerate(result.translation):
                 if dt is not None:
                     rec.log(f"displacement/obj_{o}", rr.Scalars(dt * 100.0))
+            if result.grasp is not None and not result.grasp["success"]:
+                rec.log("log", rr.TextLog(f"step {k}: grasp on {result.obj} failed ({result.grasp['reason']})", level="WARN"))
             if result.moved:
                 rec.log("log", rr.TextLog(f"step {k}: objects {result.moved} moved", level="WARN"))
 

@@ -1,48 +1,168 @@
-"""Episode runner and comparative evaluation: every method through the same loop
-observe -> plan -> act -> measure, per-episode JSON records, an aggregate table and .rrd logs."""
+"""Episode runner and comparative evaluation.
+
+Every method goes through the same loop ``observe -> plan -> act -> measure``. Per episode the
+runner writes a JSON record (seeds included, so the episode replays) and a rerun recording; per
+run it writes the resolved config, per-method metrics (DESIGN.md §5) as JSON, markdown and CSV,
+and bar charts. Finished episodes are kept: an interrupted run resumes where it stopped.
+
+Besides success, displacement and steps, two measurements score the predictors on the states the
+episode actually visits, against the simulator (probes on a copy of the current state):
+
+- relation prediction success: the share of the method's relation predictions ("retrieving i
+  along d moves j") made in a step that the simulator agrees with (at most
+  ``ChecksConfig.relation_sources`` source objects per step are probed, chosen by the seed);
+- direction success: the chosen direction's disturbance is within ``DIRECTION_TOLERANCE`` of the
+  best of ``ChecksConfig.direction_q`` hemisphere directions (the training metric, on live states).
+
+Probes for measurement are timed separately and not part of a method's wall time.
+"""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import io
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..datagen.clutter import ClutterSpec
+from ..datagen.probe import direction_score, hemisphere_directions, probe
 from ..datasets.loaders import load_episodes
 from ..datasets.manifest import write_json_atomic
 from ..datasets.registry import open_dataset
 from .env import EpisodeConfig, RetrievalEnv
-from .methods import Policy, create_method
+from .methods import METHODS, Policy, create_method, method_needs
+
+DIRECTION_TOLERANCE = 0.2  # same as the direction predictor's training metric (zoo/tasks.py)
+
+
+@dataclasses.dataclass(frozen=True)
+class ChecksConfig:
+    """Measurement probes per step (0 turns a check off)."""
+
+    relation_sources: int = 4
+    direction_q: int = 9
+
+
+class ProbeCache:
+    """Probe results keyed by the exact physical state, so methods that visit the same state (every
+    method's first step) share the measurement rollouts."""
+
+    def __init__(self):
+        self.data: dict[tuple, object] = {}
+        self.rollouts = 0
+
+    def __call__(self, env: RetrievalEnv, i: int, d: np.ndarray):
+        key = (env.state_key(), int(i), np.asarray(d, np.float64).round(9).tobytes())
+        if key not in self.data:
+            self.data[key] = probe(env.geoms, env.poses(), int(i), np.asarray(d, float), env.present, env.cfg.pull)
+            self.rollouts += 1
+        return self.data[key]
+
+
+def check_relations(env: RetrievalEnv, policy: Policy, checks: ChecksConfig, cache: ProbeCache, step: int) -> list[int]:
+    """[correct, checked] for the relations the policy predicted in this step."""
+    rel = getattr(policy, "relations", [])
+    if not rel or checks.relation_sources <= 0:
+        return [0, 0]
+    if policy.exact_relations:
+        return [len(rel), len(rel)]
+    sources = {}
+    for i, _, d, _ in rel:
+        sources.setdefault((int(i), np.asarray(d, float).round(9).tobytes()), np.asarray(d, float))
+    keys = sorted(sources)
+    if len(keys) > checks.relation_sources:
+        rng = np.random.default_rng([env.seed, step, 7])
+        keys = [keys[k] for k in sorted(rng.choice(len(keys), checks.relation_sources, replace=False))]
+    keep = set(keys)
+    th = env.cfg.thresholds
+    truth = {k: th.moved(*(lambda r: (r.translation, r.rotation))(cache(env, k[0], sources[k]))) for k in keys}
+    correct = total = 0
+    for i, j, d, pred in rel:
+        k = (int(i), np.asarray(d, float).round(9).tobytes())
+        if k in keep:
+            total += 1
+            correct += int(bool(truth[k][j]) == bool(pred))
+    return [correct, total]
+
+
+def check_direction(env: RetrievalEnv, obj: int, d: np.ndarray, checks: ChecksConfig, cache: ProbeCache) -> dict | None:
+    """Is the chosen direction within the tolerance of the best probed one on the current state?"""
+    if checks.direction_q <= 0:
+        return None
+    th = env.cfg.thresholds
+    dirs = hemisphere_directions(checks.direction_q)
+
+    def dist(v):
+        r = cache(env, obj, v)
+        return float(-np.log(max(float(direction_score(r.translation, th, r.rotation)), 1e-12)))
+
+    best = min(dist(v) for v in dirs)
+    chosen = dist(np.asarray(d, float) / np.linalg.norm(d))
+    return {"ok": bool(chosen <= min(best, chosen) + DIRECTION_TOLERANCE), "chosen": chosen, "best": min(best, chosen)}
 
 
 def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConfig = EpisodeConfig(), seed: int = 0,
-                recorder=None, episode: str = "") -> dict:
-    """Run one retrieval episode; returns its JSON record (with seeds, so it can be replayed)."""
+                recorder=None, episode: str = "", grasps=None, checks: ChecksConfig = ChecksConfig(),
+                cache: ProbeCache | None = None) -> dict:
+    """Run one retrieval episode; returns its JSON record (with seeds, so it can be replayed).
+
+    ``grasps``: a grasp planner (:mod:`clutterbench.eval.grasping`) for ``gripper`` execution."""
+    if cfg.execution == "gripper" and grasps is None:
+        from .grasping import TopGrasp
+
+        grasps = TopGrasp()
+    cache = cache if cache is not None else ProbeCache()
     t0 = time.perf_counter()
     env = RetrievalEnv(spec, target, cfg, seed)
+    setup_s = time.perf_counter() - t0
     policy.reset(env)
-    plan_s = 0.0
+    plan_s = check_s = 0.0
     steps = []
     while not env.done:
         obs = env.observe()
         t = time.perf_counter()
         action = policy.act(obs)
+        if cfg.execution == "gripper" and action.grasp is None:
+            try:
+                action.grasp = grasps.plan(obs, action.obj, seed * 1000 + len(steps))
+            except ValueError as e:  # nothing observed to grasp: the step fails, the episode goes on
+                action.info.setdefault("log", []).append(f"no grasp: {e}")
         plan_s += time.perf_counter() - t
-        res = env.step(action)
-        steps.append({**res.to_json(), "log": action.info.get("log", [action.info.get("reason", "")])})
+        t = time.perf_counter()
+        rel = check_relations(env, policy, checks, cache, len(steps))
+        dcheck = check_direction(env, action.obj, action.direction, checks, cache)
+        check_s += time.perf_counter() - t
+        if cfg.execution == "gripper" and action.grasp is None:
+            env.steps.append(_failed_step(env, action))
+            res = env.steps[-1]
+        else:
+            res = env.step(action)
+        steps.append({**res.to_json(), "log": action.info.get("log", []), "relations": rel, "direction_check": dcheck,
+                      "graph": action.info.get("graph")})
         if recorder is not None:
             recorder.step(len(steps) - 1, obs, action, action.info.get("graph"), res, action.info.get("log"))
+    rel_c = sum(s["relations"][0] for s in steps)
+    rel_n = sum(s["relations"][1] for s in steps)
+    dirs = [s["direction_check"]["ok"] for s in steps if s["direction_check"] is not None]
+    grasp_steps = [s for s in steps if cfg.execution == "gripper"]
     record = {
         "episode": episode, "method": policy.name, "seed": seed, "clutter_seed": spec.seed, "target": target,
         "n_objects": env.n, "success": bool(env.success), "target_retrieved": bool(not env.present[target]),
         "steps": len(steps), "displacement_cm": float(sum(s["displacement_cm"] for s in steps)),
         "moved_objects": sorted({m for s in steps for m in s["moved"]}), "queries": int(policy.queries),
-        "time_s": {"total": time.perf_counter() - t0, "observe": env.timing["observe"], "plan": plan_s, "act": env.timing["act"]},
-        "step_records": steps, "episode_config": _cfg_json(cfg),
+        "relation_success": rel_c / rel_n if rel_n else None, "relations_checked": rel_n,
+        "direction_success": float(np.mean(dirs)) if dirs else None,
+        "grasp_failures": sum(1 for s in grasp_steps if not s["retrieved"]),
+        "time_s": {"total": setup_s + env.timing["observe"] + plan_s + env.timing["act"], "setup": setup_s,
+                   "observe": env.timing["observe"], "plan": plan_s, "act": env.timing["act"], "checks": check_s},
+        "step_records": steps, "episode_config": _cfg_json(cfg), "checks": dataclasses.asdict(checks),
+        "grasp_planner": getattr(grasps, "name", None),
     }
     if recorder is not None:
         recorder.close(f"{policy.name}: success={record['success']} steps={record['steps']} "
@@ -50,99 +170,368 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
     return record
 
 
-def _cfg_json(cfg: EpisodeConfig) -> dict:
+def _failed_step(env: RetrievalEnv, action):
+    from .env import StepResult
+
+    nan = [None] * env.n
+    d = np.asarray(action.direction, float)
+    return StepResult(int(action.obj), (d / np.linalg.norm(d)).tolist(), nan, nan, [], 0.0, False,
+                      {"success": False, "reason": "no grasp planned"})
+
+
+def _cfg_json(cfg) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
+# ----------------------------------------------------------------------------- aggregation
+
+METRICS = [  # key in aggregate(), column title, digits
+    ("success_rate", "success rate", 2), ("displacement_cm", "displacement (cm)", 2),
+    ("steps_common", "steps (common)", 2), ("relation_success", "relation success", 2),
+    ("direction_success", "direction success", 2), ("grasp_failures", "grasp failures", 2),
+    ("queries", "queries", 1), ("time_s", "time/episode (s)", 2),
+]
+
+
+def _ms(values) -> tuple[float, float]:
+    v = np.asarray([x for x in values if x is not None], float)
+    return (float(v.mean()), float(v.std())) if len(v) else (float("nan"), float("nan"))
+
+
 def aggregate(records: list[dict], methods: list[str]) -> dict:
-    """Per-method metrics (DESIGN.md §5). Steps are averaged over the episodes every method solved."""
+    """Per-method metrics (DESIGN.md §5), mean and std over episodes. Steps are averaged over the
+    episodes every method solved ("same successful cases")."""
     by = {m: {r["episode"]: r for r in records if r["method"] == m} for m in methods}
     episodes = sorted({r["episode"] for r in records})
     common = [e for e in episodes if all(e in by[m] and by[m][e]["success"] for m in methods)]
     out = {}
     for m in methods:
         rs = [by[m][e] for e in episodes if e in by[m]]
-        succ = np.array([r["success"] for r in rs], float)
-        disp = np.array([r["displacement_cm"] for r in rs], float)
-        steps = np.array([by[m][e]["steps"] for e in common], float)
-        out[m] = {
-            "episodes": len(rs),
-            "success_rate": float(succ.mean()) if len(rs) else float("nan"),
-            "success_std": float(succ.std()) if len(rs) else float("nan"),
-            "displacement_cm": float(disp.mean()) if len(rs) else float("nan"),
-            "displacement_std": float(disp.std()) if len(rs) else float("nan"),
-            "steps_common": float(steps.mean()) if len(steps) else float("nan"),
-            "steps_common_std": float(steps.std()) if len(steps) else float("nan"),
-            "common_episodes": len(common),
-            "queries": float(np.mean([r["queries"] for r in rs])) if rs else float("nan"),
-            "time_s": float(np.mean([r["time_s"]["total"] for r in rs])) if rs else float("nan"),
-        }
+        a = {"episodes": len(rs), "common_episodes": len(common)}
+        for key, values in (("success_rate", [float(r["success"]) for r in rs]),
+                            ("displacement_cm", [r["displacement_cm"] for r in rs]),
+                            ("steps_common", [by[m][e]["steps"] for e in common]),
+                            ("relation_success", [r.get("relation_success") for r in rs]),
+                            ("direction_success", [r.get("direction_success") for r in rs]),
+                            ("grasp_failures", [r.get("grasp_failures", 0) for r in rs]),
+                            ("queries", [r["queries"] for r in rs]),
+                            ("time_s", [r["time_s"]["total"] for r in rs])):
+            a[key], a[_std_key(key)] = _ms(values)
+        for part in ("observe", "plan", "act", "checks"):
+            a[f"time_{part}_s"] = _ms([r["time_s"].get(part, 0.0) for r in rs])[0]
+        a["pairs_possible"] = _ms([_pairs_possible(r) for r in rs])[0]
+        out[m] = a
     return out
 
 
+def _pairs_possible(r: dict) -> float:
+    """All-pairs queries the episode's observations would need: sum over steps of m(m-1) for the m
+    objects present at the step."""
+    n, gone, total = r["n_objects"], 0, 0
+    for s in r["step_records"]:
+        m = n - gone
+        total += m * (m - 1)
+        gone += int(s.get("retrieved", True))
+    return float(total)
+
+
+def _std_key(key: str) -> str:
+    return "success_std" if key == "success_rate" else key + "_std"
+
+
 def markdown_table(agg: dict) -> str:
-    rows = ["| method | episodes | success rate | displacement (cm) | steps (common) | queries | time/episode (s) |",
-            "|---|---|---|---|---|---|---|"]
+    rows = ["| method | episodes | " + " | ".join(t for _, t, _ in METRICS) + " |",
+            "|---|---|" + "---|" * len(METRICS)]
     for m, a in agg.items():
-        rows.append(f"| {m} | {a['episodes']} | {a['success_rate']:.2f} ± {a['success_std']:.2f} | "
-                    f"{a['displacement_cm']:.2f} ± {a['displacement_std']:.2f} | "
-                    f"{a['steps_common']:.2f} ± {a['steps_common_std']:.2f} (n={a['common_episodes']}) | "
-                    f"{a['queries']:.1f} | {a['time_s']:.2f} |")
+        cells = []
+        for key, _, dig in METRICS:
+            mean, std = a[key], a[_std_key(key)]
+            cell = "–" if not np.isfinite(mean) else f"{mean:.{dig}f} ± {std:.{dig}f}"
+            if key == "steps_common" and np.isfinite(mean):
+                cell += f" (n={a['common_episodes']})"
+            cells.append(cell)
+        rows.append(f"| {m} | {a['episodes']} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
+def csv_rows(agg: dict, scenario: str) -> list[dict]:
+    return [{"scenario": scenario, "method": m, "episodes": a["episodes"],
+             **{k: a[k] for k, _, _ in METRICS}, **{_std_key(k): a[_std_key(k)] for k, _, _ in METRICS},
+             "common_episodes": a["common_episodes"], "time_observe_s": a["time_observe_s"], "time_plan_s": a["time_plan_s"],
+             "time_act_s": a["time_act_s"], "pairs_possible": a["pairs_possible"]} for m, a in agg.items()]
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(buf.getvalue())
+    tmp.replace(path)
+
+
+def bar_charts(per_scenario: dict[str, dict], out: Path) -> list[Path]:
+    """One PNG per headline metric: grouped bars (scenario x method) with std error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    scenarios = list(per_scenario)
+    methods = list(dict.fromkeys(m for agg in per_scenario.values() for m in agg))
+    paths = []
+    for key, title, _ in METRICS[:5]:
+        fig, ax = plt.subplots(figsize=(1.2 + 0.5 * len(methods) * len(scenarios), 3.2), dpi=100)
+        w = 0.8 / max(1, len(methods))
+        for k, m in enumerate(methods):
+            means = [per_scenario[s].get(m, {}).get(key, np.nan) for s in scenarios]
+            stds = [per_scenario[s].get(m, {}).get(_std_key(key), np.nan) for s in scenarios]
+            x = np.arange(len(scenarios)) + (k - (len(methods) - 1) / 2) * w
+            ax.bar(x, np.nan_to_num(means), w, yerr=np.nan_to_num(stds), capsize=2, label=m)
+        ax.set_xticks(np.arange(len(scenarios)), scenarios)
+        ax.set_ylabel(title)
+        ax.legend(fontsize=7, ncol=min(len(methods), 5), loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
+        fig.tight_layout()
+        p = out / f"{key}.png"
+        tmp = p.with_name(p.name + ".partial.png")
+        fig.savefig(tmp, metadata={"Software": None})
+        plt.close(fig)
+        tmp.replace(p)
+        paths.append(p)
+    return paths
+
+
+# ----------------------------------------------------------------------------- jobs
+
+_MODELS: dict[str, object] = {}
+
+
+def _load_model(ref: str):
+    if ref not in _MODELS:
+        from ..zoo.checkpoint import load_checkpoint
+
+        _MODELS[ref] = load_checkpoint(ref)
+    return _MODELS[ref]
+
+
+def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
+    """One clutter, every method still to run on it (in this process, sharing the measurement
+    probes). Returns (record, rrd bytes) per method; the driver writes them."""
+    if job.get("threads"):
+        import torch
+
+        torch.set_num_threads(int(job["threads"]))
+    models = {arch: _load_model(ref) for arch, ref in job["checkpoints"].items()}
+    cfg = job["cfg"]
+    spec = ClutterSpec.from_json(job["clutter"])
+    grasps = None
+    if cfg.execution == "gripper":
+        from .grasping import AffordanceGrasp, TopGrasp
+
+        grasps = AffordanceGrasp(models["affordance"]) if "affordance" in models else TopGrasp()
+    cache = ProbeCache()
+    out = []
+    for m in job["methods"]:
+        policy = create_method(m, models)
+        rrd = None
+        with tempfile.TemporaryDirectory(prefix="clutterbench-rrd-") as tmp:
+            rec = None
+            if job["rerun"]:
+                from .rerun_log import EpisodeRecorder
+
+                rec = EpisodeRecorder(Path(tmp) / "e.rrd", f"{m}-{job['episode']}", len(spec.objects), job["target"],
+                                      [o.category for o in spec.objects])
+            r = run_episode(policy, spec, job["target"], cfg, seed=spec.seed, recorder=rec, episode=job["episode"],
+                            grasps=grasps, checks=job["checks"], cache=cache)
+            if rec is not None:
+                rrd = (Path(tmp) / "e.rrd").read_bytes()
+        r["checkpoints"] = {a: job["checkpoints"][a] for a in METHODS[m].needs}
+        out.append((r, rrd))
+    return out
+
+
+def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: str | None = None,
+                        overrides: dict[str, str] | None = None) -> dict[str, str]:
+    """Which checkpoint each architecture uses: an explicit override (a folder or a zoo name), else
+    ``ARCH.<zoo_tag>``, else ``ARCH.<scenario>`` when the zoo has it, else ``ARCH.demo``."""
+    from ..zoo.hub import load_index
+
+    index = load_index()["models"]
+    overrides = overrides or {}
+    out = {}
+    for a in archs:
+        if a in overrides:
+            out[a] = str(overrides[a])
+            continue
+        names = ([f"{a}.{zoo_tag}"] if zoo_tag else []) + ([f"{a}.{scenario}"] if scenario and not zoo_tag else []) + [f"{a}.demo"]
+        found = next((n for n in names if n in index), None)
+        if found is None or (zoo_tag and found != f"{a}.{zoo_tag}"):
+            have = sorted(n for n in index if n.startswith(a + "."))
+            raise ValueError(f"no checkpoint for architecture {a!r}: the zoo has {', '.join(have) or 'none'}; "
+                             f"pass --checkpoint {a}=PATH or a --zoo-tag the zoo has")
+        out[a] = found
+    return out
+
+
+def _prepare_checkpoints(methods: list[str], cfg: EpisodeConfig, with_affordance: bool, checkpoints: dict | None,
+                         scenario: str) -> tuple[dict[str, str], dict]:
+    archs = method_needs(methods)
+    if cfg.execution == "gripper" and with_affordance:
+        archs.append("affordance")
+    checkpoints = dict(checkpoints or {})
+    missing = [a for a in archs if a not in checkpoints]
+    if missing:
+        checkpoints.update(resolve_checkpoints(missing, scenario))
+    checkpoints = {a: checkpoints[a] for a in archs}
+    models = {a: _load_model(checkpoints[a]) for a in archs}  # bad checkpoints fail before any episode
+    for m in methods:
+        create_method(m, models)
+    return checkpoints, models
+
+
 def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = None,
-             checkpoints: dict | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
-             progress: bool = True, split: str = "test", store: str | Path | None = None) -> dict:
+             checkpoints: dict[str, str] | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
+             progress: bool = True, split: str = "test", store: str | Path | None = None,
+             checks: ChecksConfig = ChecksConfig(), workers: int = 1, executor: str = "local",
+             with_affordance: bool = True) -> dict:
     """Run every method on the first ``episodes`` clutters of ``split`` of a directions dataset
     (``NAME@VERSION``, a directory, or an opened Dataset; targets come from its graphs); writes ``out``:
 
     ``config.json`` (resolved), ``episodes/<method>/<episode>.json``, ``recordings/<method>/<episode>.rrd``,
-    ``results.json`` and ``results.md``. Episodes already recorded are not run again (resume).
+    ``results.json``, ``results.md`` and ``results.csv``. Episodes already recorded are not run
+    again (resume). ``checkpoints`` maps a zoo architecture to a checkpoint folder or zoo name
+    (see :func:`resolve_checkpoints`); in ``gripper`` execution an ``affordance`` checkpoint, when
+    given, plans every method's grasps.
     """
-    out = Path(out)
     ds = data if not isinstance(data, (str, Path)) else open_dataset(data, store=store)
-    if episodes is not None and episodes < 1:
+    if episodes is not None and (not isinstance(episodes, int) or episodes < 1):
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    policies = {m: create_method(m, checkpoints) for m in methods}  # bad names fail before any work
+    scenario = ds.name.rsplit("-", 1)[0]
+    checkpoints, models = _prepare_checkpoints(methods, cfg, with_affordance, checkpoints, scenario)
     clutters = load_episodes(ds, split, store=store)
     if not clutters:
         raise ValueError(f"dataset {ds.ref} has no {split!r} clutters to evaluate on")
+    if episodes is not None and episodes > len(clutters):
+        raise ValueError(f"--episodes {episodes} is more than the {len(clutters)} {split} clutters of {ds.ref}")
     clutters = clutters[: episodes or len(clutters)]
+    eps = [(c["__key__"], c["json"]["clutter"], int(c["graph"]["json"]["target"])) for c in clutters]
+    source = {"data": ds.ref, "manifest_sha256": ds.manifest_sha256, "dataset": ds.name, "split": split}
+    return _evaluate_episodes(eps, source, scenario, methods, Path(out), checkpoints, models, cfg, rerun, progress,
+                              checks, workers, executor)
+
+
+def evaluate_spec(spec, target: int, methods: list[str], out: str | Path, name: str = "custom",
+                  checkpoints: dict[str, str] | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
+                  progress: bool = True, checks: ChecksConfig = ChecksConfig(), workers: int = 1,
+                  executor: str = "local", with_affordance: bool = True) -> dict:
+    """One episode per method on a user-written clutter spec (a :class:`ClutterSpec`, docs/clutter-spec.md)
+    with the given target; the same outputs as :func:`evaluate`."""
+    n = len(spec.objects)
+    if not isinstance(target, int) or not 0 <= target < n:
+        raise ValueError(f"target {target!r} is not an object id of the spec; expected 0..{n - 1}")
+    checkpoints, models = _prepare_checkpoints(methods, cfg, with_affordance, checkpoints, spec.scenario)
+    source = {"data": f"spec:{name}", "manifest_sha256": None, "dataset": name, "split": "spec", "target": target}
+    return _evaluate_episodes([(name, spec.to_json(), int(target))], source, spec.scenario, methods, Path(out), checkpoints,
+                              models, cfg, rerun, progress, checks, workers, executor)
+
+
+def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario: str, methods: list[str], out: Path,
+                       checkpoints: dict[str, str], models: dict, cfg: EpisodeConfig, rerun: bool, progress: bool,
+                       checks: ChecksConfig, workers: int, executor: str) -> dict:
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
     out.mkdir(parents=True, exist_ok=True)
-    resolved = {"data": ds.ref, "manifest_sha256": ds.manifest_sha256, "dataset": ds.name,
-                "split": split, "methods": methods, "episodes": len(clutters), "episode_config": _cfg_json(cfg),
-                "checkpoints": {k: getattr(v, "checkpoint_config", {}).get("training", {}).get("data", "") for k, v in (checkpoints or {}).items()}}
+    resolved = {**source, "methods": methods, "episodes": len(eps), "episode_config": _cfg_json(cfg),
+                "checks": dataclasses.asdict(checks), "checkpoints": checkpoints,
+                "checkpoint_data": {a: getattr(m, "checkpoint_config", {}).get("training", {}).get("data", "")
+                                    for a, m in models.items()},
+                "grasp_planner": ("affordance" if "affordance" in checkpoints else "top") if cfg.execution == "gripper" else None}
+    old = out / "config.json"
+    if old.is_file():
+        prev = json.loads(old.read_text())
+        diff = [k for k in ("data", "episode_config", "checks", "checkpoints", "split") if prev.get(k) != resolved.get(k)]
+        if diff:
+            raise ValueError(f"{out} holds a run with a different {diff[0]}; resume it with the same settings or choose another --out")
     write_json_atomic(out / "config.json", resolved)
 
     from tqdm import tqdm
 
-    records = []
-    bar = tqdm(total=len(clutters) * len(methods), desc="eval", unit="episode", disable=not progress, file=sys.stderr)
-    for c in clutters:
-        meta = c["json"]
-        target = int(c["graph"]["json"]["target"])
-        spec = ClutterSpec.from_json(meta["clutter"])
-        ep = c["__key__"]
-        for m, policy in policies.items():
+    from ..datagen.pipeline import make_executor
+
+    records: dict[tuple[str, str], dict] = {}
+    jobs = []
+    for ep, clutter, target in eps:
+        todo = []
+        for m in methods:
             path = out / "episodes" / m / f"{ep}.json"
             if path.is_file():
-                records.append(json.loads(path.read_text()))
+                records[(m, ep)] = json.loads(path.read_text())
             else:
-                rec = None
-                if rerun:
-                    from .rerun_log import EpisodeRecorder
-
-                    rec = EpisodeRecorder(out / "recordings" / m / f"{ep}.rrd", f"{m}-{ep}", len(spec.objects), target,
-                                          [o.category for o in spec.objects])
-                r = run_episode(policy, spec, target, cfg, seed=spec.seed, recorder=rec, episode=ep)
+                todo.append(m)
+        if todo:
+            jobs.append({"episode": ep, "methods": todo, "clutter": clutter, "target": target, "cfg": cfg, "checks": checks,
+                         "checkpoints": checkpoints, "rerun": rerun, "threads": 1 if workers > 1 else None})
+    bar = tqdm(total=len(eps) * len(methods), initial=len(records), desc=f"eval {source['dataset']}", unit="episode",
+               disable=not progress, file=sys.stderr)
+    ex = make_executor(executor, workers)
+    try:
+        handles = [ex.submit(_episode_job, j) for j in jobs]
+        for h in handles:
+            for r, rrd in ex.result(h):
+                m, ep = r["method"], r["episode"]
+                if rrd is not None:
+                    p = out / "recordings" / m / f"{ep}.rrd"
+                    p.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = p.with_name(p.name + ".partial")
+                    tmp.write_bytes(rrd)
+                    tmp.replace(p)
+                path = out / "episodes" / m / f"{ep}.json"
                 path.parent.mkdir(parents=True, exist_ok=True)
-                write_json_atomic(path, r)
-                records.append(r)
-            bar.update(1)
-    bar.close()
-    agg = aggregate(records, methods)
+                write_json_atomic(path, r)  # last: an episode counts as done only with its recording in place
+                records[(m, ep)] = r
+                bar.update(1)
+    finally:
+        ex.shutdown()
+        bar.close()
+    ordered = [records[(m, ep)] for ep, _, _ in eps for m in methods]
+    agg = aggregate(ordered, methods)
     table = markdown_table(agg)
     write_json_atomic(out / "results.json", {"config": resolved, "metrics": agg})
     (out / "results.md").write_text(table + "\n")
-    return {"metrics": agg, "table": table, "records": records}
+    write_csv(out / "results.csv", csv_rows(agg, scenario))
+    return {"metrics": agg, "table": table, "records": ordered, "config": resolved}
+
+
+def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path, version: str = "0.1.0",
+                       checkpoint_overrides: dict[str, str] | None = None, zoo_tag: str | None = None,
+                       plots: bool = True, **kw) -> dict:
+    """:func:`evaluate` on ``<scenario>-directions@<version>`` for each scenario into
+    ``out/<scenario>/``, then the combined ``results.md`` (a table per scenario), ``results.csv``
+    and ``plots/<metric>.png`` in ``out``."""
+    out = Path(out)
+    if not scenarios:
+        raise ValueError("--scenarios must name at least one scenario")
+    archs = method_needs(methods) + (["affordance"] if kw.get("cfg", EpisodeConfig()).execution == "gripper"
+                                      and kw.get("with_affordance", True) else [])
+    per, rows, sections = {}, [], []
+    for s in scenarios:
+        ck = resolve_checkpoints(archs, s, zoo_tag, checkpoint_overrides)
+        r = evaluate(f"{s}-directions@{version}", methods, out / s, checkpoints=ck, **kw)
+        per[s] = r["metrics"]
+        rows += csv_rows(r["metrics"], s)
+        sections.append(f"### {s} ({r['config']['data']}, {r['config']['episodes']} {r['config']['split']} clutters)\n\n"
+                        f"{r['table']}\n\ncheckpoints: " + ", ".join(f"{a}={v}" for a, v in ck.items()) + "\n")
+    out.mkdir(parents=True, exist_ok=True)
+    md = "\n".join(sections)
+    (out / "results.md").write_text(md)
+    write_csv(out / "results.csv", rows)
+    write_json_atomic(out / "results.json", {"scenarios": scenarios, "methods": methods, "metrics": per})
+    pngs = bar_charts(per, out / "plots") if plots else []
+    return {"metrics": per, "markdown": md, "plots": [str(p) for p in pngs]}
+
+
+__all__ = ["ChecksConfig", "ProbeCache", "aggregate", "evaluate", "evaluate_scenarios", "evaluate_spec", "markdown_table",
+           "resolve_checkpoints", "run_episode"]

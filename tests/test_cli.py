@@ -88,6 +88,36 @@ def test_eval_unknown_method_writes_nothing(tiny, tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--checkpoint", "runs/x"], "--checkpoint 'runs/x' must look like ARCH=REF"),
+    (["--methods", "ours", "--zoo-tag", "nosuchtag"], "no checkpoint for architecture 'ldp-particle'"),
+    (["--methods", "wo-dp", "--checkpoint", "ldp-particle=/nonexistent/ckpt"], "is not a checkpoint: config.json is missing"),
+    (["--episodes", "5"], "--episodes 5 is more than the 1 test clutters"),
+    (["--workers", "0"], "workers must be a positive integer, got 0"),
+])
+def test_eval_bad_input_is_one_sentence_and_writes_nothing(tiny, tmp_path, capsys, args, message):
+    out = tmp_path / "run"
+    try:
+        code = main(["eval", "--data", str(tiny["directions"].dir), "--methods", "naive", "--out", str(out), "--quiet", *args])
+    except SystemExit as e:  # argparse's own checks
+        code = e.code
+    assert code == 2 and message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_eval_on_a_user_written_spec(tmp_path, capsys):
+    out = tmp_path / "spec-run"
+    assert main(["eval", "--spec", "examples/three-box-stack.json", "--target", "0", "--methods", "naive,oracle-up",
+                 "--out", str(out), "--quiet", "--direction-q", "3"]) == 0
+    text = capsys.readouterr().out
+    assert "| oracle-up | 1 | 1.00 ± 0.00 |" in text and "| naive | 1 | 0.00 ± 0.00 |" in text
+    rec = (out / "episodes" / "oracle-up" / "three-box-stack.json").read_text()
+    assert '"target": 0' in rec and (out / "recordings" / "oracle-up" / "three-box-stack.rrd").is_file()
+    assert main(["eval", "--spec", "examples/three-box-stack.json", "--target", "7", "--methods", "naive",
+                 "--out", str(tmp_path / "bad"), "--quiet"]) == 2
+    assert "--target 7 is not an object id" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+
+
 @pytest.mark.parametrize("kind, parts", [
     ("clutters", ("objects per clutter", "categories", "piles rejected")),
     ("directions", ("support-chain depth", "support-set size", "best direction")),

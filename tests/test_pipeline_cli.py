@@ -28,7 +28,7 @@ def test_cli_end_to_end(tmp_path, capsys):
     assert json.loads((ck / "config.json").read_text())["model"]["head_hidden"] == [32]
     # an existing checkpoint is not overwritten silently
     assert main(["train", "ldp-particle", "--data", data, *st, "--out", str(ck), "--max-steps", "2", "--quiet"]) == 2
-    assert main(["eval", "--data", "demo-directions@0.1.0", *st, "--methods", "naive,wo-dp", "--checkpoint", str(ck),
+    assert main(["eval", "--data", "demo-directions@0.1.0", *st, "--methods", "naive,wo-dp", "--checkpoint", f"ldp-particle={ck}",
                  "--out", str(run), "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "| naive |" in out and "| wo-dp |" in out
@@ -41,7 +41,7 @@ def test_demo_runs_and_prints_the_table(tmp_path, capsys, real_registry):
 
     assert run_demo(tmp_path / "demo", quiet=True) == 0
     out = capsys.readouterr().out
-    for m in ("naive", "wo-dp", "oracle"):
+    for m in ("ours", "wo-dp", "wo-pr", "wo-rb", "wo-ga", "rd-gnn", "safepicking", "oracle", "naive"):
         assert f"| {m} |" in out
     for kind in ("clutters", "directions", "dynamics"):  # the demo rebuilds the committed datasets byte for byte
         assert f"demo-{kind}@0.1.0: byte for byte the committed dataset" in out

@@ -34,6 +34,6 @@ def test_evaluate_two_methods_with_recordings_and_resume(tiny, tmp_path):
 def test_unknown_method_and_missing_checkpoint():
     with pytest.raises(ValueError, match="unknown method 'magic'; known methods: "):
         create_method("magic")
-    with pytest.raises(ValueError, match="needs a dynamics checkpoint"):
+    with pytest.raises(ValueError, match="needs a ldp-particle checkpoint"):
         create_method("wo-dp")
     assert {"naive", "oracle", "wo-dp"} <= set(list_methods())

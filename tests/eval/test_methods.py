@@ -1,0 +1,146 @@
+"""Every method runs through the one runner; a new method plugs in without touching it; the
+gripper executes real grasps in the live scene; scenario runs write tables, CSV and charts."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from clutterbench.datagen.observe import Observation
+from clutterbench.eval import methods as M
+from clutterbench.eval.env import Action, EpisodeConfig, RetrievalEnv
+from clutterbench.eval.grasping import TopGrasp
+from clutterbench.eval.methods import PAPER_METHODS, create_method, method_needs, register_method
+from clutterbench.eval.rerun_log import recording_entities
+from clutterbench.eval.runner import ChecksConfig, _load_model, evaluate, evaluate_scenarios, resolve_checkpoints, run_episode
+
+from scenes import settled_spec, stack_of_boxes
+
+
+@pytest.fixture(scope="module")
+def zoo_models():
+    """The zoo's embedded demo checkpoints for every architecture the paper's methods need."""
+    archs = method_needs(PAPER_METHODS) + ["affordance"]
+    refs = resolve_checkpoints(archs, "demo")
+    return refs, {a: _load_model(r) for a, r in refs.items()}
+
+
+@pytest.fixture(scope="module")
+def stack():
+    objects, poses = stack_of_boxes()
+    return settled_spec(objects, poses)
+
+
+def test_every_paper_method_runs_an_episode_through_the_runner(zoo_models, stack):
+    refs, models = zoo_models
+    assert set(PAPER_METHODS) <= set(M.list_methods())
+    for name in PAPER_METHODS:
+        rec = run_episode(create_method(name, models), stack, target=0, cfg=EpisodeConfig(max_steps=4), seed=1,
+                          episode="stack", checks=ChecksConfig(relation_sources=2, direction_q=3))
+        assert rec["method"] == name and 1 <= rec["steps"] <= 4, name
+        assert rec["step_records"][0]["obj"] in range(4)
+        assert rec["direction_success"] is not None, name
+        t = rec["time_s"]
+        assert t["total"] >= t["plan"] >= 0 and t["checks"] > 0
+        if name in ("naive", "safepicking"):
+            assert rec["relations_checked"] == 0
+        else:
+            assert rec["relations_checked"] > 0 and 0.0 <= rec["relation_success"] <= 1.0, name
+        if name == "oracle":
+            assert rec["success"] and rec["relation_success"] == 1.0
+        if name == "naive":
+            assert not rec["success"] and rec["steps"] == 1
+
+
+def test_allpairs_asks_every_pair_and_broadcasting_asks_fewer(zoo_models, stack):
+    _, models = zoo_models
+    cfg = EpisodeConfig(max_steps=1)
+    off = ChecksConfig(relation_sources=0, direction_q=0)
+    wo_rb = run_episode(create_method("wo-rb", models), stack, 0, cfg, seed=1, checks=off)
+    ours = run_episode(create_method("wo-dp", models), stack, 0, cfg, seed=1, checks=off)
+    visible = 4
+    assert wo_rb["queries"] == visible * (visible - 1) + visible  # all ordered pairs + one direction per object
+    assert 0 < ours["queries"] < wo_rb["queries"]
+
+
+def test_a_new_method_plugs_in_without_touching_the_runner(stack):
+    class Highest(M.Policy):
+        name = "highest-first"
+
+        def act(self, obs: Observation) -> Action:
+            z = {int(k): obs.object_points(k)[:, 2].max() for k in obs.visible()}
+            return Action(max(z, key=z.get), M.UP.copy(), {"log": ["highest object first"]})
+
+    register_method("highest-first", group="diagnostic")(lambda m: Highest())
+    try:
+        rec = run_episode(create_method("highest-first"), stack, 0, EpisodeConfig(), seed=1,
+                          checks=ChecksConfig(relation_sources=0, direction_q=0))
+        assert [s["obj"] for s in rec["step_records"]][:2] == [2, 1] and rec["success"]
+    finally:
+        del M.METHODS["highest-first"]
+
+
+def test_unknown_method_missing_checkpoint_and_unknown_tag():
+    with pytest.raises(ValueError, match="unknown method 'magic'; known methods: ours, "):
+        create_method("magic")
+    with pytest.raises(ValueError, match="method 'ours' needs a ldp-particle and a direction-cvae checkpoint"):
+        create_method("ours")
+    with pytest.raises(ValueError, match="no checkpoint for architecture 'ldp-particle'.*ldp-particle.demo"):
+        resolve_checkpoints(["ldp-particle"], "desk", zoo_tag="nosuchtag")
+
+
+def test_gripper_execution_grasps_the_top_box_and_refuses_a_covered_one(stack):
+    cfg = EpisodeConfig(execution="gripper")
+    env = RetrievalEnv(stack, 0, cfg, seed=1)
+    obs = env.observe()
+    before = env.poses()
+    # the bottom box is covered: the hand cannot reach it, and the live scene is not touched
+    covered = env.step(Action(0, M.UP.copy(), grasp=TopGrasp().plan(obs, 0, 0)))
+    assert not covered.retrieved and covered.grasp["reason"] == "pre-grasp pose in collision"
+    assert np.array_equal(env.poses(), before) and env.present.all()
+    top = env.step(Action(2, M.UP.copy(), grasp=TopGrasp().plan(obs, 2, 0)))
+    assert top.retrieved and top.grasp["success"] and top.moved == [] and not env.present[2]
+    assert len(env.sim.scene.get_all_articulations()) == 0  # the gripper left with the box
+    with pytest.raises(ValueError, match="gripper execution needs a grasp for object 1"):
+        env.step(Action(1, M.UP.copy()))
+
+
+def test_gripper_episode_with_affordance_grasps_is_recorded(zoo_models, tiny, tmp_path):
+    refs, _ = zoo_models
+    out = tmp_path / "grip"
+    cfg = EpisodeConfig(execution="gripper", max_steps=3)
+    r = evaluate(tiny["directions"], ["oracle-up"], out, cfg=cfg, checkpoints={"affordance": refs["affordance"]},
+                 progress=False, checks=ChecksConfig(relation_sources=1, direction_q=3))
+    rec = r["records"][0]
+    assert r["config"]["grasp_planner"] == "affordance" and rec["grasp_planner"] == "affordance"
+    assert all(s["grasp"] is not None and "reason" in s["grasp"] for s in rec["step_records"])
+    assert rec["grasp_failures"] == sum(not s["retrieved"] for s in rec["step_records"])
+    ents = recording_entities(next(out.glob("recordings/oracle-up/*.rrd")))
+    assert "/world/grasp" in ents
+
+
+def test_scenario_run_writes_tables_csv_charts_and_resumes(zoo_models, tiny_store, tmp_path):
+    refs, _ = zoo_models
+    out = tmp_path / "run"
+    methods = ["naive", "ours", "oracle"]
+    kw = dict(store=tiny_store, progress=False, checks=ChecksConfig(relation_sources=1, direction_q=3), workers=2,
+              checkpoint_overrides={a: refs[a] for a in method_needs(methods)})
+    r = evaluate_scenarios(["demo"], methods, out, **kw)
+    md = (out / "results.md").read_text()
+    assert "### demo (demo-directions@0.1.0, 1 test clutters)" in md and "| ours |" in md and "relation success" in md
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert [row["method"] for row in rows] == methods and {row["scenario"] for row in rows} == {"demo"}
+    assert float(rows[2]["success_rate"]) == r["metrics"]["demo"]["oracle"]["success_rate"]
+    for key in ("success_rate", "displacement_cm", "steps_common", "relation_success", "direction_success"):
+        png = out / "plots" / f"{key}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 2000
+    assert len(list(out.glob("demo/recordings/*/*.rrd"))) == 3 and not list(out.glob("**/*.partial"))
+    cfg = json.loads((out / "demo" / "config.json").read_text())
+    assert cfg["checkpoints"]["ldp-particle"] == refs["ldp-particle"]
+    # resume: finished episodes are read back, not rerun; other settings are refused
+    mtimes = {p: p.stat().st_mtime_ns for p in out.glob("demo/episodes/*/*.json")}
+    evaluate_scenarios(["demo"], methods, out, **kw)
+    assert {p: p.stat().st_mtime_ns for p in out.glob("demo/episodes/*/*.json")} == mtimes
+    with pytest.raises(ValueError, match="holds a run with a different checks"):
+        evaluate_scenarios(["demo"], methods, out, **{**kw, "checks": ChecksConfig(relation_sources=2, direction_q=3)})
