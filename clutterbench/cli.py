@@ -313,7 +313,11 @@ def cmd_eval(a) -> int:
         overrides[arch.strip()] = ref.strip()
     cfg = EpisodeConfig(max_steps=a.max_steps, observation=a.observation, execution=a.execution)
     checks = ChecksConfig(relation_sources=a.relation_sources, direction_q=a.direction_q)
-    kw = dict(episodes=a.episodes, cfg=cfg, rerun=not a.no_rerun, progress=not a.quiet, store=a.store, checks=checks,
+    if not 0.0 < a.threshold < 1.0:
+        raise UsageError(f"--threshold {a.threshold} must be a probability strictly between 0 and 1")
+    from .eval.solver import SolverConfig
+
+    kw = dict(solver=SolverConfig(threshold=a.threshold), episodes=a.episodes, cfg=cfg, rerun=not a.no_rerun, progress=not a.quiet, store=a.store, checks=checks,
               workers=a.workers, executor=a.executor, with_affordance=not a.no_affordance)
     if a.spec:
         from .datagen.clutter import UnstableClutter, settle_spec, spec_from_user_json
@@ -568,7 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "<scenario>-directions datasets and prints the paper's metrics per scenario. Methods: "
                                    + "; ".join(f"{k}: {v.doc.rstrip('.')}" for k, v in METHODS.items()),
                        epilog="Checkpoints: for each architecture a method needs, --checkpoint ARCH=REF, else "
-                              "ARCH.<--zoo-tag>, else ARCH.<scenario> when the zoo has it, else ARCH.demo. "
+                              "ARCH.<--zoo-tag>, else ARCH.<scenario> when the zoo has it, else ARCH.demo, else the zoo's first ARCH.*. "
                               "An existing --out is resumed: finished episodes are read back, not rerun.")
     src = e.add_mutually_exclusive_group(required=True)
     src.add_argument("--scenarios", help="comma-separated scenarios; episodes come from <scenario>-directions@--version")
@@ -595,6 +599,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="source objects probed per step to score relation predictions (0: off; default 4)")
     e.add_argument("--direction-q", type=_nonnegative("direction-q"), default=9,
                    help="hemisphere directions probed per step to score the chosen direction (0: off; default 9)")
+    e.add_argument("--threshold", type=float, default=0.5,
+                   help="P(moved) above which a predicted relation counts as support (default: 0.5)")
     e.add_argument("--workers", type=_positive("workers"), default=1, help="parallel episode workers (default: 1)")
     e.add_argument("--executor", default="local", choices=["local", "ray"],
                    help="local process pool (default) or Ray (RAY_ADDRESS for a cluster)")

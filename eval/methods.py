@@ -1,12 +1,14 @@
 """Retrieval methods: policies composed from zoo models, the simulator and the clutter solver.
 
-Every method is a registry entry ``name -> factory(models) -> Policy`` that names the zoo
+Every method is a registry entry ``name -> factory(models, solver) -> Policy`` that names the zoo
 architectures it needs (``needs``); the runner loads one checkpoint per architecture and passes
-them in as ``models[arch]``. A policy sees the environment only through :meth:`Policy.reset` (the
+them in as ``models[arch]``, with the solver's settings (:class:`SolverConfig`: the relation
+threshold, the recursion bound). A policy sees the environment only through :meth:`Policy.reset` (the
 episode's env) and :meth:`Policy.act`, so a new method plugs in without touching the runner::
 
     @register_method("my-method", needs=("ldp-particle",))
-    def _make(models): return SolverPolicy("my-method", UpDirection(), LDPDynamics(models["ldp-particle"]))
+    def _make(models, solver):
+        return SolverPolicy("my-method", UpDirection(), LDPDynamics(models["ldp-particle"]), cfg=solver)
 
 Besides the action, a policy reports the relation predictions it made during the last ``act``
 (``relations``: ``(i, j, d, moved?)``) so the runner can score them against the simulator, and the
@@ -362,7 +364,7 @@ class SafePickingPolicy(Policy):
 @dataclasses.dataclass(frozen=True)
 class MethodEntry:
     name: str
-    factory: Callable[[dict], Policy]
+    factory: Callable[[dict, SolverConfig], Policy]
     needs: tuple[str, ...]  # zoo architectures, e.g. ("ldp-particle", "direction-cvae")
     doc: str
     group: str  # "ours", "ablation", "baseline", "bound", "diagnostic"
@@ -393,7 +395,7 @@ def method_needs(names) -> list[str]:
     return out
 
 
-def create_method(name: str, models: dict | None = None) -> Policy:
+def create_method(name: str, models: dict | None = None, solver: SolverConfig = SolverConfig()) -> Policy:
     """Build a fresh policy; ``models`` maps a zoo architecture ('ldp-particle', ...) to a loaded model."""
     if name not in METHODS:
         raise ValueError(f"unknown method {name!r}; known methods: {', '.join(list_methods())}")
@@ -403,67 +405,67 @@ def create_method(name: str, models: dict | None = None) -> Policy:
     if missing:
         raise ValueError(f"method {name!r} needs a {' and a '.join(missing)} checkpoint "
                          f"(pass --checkpoint {missing[0]}=PATH or --zoo-tag TAG)")
-    return entry.factory(models)
+    return entry.factory(models, solver)
 
 
 @register_method("ours", needs=("ldp-particle", "direction-cvae"), group="ours")
-def _ours(m):
+def _ours(m, solver):
     """Direction predictor + particle LDP + recursive broadcasting + graph adjustment (the paper's method)."""
-    return SolverPolicy("ours", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-particle"]))
+    return SolverPolicy("ours", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-particle"]), cfg=solver)
 
 
 @register_method("wo-dp", needs=("ldp-particle",), group="ablation")
-def _wo_dp(m):
+def _wo_dp(m, solver):
     """Ours w/o DP: the direction is always straight up."""
-    return SolverPolicy("wo-dp", UpDirection(), LDPDynamics(m["ldp-particle"]))
+    return SolverPolicy("wo-dp", UpDirection(), LDPDynamics(m["ldp-particle"]), cfg=solver)
 
 
 @register_method("wo-pr", needs=("ldp-object", "direction-cvae"), group="ablation")
-def _wo_pr(m):
+def _wo_pr(m, solver):
     """Ours w/o PR: the LDP sees object-level features (ldp-object) instead of particles."""
-    return SolverPolicy("wo-pr", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-object"]))
+    return SolverPolicy("wo-pr", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-object"]), cfg=solver)
 
 
 @register_method("wo-rb", needs=("allpairs", "direction-cvae"), group="ablation")
-def _wo_rb(m):
+def _wo_rb(m, solver):
     """Ours w/o RB: one model predicts every pair's relation (direct or indirect); no recursion."""
-    return AllPairsPolicy("wo-rb", m["allpairs"], CVAEDirection(m["direction-cvae"]))
+    return AllPairsPolicy("wo-rb", m["allpairs"], CVAEDirection(m["direction-cvae"]), solver.threshold)
 
 
 @register_method("wo-ga", needs=("ldp-particle", "direction-cvae"), group="ablation")
-def _wo_ga(m):
+def _wo_ga(m, solver):
     """Ours w/o GA: the first support graph is used for the whole episode."""
-    return SolverPolicy("wo-ga", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-particle"]), ga=False)
+    return SolverPolicy("wo-ga", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-particle"]), ga=False, cfg=solver)
 
 
 @register_method("rd-gnn", needs=("rd-gnn",), group="baseline")
-def _rd_gnn(m):
+def _rd_gnn(m, solver):
     """RD-GNN baseline: a GNN predicts the whole relation graph; plan from it; retrieve straight up."""
-    return GraphModelPolicy("rd-gnn", m["rd-gnn"])
+    return GraphModelPolicy("rd-gnn", m["rd-gnn"], solver.threshold)
 
 
 @register_method("safepicking", needs=("safepicking",), group="baseline")
-def _safepicking(m):
+def _safepicking(m, solver):
     """SafePicking baseline: object-level pose map, learned values over discrete extraction motions, multi-step."""
     return SafePickingPolicy("safepicking", m["safepicking"])
 
 
 @register_method("oracle", group="bound")
-def _oracle(m):
+def _oracle(m, solver):
     """The simulator answers the direction and dynamics queries on the current state (upper bound)."""
-    return SolverPolicy("oracle", OracleDirection(), OracleDynamics(), exact=True)
+    return SolverPolicy("oracle", OracleDirection(), OracleDynamics(), cfg=solver, exact=True)
 
 
 @register_method("naive", group="bound")
-def _naive(m):
+def _naive(m, solver):
     """Pull the target straight up (lower bound)."""
     return NaivePolicy()
 
 
 @register_method("oracle-up", group="diagnostic")
-def _oracle_up(m):
+def _oracle_up(m, solver):
     """Simulator dynamics with the direction fixed to up: isolates the LDP's errors in wo-dp."""
-    return SolverPolicy("oracle-up", UpDirection(), OracleDynamics(), exact=True)
+    return SolverPolicy("oracle-up", UpDirection(), OracleDynamics(), cfg=solver, exact=True)
 
 
 PAPER_METHODS = ["ours", "wo-dp", "wo-pr", "wo-rb", "wo-ga", "rd-gnn", "safepicking", "oracle", "naive"]

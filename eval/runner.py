@@ -37,6 +37,7 @@ from ..datasets.manifest import write_json_atomic
 from ..datasets.registry import open_dataset
 from .env import EpisodeConfig, RetrievalEnv
 from .methods import METHODS, Policy, create_method, method_needs
+from .solver import SolverConfig
 
 DIRECTION_TOLERANCE = 0.2  # same as the direction predictor's training metric (zoo/tasks.py)
 
@@ -335,7 +336,7 @@ def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
     cache = ProbeCache()
     out = []
     for m in job["methods"]:
-        policy = create_method(m, models)
+        policy = create_method(m, models, job["solver"])
         rrd = None
         with tempfile.TemporaryDirectory(prefix="clutterbench-rrd-") as tmp:
             rec = None
@@ -356,7 +357,8 @@ def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
 def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: str | None = None,
                         overrides: dict[str, str] | None = None) -> dict[str, str]:
     """Which checkpoint each architecture uses: an explicit override (a folder or a zoo name), else
-    ``ARCH.<zoo_tag>``, else ``ARCH.<scenario>`` when the zoo has it, else ``ARCH.demo``."""
+    ``ARCH.<zoo_tag>`` (and nothing else) when a tag is given, else ``ARCH.<scenario>`` when the zoo
+    has it, else ``ARCH.demo``, else the zoo's first ``ARCH.*`` (e.g. ``affordance.food``)."""
     from ..zoo.hub import load_index
 
     index = load_index()["models"]
@@ -366,10 +368,10 @@ def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: 
         if a in overrides:
             out[a] = str(overrides[a])
             continue
-        names = ([f"{a}.{zoo_tag}"] if zoo_tag else []) + ([f"{a}.{scenario}"] if scenario and not zoo_tag else []) + [f"{a}.demo"]
+        have = sorted(n for n in index if n.startswith(a + "."))
+        names = [f"{a}.{zoo_tag}"] if zoo_tag else ([f"{a}.{scenario}"] if scenario else []) + [f"{a}.demo"] + have
         found = next((n for n in names if n in index), None)
-        if found is None or (zoo_tag and found != f"{a}.{zoo_tag}"):
-            have = sorted(n for n in index if n.startswith(a + "."))
+        if found is None:
             raise ValueError(f"no checkpoint for architecture {a!r}: the zoo has {', '.join(have) or 'none'}; "
                              f"pass --checkpoint {a}=PATH or a --zoo-tag the zoo has")
         out[a] = found
@@ -396,7 +398,7 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
              checkpoints: dict[str, str] | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
              progress: bool = True, split: str = "test", store: str | Path | None = None,
              checks: ChecksConfig = ChecksConfig(), workers: int = 1, executor: str = "local",
-             with_affordance: bool = True) -> dict:
+             with_affordance: bool = True, solver: SolverConfig = SolverConfig()) -> dict:
     """Run every method on the first ``episodes`` clutters of ``split`` of a directions dataset
     (``NAME@VERSION``, a directory, or an opened Dataset; targets come from its graphs); writes ``out``:
 
@@ -420,13 +422,13 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
     eps = [(c["__key__"], c["json"]["clutter"], int(c["graph"]["json"]["target"])) for c in clutters]
     source = {"data": ds.ref, "manifest_sha256": ds.manifest_sha256, "dataset": ds.name, "split": split}
     return _evaluate_episodes(eps, source, scenario, methods, Path(out), checkpoints, models, cfg, rerun, progress,
-                              checks, workers, executor)
+                              checks, workers, executor, solver)
 
 
 def evaluate_spec(spec, target: int, methods: list[str], out: str | Path, name: str = "custom",
                   checkpoints: dict[str, str] | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
                   progress: bool = True, checks: ChecksConfig = ChecksConfig(), workers: int = 1,
-                  executor: str = "local", with_affordance: bool = True) -> dict:
+                  executor: str = "local", with_affordance: bool = True, solver: SolverConfig = SolverConfig()) -> dict:
     """One episode per method on a user-written clutter spec (a :class:`ClutterSpec`, docs/clutter-spec.md)
     with the given target; the same outputs as :func:`evaluate`."""
     n = len(spec.objects)
@@ -435,24 +437,24 @@ def evaluate_spec(spec, target: int, methods: list[str], out: str | Path, name: 
     checkpoints, models = _prepare_checkpoints(methods, cfg, with_affordance, checkpoints, spec.scenario)
     source = {"data": f"spec:{name}", "manifest_sha256": None, "dataset": name, "split": "spec", "target": target}
     return _evaluate_episodes([(name, spec.to_json(), int(target))], source, spec.scenario, methods, Path(out), checkpoints,
-                              models, cfg, rerun, progress, checks, workers, executor)
+                              models, cfg, rerun, progress, checks, workers, executor, solver)
 
 
 def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario: str, methods: list[str], out: Path,
                        checkpoints: dict[str, str], models: dict, cfg: EpisodeConfig, rerun: bool, progress: bool,
-                       checks: ChecksConfig, workers: int, executor: str) -> dict:
+                       checks: ChecksConfig, workers: int, executor: str, solver: SolverConfig) -> dict:
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     out.mkdir(parents=True, exist_ok=True)
     resolved = {**source, "methods": methods, "episodes": len(eps), "episode_config": _cfg_json(cfg),
-                "checks": dataclasses.asdict(checks), "checkpoints": checkpoints,
+                "checks": dataclasses.asdict(checks), "solver": dataclasses.asdict(solver), "checkpoints": checkpoints,
                 "checkpoint_data": {a: getattr(m, "checkpoint_config", {}).get("training", {}).get("data", "")
                                     for a, m in models.items()},
                 "grasp_planner": ("affordance" if "affordance" in checkpoints else "top") if cfg.execution == "gripper" else None}
     old = out / "config.json"
     if old.is_file():
         prev = json.loads(old.read_text())
-        diff = [k for k in ("data", "episode_config", "checks", "checkpoints", "split") if prev.get(k) != resolved.get(k)]
+        diff = [k for k in ("data", "episode_config", "checks", "solver", "checkpoints", "split") if prev.get(k) != resolved.get(k)]
         if diff:
             raise ValueError(f"{out} holds a run with a different {diff[0]}; resume it with the same settings or choose another --out")
     write_json_atomic(out / "config.json", resolved)
@@ -473,7 +475,8 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
                 todo.append(m)
         if todo:
             jobs.append({"episode": ep, "methods": todo, "clutter": clutter, "target": target, "cfg": cfg, "checks": checks,
-                         "checkpoints": checkpoints, "rerun": rerun, "threads": 1 if workers > 1 else None})
+                         "checkpoints": checkpoints, "rerun": rerun, "threads": 1 if workers > 1 else None,
+                         "solver": solver})
     bar = tqdm(total=len(eps) * len(methods), initial=len(records), desc=f"eval {source['dataset']}", unit="episode",
                disable=not progress, file=sys.stderr)
     ex = make_executor(executor, workers)

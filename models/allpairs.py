@@ -121,6 +121,12 @@ class AllPairs(DynamicsPredictor):
     """
 
     arch: str = "allpairs"
+    CARD = {"intended_use": "The w/o RB ablation: for any ordered pair of visible objects, P(j moves when i is retrieved "
+                            "along d), directly or through other objects; the evaluator asks it for every pair on every "
+                            "observation instead of broadcasting from the target.",
+            "limits": "Far-apart pairs are mostly negatives, so its positives are rarer than the LDP's; indirect "
+                      "motion through a chain of objects must be read from two partial point sets. Simulated piles "
+                      "of one scenario only."}
 
     def __init__(self, config: AllPairsConfig | None = None) -> None:
         super().__init__()

@@ -55,6 +55,8 @@ __all__ = [
 ]
 
 RECON_LOSSES = ("cosine", "l1")
+SCORE_LOSSES = ("log_l1", "l1")
+SCORE_FLOOR = 1e-6  # scores below count as equally bad in the log_l1 score loss (disturbance 13.8)
 
 
 # ----------------------------------------------------------------------- helpers shared with affordance.py
@@ -195,6 +197,11 @@ class DirectionCVAEConfig:
         recon_loss: ``"cosine"`` (``1 - d'.d``, in [0, 2]) or ``"l1"`` (the paper's ``|d - d'|``
             summed over the 3 components).
         recon_weight, kl_weight, score_weight: weights of the three loss terms.
+        score_loss: ``"log_l1"`` (default): ``|log sigmoid(s) - log max(score, 1e-6)|``, the error in
+            the disturbance ``-log score`` that direction success is measured in; ``"l1"``:
+            ``|sigmoid(s) - score|``, which saturates (most probed directions of a pile score near 0,
+            the scorer's logits run to -20 and its gradient vanishes: measured on desk, score L1 stuck
+            at 0.192 from the first epoch).
         norm: ``"layer"`` or ``"none"`` in the PointNet++ MLPs.
     """
 
@@ -218,6 +225,7 @@ class DirectionCVAEConfig:
     recon_weight: float = 1.0
     kl_weight: float = 0.1
     score_weight: float = 1.0
+    score_loss: str = "log_l1"
     norm: str = "layer"
 
     def __post_init__(self) -> None:
@@ -241,6 +249,8 @@ class DirectionCVAEConfig:
         for name in ("recon_weight", "kl_weight", "score_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be zero or positive, got {getattr(self, name)}")
+        if self.score_loss not in SCORE_LOSSES:
+            raise ValueError(f"score_loss must be one of {SCORE_LOSSES}, got {self.score_loss!r}")
         if self.norm not in NORMS:
             raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
 
@@ -258,6 +268,13 @@ class DirectionCVAE(nn.Module):
 
     arch: str = "direction-cvae"
     ROLE = "direction"
+    CARD = {"intended_use": "The retrieval direction predictor: proposes K directions in the upper hemisphere for an object "
+                            "in the observed scene and picks the best-scored one; the recursive solver asks it once per "
+                            "graph node.",
+            "limits": "Trained on the 9 or 17 probed directions of simulated piles of one scenario; the score is the "
+                      "probes' disturbance of the other objects, not grasp feasibility. Compare its direction success "
+                      "with `up_direction_success` (always straight up) in the metrics: on piles where up is usually "
+                      "safe the two are close."}
 
     def __init__(self, config: DirectionCVAEConfig | None = None) -> None:
         super().__init__()
@@ -398,8 +415,8 @@ class DirectionCVAE(nn.Module):
                 ``scores (B, q)`` in (0, 1].
 
         Returns:
-            ``(total, {"recon", "kl", "score_l1"})``: ``total = recon_weight * recon + kl_weight * kl
-            + score_weight * score_l1``; ``recon`` and ``kl`` (nats) are averaged over each item's good
+            ``(total, {"recon", "kl", "score_l1", "score_loss"})``: ``total = recon_weight * recon + kl_weight * kl
+            + score_weight * score_loss`` (see ``DirectionCVAEConfig.score_loss``); ``recon`` and ``kl`` (nats) are averaged over each item's good
             directions (``score >= min(good_threshold, item's best)``) then over items; ``score_l1`` is
             the mean ``|sigmoid(s(d, c)) - score|`` over all ``B * q`` directions. Parts are detached.
         """
@@ -430,9 +447,15 @@ class DirectionCVAE(nn.Module):
         recon = (per * per_item).sum(1).mean()
         kl = (kl_standard_normal(mu, logvar) * per_item).sum(1).mean()
 
-        score_l1 = (torch.sigmoid(self.score_logits(directions, cond)) - scores).abs().mean()
-        total = cfg.recon_weight * recon + cfg.kl_weight * kl + cfg.score_weight * score_l1
-        return total, {"recon": recon.detach(), "kl": kl.detach(), "score_l1": score_l1.detach()}
+        logits = self.score_logits(directions, cond)
+        score_l1 = (torch.sigmoid(logits) - scores).abs().mean()
+        if cfg.score_loss == "log_l1":
+            score_term = (F.logsigmoid(logits) - torch.log(scores.clamp_min(SCORE_FLOOR))).abs().mean()
+        else:
+            score_term = score_l1
+        total = cfg.recon_weight * recon + cfg.kl_weight * kl + cfg.score_weight * score_term
+        return total, {"recon": recon.detach(), "kl": kl.detach(), "score_l1": score_l1.detach(),
+                       "score_loss": score_term.detach()}
 
 
 @register_model("direction-cvae", config_cls=DirectionCVAEConfig)

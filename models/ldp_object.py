@@ -105,6 +105,11 @@ class LDPObject(DynamicsPredictor):
     """
 
     arch: str = "ldp-object"
+    CARD = {"intended_use": "The w/o PR ablation: the local dynamics predictor on object-level features (a box and "
+                            "covariance descriptor per object, no particles); queried by the recursive solver exactly "
+                            "like ldp-particle.",
+            "limits": "Sees each object's extent and pose only, so shape details (rims, concavities, contact "
+                      "patches) are invisible to it. Trained on adjacent pairs of simulated piles of one scenario."}
 
     def __init__(self, config: LDPObjectConfig | None = None) -> None:
         super().__init__()

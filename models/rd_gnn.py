@@ -139,6 +139,11 @@ class RDGNN(nn.Module):
 
     arch: str = "rd-gnn"
     ROLE = "graph"
+    CARD = {"intended_use": "RD-GNN baseline: predicts every pairwise support relation of an observed scene at once "
+                            "(i supports j: retrieving i along its best direction moves j); the evaluator plans from the "
+                            "predicted graph.",
+            "limits": "Has no direction model (the evaluator retrieves straight up); trained on whole scenes, so a few "
+                      "dozen clutters give few distinct graphs. Simulated piles of one scenario only."}
 
     def __init__(self, config: RDGNNConfig | None = None) -> None:
         super().__init__()

@@ -257,6 +257,11 @@ class SafePicking(nn.Module):
 
     arch: str = "safepicking"
     ROLE = "policy"
+    CARD = {"intended_use": "SafePicking baseline adapted to multi-step retrieval: learned values of extracting each "
+                            "object along each discrete motion; retrieve the target when its value clears the threshold, "
+                            "else the best-valued neighbour of the target (module docstring).",
+            "limits": "Object-level inputs (pose map from the observed points), no physics reasoning between objects "
+                      "beyond attention; its motions are the dataset's probed directions. Simulated piles of one scenario only."}
 
     def __init__(self, config: SafePickingConfig | None = None) -> None:
         super().__init__()

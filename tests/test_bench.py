@@ -23,3 +23,11 @@ def test_bench_script_runs(script, args, expect):
     assert r.returncode == 0, r.stderr[-2000:]
     for e in expect:
         assert e in r.stdout, f"{e!r} missing from bench/{script} output:\n{r.stdout}"
+
+
+def test_eval_bench_runs(tiny_store):
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "eval.py"), "--data", "demo-directions@0.1.0", "--store", str(tiny_store),
+                        "--episodes", "1", "--max-steps", "2"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for e in ("| ours |", "| wo-rb |", "recursive broadcasting / all-pairs prediction"):
+        assert e in r.stdout, f"{e!r} missing from bench/eval.py output:\n{r.stdout}"

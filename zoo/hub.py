@@ -176,4 +176,5 @@ def _summary(metrics: dict) -> dict:
     """Headline held-out numbers for the index (test split; val if there is no test)."""
     m = metrics.get("test") or metrics.get("val") or {}
     return {k: v for k, v in m.items() if isinstance(v, (int, float)) and k in (
-        "accuracy", "f1", "direction_success", "score_l1", "safe_f1", "value_l1", "target_direction_success", "samples")}
+        "accuracy", "f1", "direction_success", "up_direction_success", "score_l1", "safe_f1", "value_l1",
+        "target_direction_success", "samples")}

@@ -258,8 +258,11 @@ class DirectionTask(_SceneTask):
             ok.append(direction_success(chosen.numpy().reshape(len(idx), 3), b["directions"].numpy(), b["scores"].numpy()))
         n = max(1, self.size(data))
         out = {name: sum(v) / n for name, v in parts.items()}
+        # reference: always choosing straight up (the first probed direction), as w/o DP does
+        up = direction_success(np.tile([0.0, 0.0, 1.0], (self.size(data), 1)), data["directions"], data["scores"]) if self.size(data) else []
         out.update({"score_l1": float(np.concatenate(l1).mean()) if l1 else 0.0,
-                    "direction_success": float(np.concatenate(ok).mean()) if ok else 0.0, "samples": self.size(data)})
+                    "direction_success": float(np.concatenate(ok).mean()) if ok else 0.0,
+                    "up_direction_success": float(np.mean(up)) if len(up) else 0.0, "samples": self.size(data)})
         return out
 
 

@@ -24,3 +24,24 @@ def test_bad_executor_and_workers():
         make_executor("dask", 2)
     with pytest.raises(ValueError, match="workers must be a positive integer, got 0"):
         make_executor("local", 0)
+
+
+def _outcome(records):
+    keep = ("method", "episode", "success", "steps", "displacement_cm", "queries", "relation_success", "direction_success")
+    return [({k: r[k] for k in keep}, [(s["obj"], s["direction"]) for s in r["step_records"]]) for r in records]
+
+
+def test_evaluator_runs_episodes_on_ray_like_locally(tiny, tmp_path):
+    """The evaluator's episode jobs on Ray give the same episodes as in-process (recordings travel back as bytes)."""
+    import ray
+
+    from clutterbench.eval.runner import ChecksConfig, evaluate
+
+    kw = dict(progress=False, checks=ChecksConfig(relation_sources=1, direction_q=3))
+    local = evaluate(tiny["directions"], ["naive", "oracle-up"], tmp_path / "local", **kw)
+    try:
+        remote = evaluate(tiny["directions"], ["naive", "oracle-up"], tmp_path / "ray", executor="ray", workers=2, **kw)
+    finally:
+        ray.shutdown()
+    assert _outcome(remote["records"]) == _outcome(local["records"])
+    assert len(list((tmp_path / "ray").glob("recordings/*/*.rrd"))) == 2

@@ -72,7 +72,7 @@ def test_a_new_method_plugs_in_without_touching_the_runner(stack):
             z = {int(k): obs.object_points(k)[:, 2].max() for k in obs.visible()}
             return Action(max(z, key=z.get), M.UP.copy(), {"log": ["highest object first"]})
 
-    register_method("highest-first", group="diagnostic")(lambda m: Highest())
+    register_method("highest-first", group="diagnostic")(lambda models, solver: Highest())
     try:
         rec = run_episode(create_method("highest-first"), stack, 0, EpisodeConfig(), seed=1,
                           checks=ChecksConfig(relation_sources=0, direction_q=0))

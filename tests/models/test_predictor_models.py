@@ -207,13 +207,18 @@ def test_direction_loss_parts_and_overfit():
     model = create_model("direction-cvae", **{**DIR_TINY, "score_hidden": (64, 64)})
     batch = direction_batch()
     loss, parts = model.loss(batch)
-    assert loss.dim() == 0 and set(parts) == {"recon", "kl", "score_l1"}
+    assert loss.dim() == 0 and set(parts) == {"recon", "kl", "score_l1", "score_loss"}
     cfg = model.config
     # total = weighted parts; parts are computed with fresh noise, so re-seed for an exact check
     torch.manual_seed(1)
     loss, parts = model.loss(batch)
-    expected = cfg.recon_weight * parts["recon"] + cfg.kl_weight * parts["kl"] + cfg.score_weight * parts["score_l1"]
+    expected = cfg.recon_weight * parts["recon"] + cfg.kl_weight * parts["kl"] + cfg.score_weight * parts["score_loss"]
     assert torch.allclose(loss.detach(), expected, atol=1e-6)
+    # the score term is the error in -log(score) (it does not saturate when most scores are ~0)
+    with torch.no_grad():
+        logits = model.score_logits(batch["directions"], model.condition(batch["points"], batch["mask"]))
+    log_err = (torch.nn.functional.logsigmoid(logits) - torch.log(batch["scores"].clamp_min(1e-6))).abs().mean()
+    assert torch.allclose(parts["score_loss"], log_err, atol=1e-5)
     hist = overfit(model, batch, lambda m, b: m.loss(b), steps=300, lr=1e-2)
     first, last = hist[0][1], hist[-1][1]
     assert last["score_l1"] < 0.25 * first["score_l1"], (first, last)
