@@ -202,6 +202,8 @@ class SolverPolicy(Policy):
     def reset(self, env: RetrievalEnv) -> None:
         super().reset(env)
         self.graph: SupportGraph | None = None
+        if hasattr(self.direction, "queries"):
+            self.direction.queries = 0
 
     @property
     def queries(self) -> int:
@@ -281,6 +283,14 @@ class AllPairsPolicy(Policy):
     def __init__(self, name: str, model, direction, threshold: float = 0.5):
         self.name, self.model, self.direction, self.threshold = name, model, direction, threshold
         self.dynamics = LDPDynamics(model)
+
+    def reset(self, env: RetrievalEnv) -> None:
+        super().reset(env)
+        self.direction.queries = 0
+
+    @property
+    def queries(self) -> int:
+        return self._queries + self.direction.queries
 
     def act(self, obs: Observation) -> Action:
         env = self.env

@@ -159,7 +159,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
         "moved_objects": sorted({m for s in steps for m in s["moved"]}), "queries": int(policy.queries),
         "relation_success": rel_c / rel_n if rel_n else None, "relations_checked": rel_n,
         "direction_success": float(np.mean(dirs)) if dirs else None,
-        "grasp_failures": sum(1 for s in grasp_steps if not s["retrieved"]),
+        "grasp_failures": sum(1 for s in grasp_steps if not s["retrieved"]) if cfg.execution == "gripper" else None,
         "time_s": {"total": setup_s + env.timing["observe"] + plan_s + env.timing["act"], "setup": setup_s,
                    "observe": env.timing["observe"], "plan": plan_s, "act": env.timing["act"], "checks": check_s},
         "step_records": steps, "episode_config": _cfg_json(cfg), "checks": dataclasses.asdict(checks),
@@ -214,7 +214,7 @@ def aggregate(records: list[dict], methods: list[str]) -> dict:
                             ("steps_common", [by[m][e]["steps"] for e in common]),
                             ("relation_success", [r.get("relation_success") for r in rs]),
                             ("direction_success", [r.get("direction_success") for r in rs]),
-                            ("grasp_failures", [r.get("grasp_failures", 0) for r in rs]),
+                            ("grasp_failures", [r.get("grasp_failures") for r in rs]),
                             ("queries", [r["queries"] for r in rs]),
                             ("time_s", [r["time_s"]["total"] for r in rs])):
             a[key], a[_std_key(key)] = _ms(values)

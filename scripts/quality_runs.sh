@@ -17,6 +17,6 @@ run() {  # arch data epochs [extra]
   $CB zoo push "$arch.$S" --checkpoint "runs/zoo/$arch.$S" --to zoo/weights
 }
 run ldp-object "$S-dynamics@0.1.0" ${LDP_OBJECT_EPOCHS:-10} --lr 3e-3
-run ldp-particle "$S-dynamics@0.1.0" ${LDP_EPOCHS:-6} --batch-size 64 --lr 3e-3 "${COMPACT[@]}"
-run direction-cvae "$S-directions@0.1.0" ${DP_EPOCHS:-4} --batch-size 16 --lr 3e-3
+run ldp-particle "$S-dynamics@0.1.0" ${LDP_EPOCHS:-2} --batch-size 64 --lr 3e-3 "${COMPACT[@]}"
+run direction-cvae "$S-directions@0.1.0" ${DP_EPOCHS:-3} --batch-size 16 --lr 3e-3
 echo "== done ($(date +%T))"
