@@ -291,7 +291,9 @@ def bar_charts(per_scenario: dict[str, dict], out: Path) -> list[Path]:
             means = [per_scenario[s].get(m, {}).get(key, np.nan) for s in scenarios]
             stds = [per_scenario[s].get(m, {}).get(_std_key(key), np.nan) for s in scenarios]
             x = np.arange(len(scenarios)) + (k - (len(methods) - 1) / 2) * w
-            ax.bar(x, np.nan_to_num(means), w, yerr=np.nan_to_num(stds), capsize=2, label=m)
+            means, stds = np.nan_to_num(means), np.nan_to_num(stds)
+            lower = np.minimum(stds, means)  # every metric is >= 0: the bar's error does not go below 0
+            ax.bar(x, means, w, yerr=[lower, stds], capsize=2, label=m)
         ax.set_xticks(np.arange(len(scenarios)), scenarios)
         ax.set_ylabel(title)
         ax.legend(fontsize=7, ncol=min(len(methods), 5), loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)

@@ -1,0 +1,60 @@
+"""Which module's errors cause the failed episodes of an evaluation run.
+
+    .venv/bin/python scripts/failure_report.py RUN [RUN ...]      (a run folder of `clutterbench eval`)
+
+For every failed episode, the first step that moved another object is blamed on
+- "direction": the chosen direction was not within the tolerance of the best probed one;
+- "missed relation": an object that moved was not in the method's graph as supported by the object
+  retrieved (the dynamics predictor or graph adjustment missed it);
+- "target too early": the step retrieved the target itself;
+- "other": the relation was predicted and the direction was fine (e.g. the removal let something fall);
+plus "step limit" (nothing moved but the target was not out) and "grasp" (gripper execution).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+
+def blame(rec: dict) -> str:
+    for s in rec["step_records"]:
+        if s.get("grasp") is not None and not s.get("retrieved", True) and not s["moved"]:
+            continue
+        if not s["moved"]:
+            continue
+        if s.get("grasp") is not None and not s["grasp"].get("success", True):
+            return "grasp"
+        dc = s.get("direction_check")
+        if dc is not None and not dc["ok"]:
+            return "direction"
+        if s["obj"] == rec["target"]:
+            return "target too early"
+        graph = s.get("graph") or {}
+        children = {j for i, j in graph.get("edges", []) if i == s["obj"]}
+        if any(m not in children for m in s["moved"]):
+            return "missed relation"
+        return "other"
+    return "step limit" if not rec["target_retrieved"] else "other"
+
+
+def main(runs: list[str]) -> int:
+    for run in runs:
+        for ep_dir in sorted(Path(run).glob("**/episodes")):
+            print(f"## {ep_dir.parent}")
+            print("| method | episodes | failed | " + " | ".join(KINDS) + " |")
+            print("|---|---|---|" + "---|" * len(KINDS))
+            for m in sorted(p.name for p in ep_dir.iterdir()):
+                recs = [json.loads(p.read_text()) for p in sorted((ep_dir / m).glob("*.json"))]
+                c = Counter(blame(r) for r in recs if not r["success"])
+                print(f"| {m} | {len(recs)} | {sum(c.values())} | " + " | ".join(str(c.get(k, 0)) for k in KINDS) + " |")
+            print()
+    return 0
+
+
+KINDS = ["missed relation", "direction", "target too early", "grasp", "step limit", "other"]
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
