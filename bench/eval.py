@@ -19,7 +19,7 @@ import numpy as np
 
 from clutterbench.eval.env import EpisodeConfig
 from clutterbench.eval.methods import method_needs
-from clutterbench.eval.runner import ChecksConfig, evaluate, resolve_checkpoints
+from clutterbench.eval.runner import ChecksConfig, evaluate, pairs_possible, resolve_checkpoints
 
 
 def main(argv=None) -> int:
@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     for m in methods:
         rs = [x for x in recs if x["method"] == m]
         q[m] = np.array([x["queries"] for x in rs], float)
-        pairs = np.array([sum((x["n_objects"] - k) * (x["n_objects"] - k - 1) for k in range(x["steps"])) for x in rs], float)
+        pairs = np.array([pairs_possible(x) for x in rs], float)
         t = {k: np.mean([x["time_s"][k] for x in rs]) for k in ("observe", "plan", "act", "total")}
         print(f"| {m} | {q[m].mean():.1f} | {pairs.mean():.1f} | {q[m].sum() / max(pairs.sum(), 1):.3f} | "
               f"{t['observe']:.2f} | {t['plan']:.2f} | {t['act']:.2f} | {t['total']:.2f} |")

@@ -299,7 +299,7 @@ def _metric_summary(split: dict) -> str:
 def cmd_eval(a) -> int:
     from .eval.env import EpisodeConfig
     from .eval.methods import method_needs
-    from .eval.runner import ChecksConfig, evaluate, evaluate_scenarios
+    from .eval.runner import ChecksConfig, evaluate, evaluate_scenarios, needed_archs
 
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     if not methods:
@@ -338,7 +338,7 @@ def cmd_eval(a) -> int:
             raise UsageError(str(e)) from None
         if not a.target < len(spec.objects):
             raise UsageError(f"--target {a.target} is not an object id of {path}; expected 0..{len(spec.objects) - 1}")
-        archs = method_needs(methods) + (["affordance"] if a.execution == "gripper" and not a.no_affordance else [])
+        archs = needed_archs(methods, a.execution, not a.no_affordance)
         ck = resolve_checkpoints(archs, spec.scenario, a.zoo_tag, overrides)
         kw.pop("episodes"), kw.pop("store")
         r = evaluate_spec(spec, a.target, methods, a.out, name=path.stem, checkpoints=ck, **kw)
@@ -352,7 +352,7 @@ def cmd_eval(a) -> int:
     else:
         from .eval.runner import resolve_checkpoints
 
-        archs = method_needs(methods) + (["affordance"] if a.execution == "gripper" and not a.no_affordance else [])
+        archs = needed_archs(methods, a.execution, not a.no_affordance)
         scenario = Path(a.data.split("@")[0]).name.rsplit("-", 1)[0]
         ck = resolve_checkpoints(archs, scenario, a.zoo_tag, overrides)
         r = evaluate(a.data, methods, a.out, checkpoints=ck, **kw)

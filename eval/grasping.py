@@ -37,13 +37,13 @@ class AffordanceGrasp:
     def plan(self, obs: Observation, obj: int, seed: int) -> dict:
         import torch
 
-        from .methods import _torch_generator
+        from .methods import _torch_generator, scene_tensors
 
         pts = obs.object_points(obj)
         if len(pts) < 3:
             raise ValueError(f"object {obj} has {len(pts)} observed points; a grasp needs at least 3")
-        points = torch.from_numpy(np.ascontiguousarray(obs.points, np.float32))[None]
-        mask = torch.from_numpy(np.asarray(obs.labels) == int(obj))[None]
+        points, labels = scene_tensors(obs)
+        mask = labels == int(obj)
         with torch.no_grad():
             point, rot = self.model.select(points, mask, self.k, generator=_torch_generator(seed, obj))
         point = point[0].double().numpy()

@@ -39,6 +39,14 @@ def _torch_generator(*seeds: int):
     return g
 
 
+def scene_tensors(obs: Observation):
+    """The observed cloud as model inputs: points ``(1, N, 3)`` float32 and labels ``(1, N)`` long."""
+    import torch
+
+    return (torch.from_numpy(np.ascontiguousarray(obs.points, np.float32))[None],
+            torch.from_numpy(np.asarray(obs.labels, np.int64))[None])
+
+
 class Policy(abc.ABC):
     """A retrieval method: sees the world through ``reset`` (the episode's env) and ``act``."""
 
@@ -92,11 +100,8 @@ class CVAEDirection:
         self.model, self.k, self.queries = model, int(k), 0
 
     def bind(self, env: RetrievalEnv, obs: Observation) -> None:
-        import torch
-
         self.env, self.step = env, len(env.steps)
-        self.points = torch.from_numpy(np.ascontiguousarray(obs.points, np.float32))[None]
-        self.labels = torch.from_numpy(np.asarray(obs.labels, np.int64))[None]
+        self.points, self.labels = scene_tensors(obs)
 
     def __call__(self, i: int) -> np.ndarray:
         import torch
@@ -324,8 +329,7 @@ class GraphModelPolicy(Policy):
         import torch
 
         env = self.env
-        pts = torch.from_numpy(np.ascontiguousarray(obs.points, np.float32))[None]
-        lab = torch.from_numpy(np.asarray(obs.labels, np.int64))[None]
+        pts, lab = scene_tensors(obs)
         with torch.no_grad():
             p = self.model.predict_proba(pts, lab, torch.tensor([env.n])).numpy()[0]
         self._queries += 1
@@ -356,8 +360,7 @@ class SafePickingPolicy(Policy):
         import torch
 
         env = self.env
-        pts = torch.from_numpy(np.ascontiguousarray(obs.points, np.float32))[None]
-        lab = torch.from_numpy(np.asarray(obs.labels, np.int64))[None]
+        pts, lab = scene_tensors(obs)
         valid = torch.zeros(1, env.n, dtype=torch.bool)
         vis = [int(k) for k in obs.visible() if env.present[k]]
         valid[0, vis] = True

@@ -82,7 +82,10 @@ def check_relations(env: RetrievalEnv, policy: Policy, checks: ChecksConfig, cac
         keys = [keys[k] for k in sorted(rng.choice(len(keys), checks.relation_sources, replace=False))]
     keep = set(keys)
     th = env.cfg.thresholds
-    truth = {k: th.moved(*(lambda r: (r.translation, r.rotation))(cache(env, k[0], sources[k]))) for k in keys}
+    truth = {}
+    for k in keys:
+        r = cache(env, k[0], sources[k])
+        truth[k] = th.moved(r.translation, r.rotation)
     correct = total = 0
     for i, j, d, pred in rel:
         k = (int(i), np.asarray(d, float).round(9).tobytes())
@@ -151,7 +154,6 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
     rel_c = sum(s["relations"][0] for s in steps)
     rel_n = sum(s["relations"][1] for s in steps)
     dirs = [s["direction_check"]["ok"] for s in steps if s["direction_check"] is not None]
-    grasp_steps = [s for s in steps if cfg.execution == "gripper"]
     record = {
         "episode": episode, "method": policy.name, "seed": seed, "clutter_seed": spec.seed, "target": target,
         "n_objects": env.n, "success": bool(env.success), "target_retrieved": bool(not env.present[target]),
@@ -159,7 +161,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
         "moved_objects": sorted({m for s in steps for m in s["moved"]}), "queries": int(policy.queries),
         "relation_success": rel_c / rel_n if rel_n else None, "relations_checked": rel_n,
         "direction_success": float(np.mean(dirs)) if dirs else None,
-        "grasp_failures": sum(1 for s in grasp_steps if not s["retrieved"]) if cfg.execution == "gripper" else None,
+        "grasp_failures": sum(1 for s in steps if not s["retrieved"]) if cfg.execution == "gripper" else None,
         "time_s": {"total": setup_s + env.timing["observe"] + plan_s + env.timing["act"], "setup": setup_s,
                    "observe": env.timing["observe"], "plan": plan_s, "act": env.timing["act"], "checks": check_s},
         "step_records": steps, "episode_config": _cfg_json(cfg), "checks": dataclasses.asdict(checks),
@@ -220,12 +222,12 @@ def aggregate(records: list[dict], methods: list[str]) -> dict:
             a[key], a[_std_key(key)] = _ms(values)
         for part in ("observe", "plan", "act", "checks"):
             a[f"time_{part}_s"] = _ms([r["time_s"].get(part, 0.0) for r in rs])[0]
-        a["pairs_possible"] = _ms([_pairs_possible(r) for r in rs])[0]
+        a["pairs_possible"] = _ms([pairs_possible(r) for r in rs])[0]
         out[m] = a
     return out
 
 
-def _pairs_possible(r: dict) -> float:
+def pairs_possible(r: dict) -> float:
     """All-pairs queries the episode's observations would need: sum over steps of m(m-1) for the m
     objects present at the step."""
     n, gone, total = r["n_objects"], 0, 0
@@ -380,11 +382,15 @@ def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: 
     return out
 
 
+def needed_archs(methods: list[str], execution: str = "kinematic", with_affordance: bool = True) -> list[str]:
+    """The zoo architectures a run needs: the methods' own, plus ``affordance`` when it plans the
+    grasps of ``gripper`` execution."""
+    return method_needs(methods) + (["affordance"] if execution == "gripper" and with_affordance else [])
+
+
 def _prepare_checkpoints(methods: list[str], cfg: EpisodeConfig, with_affordance: bool, checkpoints: dict | None,
                          scenario: str) -> tuple[dict[str, str], dict]:
-    archs = method_needs(methods)
-    if cfg.execution == "gripper" and with_affordance:
-        archs.append("affordance")
+    archs = needed_archs(methods, cfg.execution, with_affordance)
     checkpoints = dict(checkpoints or {})
     missing = [a for a in archs if a not in checkpoints]
     if missing:
@@ -519,8 +525,7 @@ def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path
     out = Path(out)
     if not scenarios:
         raise ValueError("--scenarios must name at least one scenario")
-    archs = method_needs(methods) + (["affordance"] if kw.get("cfg", EpisodeConfig()).execution == "gripper"
-                                      and kw.get("with_affordance", True) else [])
+    archs = needed_archs(methods, kw.get("cfg", EpisodeConfig()).execution, kw.get("with_affordance", True))
     per, rows, sections = {}, [], []
     for s in scenarios:
         ck = resolve_checkpoints(archs, s, zoo_tag, checkpoint_overrides)
@@ -538,5 +543,5 @@ def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path
     return {"metrics": per, "markdown": md, "plots": [str(p) for p in pngs]}
 
 
-__all__ = ["ChecksConfig", "ProbeCache", "aggregate", "evaluate", "evaluate_scenarios", "evaluate_spec", "markdown_table",
+__all__ = ["ChecksConfig", "ProbeCache", "needed_archs", "pairs_possible", "aggregate", "evaluate", "evaluate_scenarios", "evaluate_spec", "markdown_table",
            "resolve_checkpoints", "run_episode"]
