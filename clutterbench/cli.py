@@ -63,7 +63,8 @@ def _gen_config(a, **extra):
     for name, attr in (("scenario", "scenario"), ("train_clutters", "clutters"), ("test_clutters", "test_clutters"),
                        ("seed", "seed"), ("directions", "directions"), ("num_points", "points"), ("particles", "particles"),
                        ("shard_size", "shard_size"), ("observation", "observation"), ("grasps", "grasps"),
-                       ("depth_noise", "depth_noise"), ("views", "views"), ("first", "first")):
+                       ("depth_noise", "depth_noise"), ("views", "views"), ("first", "first"),
+                       ("split", "split")):
         if getattr(a, attr, None) is not None:
             fields[name] = getattr(a, attr)
     fields.update(extra)
@@ -511,6 +512,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"parent dataset, <scenario>-{parent}@VERSION or a directory")
         x.add_argument("--first", type=_nonnegative("first"), default=0,
                        help="only the first N clutters of each parent split (default: 0 = all)")
+        x.add_argument("--split", choices=("train", "test"), default=None,
+                       help="only this parent split, e.g. an evaluation release of the test clutters (default: every split)")
         opts(x)
         common(x)
     x = gsub.add_parser("all", help="every stage in order, all at --version")

@@ -63,9 +63,9 @@ PARENTS = {"clutters": (), "directions": ("clutters",), "dynamics": ("clutters",
 STAGE_FIELDS = {
     "clutters": ("scenario", "train_clutters", "test_clutters", "seed", "num_points", "adjacency_eps", "observation",
                  "depth_noise", "views", "shard_size"),
-    "directions": ("directions", "first", "shard_size"),
-    "dynamics": ("particles", "first", "shard_size"),
-    "grasps": ("grasps", "first", "shard_size"),
+    "directions": ("directions", "first", "split", "shard_size"),
+    "dynamics": ("particles", "first", "split", "shard_size"),
+    "grasps": ("grasps", "first", "split", "shard_size"),
 }
 # kept for readers of older code: the record kinds are the stage names
 KINDS = STAGES
@@ -89,6 +89,7 @@ class GenConfig:
     depth_noise: float = 0.0  # m, std along the viewing ray
     views: int = 1  # cameras on a ring around the pile
     first: int = 0  # derived stages: only the first N clutters of each parent split (0: all)
+    split: str = ""  # derived stages: only this parent split ("": every split), e.g. an evaluation release
 
     def validate(self) -> None:
         get_scenario(self.scenario)
@@ -106,13 +107,15 @@ class GenConfig:
             raise ValueError(f"seed must be zero or positive, got {self.seed!r}")
         if not isinstance(self.first, int) or self.first < 0:
             raise ValueError(f"first must be zero (all clutters) or a positive integer, got {self.first!r}")
+        if self.split not in ("", *SPLIT_OFFSET):
+            raise ValueError(f"split must be one of {', '.join(SPLIT_OFFSET)} (or unset for every split), got {self.split!r}")
         hemisphere_directions(self.directions)
         if self.observation not in BACKENDS:
             raise ValueError(f"unknown observation backend {self.observation!r}; expected one of {sorted(BACKENDS)}")
 
     def stage_config(self, stage: str) -> dict:
-        # ``first`` is recorded only when set, so full derived datasets keep the same config
-        return {f: getattr(self, f) for f in STAGE_FIELDS[stage] if not (f == "first" and not self.first)}
+        # ``first`` and ``split`` are recorded only when set, so full derived datasets keep the same config
+        return {f: getattr(self, f) for f in STAGE_FIELDS[stage] if not (f in ("first", "split") and not getattr(self, f))}
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -571,8 +574,10 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
                 jobs = ((_key(s), (s,)) for s in cands)
                 needed, total = count, count
             else:
-                if split not in parents["clutters"].manifest["splits"]:
+                if split not in parents["clutters"].manifest["splits"] or (cfg.split and split != cfg.split):
                     continue
+                if stage == "dynamics" and split not in parents["directions"].manifest["splits"]:
+                    continue  # the directions dataset covers one split only
                 jobs = _parent_jobs(stage, parents, split, cfg.first)
                 src = parents["directions"] if stage == "dynamics" else parents["clutters"]
                 total = src.manifest["splits"][split]["clutters"]

@@ -10,7 +10,7 @@ import numpy as np
 from ..datagen.clutter import ClutterSpec
 from ..datagen.gripper import GraspConfig, execute_grasp, pregrasp_in_collision
 from ..datagen.observe import BACKENDS, Camera, Observation, adjacency, observe
-from ..datagen.sim import PullConfig, Sim, Thresholds, pose_change
+from ..datagen.sim import FALLEN_Z, PullConfig, Sim, Thresholds, pose_change
 
 EXECUTIONS = ("kinematic", "gripper")
 
@@ -64,6 +64,7 @@ class StepResult:
     displacement_cm: float  # summed translation above the noise floor of the non-manipulated objects
     retrieved: bool = True  # the object left the scene (always so in kinematic execution)
     grasp: dict | None = None  # gripper execution: point, rotation, opening, success, reason
+    fell: list = dataclasses.field(default_factory=list)  # ids that fell off the table in this step (then taken away)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -83,6 +84,7 @@ class RetrievalEnv:
         self.sim = Sim.from_poses(self.geoms, spec.poses)
         self.sim.step(cfg.settle_steps)
         self.steps: list[StepResult] = []
+        self.fallen = np.zeros(self.n, bool)  # fell off the table: taken out of the scene, never "retrieved"
         self.timing = {"observe": 0.0, "act": 0.0}
         self._obs: Observation | None = None
 
@@ -94,12 +96,16 @@ class RetrievalEnv:
         return self.sim.poses()
 
     @property
+    def target_retrieved(self) -> bool:
+        return not self.present[self.target] and not self.fallen[self.target]
+
+    @property
     def done(self) -> bool:
         return not self.present[self.target] or len(self.steps) >= self.cfg.max_steps
 
     @property
     def success(self) -> bool:
-        return not self.present[self.target] and not any(s.moved for s in self.steps)
+        return self.target_retrieved and not any(s.moved for s in self.steps)
 
     def observe(self) -> Observation:
         t = time.perf_counter()
@@ -149,8 +155,10 @@ class RetrievalEnv:
             grasp_info.update(success=bool(out.success), reason=out.reason, lifted_m=float(out.lifted))
         self.sim.step_awake(self.cfg.pull.hold)
         after = self.poses()
-        dt1, dr1 = pose_change(before, held)
-        dt2, dr2 = pose_change(held, after)
+        # Positions are measured as if the table top went on past its edges (centres clamped to z >= 0):
+        # an object knocked off counts its slide and its drop to the table's level, not its free fall.
+        dt1, dr1 = pose_change(*_on_table_level(before, held))
+        dt2, dr2 = pose_change(*_on_table_level(held, after))
         dt, dr = dt1 + dt2, dr1 + dr2
         others = self.present.copy()
         others[action.obj] = False  # the manipulated object: gone, or still in the gripper's failed grasp
@@ -158,7 +166,14 @@ class RetrievalEnv:
         moved = np.flatnonzero(others & th.moved(np.nan_to_num(dt), np.nan_to_num(dr))).tolist()
         disp = float(np.sum(np.where(others & (np.nan_to_num(dt) > th.floor), np.nan_to_num(dt), 0.0)) * 100)
         dt[~others] = dr[~others] = np.nan
-        res = StepResult(int(action.obj), d.tolist(), _nan_list(dt), _nan_list(dr), moved, disp, bool(retrieved), grasp_info)
+        # The table has no floor: an object that fell off would fall on through every later step. It
+        # counts in this step (to the table's level), then it is taken out of the scene.
+        fell = np.flatnonzero(others & (after[:, 2] < FALLEN_Z)).tolist()
+        for k in fell:
+            self.sim.remove(k)
+            self.fallen[k] = True
+        res = StepResult(int(action.obj), d.tolist(), _nan_list(dt), _nan_list(dr), moved, disp, bool(retrieved), grasp_info,
+                         fell)
         self.steps.append(res)
         self.timing["act"] += time.perf_counter() - t
         return res
@@ -166,6 +181,13 @@ class RetrievalEnv:
     def state_key(self) -> bytes:
         """Bytes that identify the current physical state (poses and which objects are present)."""
         return self.poses().tobytes() + self.present.tobytes()
+
+
+def _on_table_level(*poses: np.ndarray) -> list[np.ndarray]:
+    out = [p.copy() for p in poses]
+    for p in out:
+        p[:, 2] = np.where(np.isfinite(p[:, 2]), np.maximum(p[:, 2], 0.0), p[:, 2])
+    return out
 
 
 def _nan_list(a: np.ndarray) -> list:

@@ -80,6 +80,9 @@ class EpisodeRecorder:
                 rec.log("log", rr.TextLog(f"step {k}: grasp on {result.obj} failed ({result.grasp['reason']})", level="WARN"))
             if result.moved:
                 rec.log("log", rr.TextLog(f"step {k}: objects {result.moved} moved", level="WARN"))
+            if result.fell:
+                rec.log("log", rr.TextLog(f"step {k}: objects {result.fell} fell off the table and were taken away",
+                                          level="WARN"))
 
     def close(self, summary: str) -> Path:
         self.rec.log("log", self.rr.TextLog(summary))

@@ -148,7 +148,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
         else:
             res = env.step(action)
         steps.append({**res.to_json(), "log": action.info.get("log", []), "relations": rel, "direction_check": dcheck,
-                      "graph": action.info.get("graph")})
+                      "graph": action.info.get("graph"), "neighbours": action.info.get("neighbours")})
         if recorder is not None:
             recorder.step(len(steps) - 1, obs, action, action.info.get("graph"), res, action.info.get("log"))
     rel_c = sum(s["relations"][0] for s in steps)
@@ -156,9 +156,10 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
     dirs = [s["direction_check"]["ok"] for s in steps if s["direction_check"] is not None]
     record = {
         "episode": episode, "method": policy.name, "seed": seed, "clutter_seed": spec.seed, "target": target,
-        "n_objects": env.n, "success": bool(env.success), "target_retrieved": bool(not env.present[target]),
+        "n_objects": env.n, "success": bool(env.success), "target_retrieved": bool(env.target_retrieved),
         "steps": len(steps), "displacement_cm": float(sum(s["displacement_cm"] for s in steps)),
-        "moved_objects": sorted({m for s in steps for m in s["moved"]}), "queries": int(policy.queries),
+        "moved_objects": sorted({m for s in steps for m in s["moved"]}),
+        "fell_objects": sorted({m for s in steps for m in s.get("fell", [])}), "queries": int(policy.queries),
         "relation_success": rel_c / rel_n if rel_n else None, "relations_checked": rel_n,
         "direction_success": float(np.mean(dirs)) if dirs else None,
         "grasp_failures": sum(1 for s in steps if not s["retrieved"]) if cfg.execution == "gripper" else None,
@@ -203,10 +204,14 @@ def _ms(values) -> tuple[float, float]:
 
 def aggregate(records: list[dict], methods: list[str]) -> dict:
     """Per-method metrics (DESIGN.md §5), mean and std over episodes. Steps are averaged over the
-    episodes every method solved ("same successful cases")."""
+    episodes every compared method solved ("same successful cases"); the bounds (oracle, naive) and
+    diagnostics are references, not compared, unless nothing else is in the run."""
+    from .methods import METHODS
+
     by = {m: {r["episode"]: r for r in records if r["method"] == m} for m in methods}
     episodes = sorted({r["episode"] for r in records})
-    common = [e for e in episodes if all(e in by[m] and by[m][e]["success"] for m in methods)]
+    compared = [m for m in methods if m not in METHODS or METHODS[m].group not in ("bound", "diagnostic")] or methods
+    common = [e for e in episodes if all(e in by[m] and by[m][e]["success"] for m in compared)]
     out = {}
     for m in methods:
         rs = [by[m][e] for e in episodes if e in by[m]]
@@ -234,7 +239,7 @@ def pairs_possible(r: dict) -> float:
     for s in r["step_records"]:
         m = n - gone
         total += m * (m - 1)
-        gone += int(s.get("retrieved", True))
+        gone += int(s.get("retrieved", True)) + len(s.get("fell", []))
     return float(total)
 
 

@@ -55,7 +55,9 @@ __all__ = [
 ]
 
 RECON_LOSSES = ("cosine", "l1")
-SCORE_LOSSES = ("log_l1", "l1")
+SCORE_LOSSES = ("log_l1", "l1", "listwise")
+SCORERS = ("mlp", "swept")
+SWEPT_FEATURES = 9  # offset (3), along d, across d, on-target flag, d (3)
 SCORE_FLOOR = 1e-6  # scores below count as equally bad in the log_l1 score loss (disturbance 13.8)
 
 
@@ -201,7 +203,21 @@ class DirectionCVAEConfig:
             the disturbance ``-log score`` that direction success is measured in; ``"l1"``:
             ``|sigmoid(s) - score|``, which saturates (most probed directions of a pile score near 0,
             the scorer's logits run to -20 and its gradient vanishes: measured on desk, score L1 stuck
-            at 0.192 from the first epoch).
+            at 0.192 from the first epoch); ``"listwise"``: cross-entropy between the softmax of an
+            item's ``q`` logits and the item's scores normalised to sum to 1 (``exp(-disturbance)``,
+            a Boltzmann distribution over its probed directions), so the scorer learns which
+            directions of an object are best rather than how bad the many poor ones are; its
+            ``sigmoid`` is then a ranking, not a calibrated score.
+        grid_candidates: when positive, :meth:`select` also scores that many fixed hemisphere
+            directions (the generator's probe directions: up, a 45-degree ring, a horizontal ring)
+            next to the cVAE's proposals, so a proposer that collapsed onto one direction still
+            leaves the scorer a choice; 0 (default) scores the proposals only, as in the paper.
+        scorer: ``"mlp"`` (the paper's: an MLP on ``[d, c]``) or ``"swept"``: the ``swept_points``
+            scene points nearest the target's centroid, each described relative to the candidate
+            direction (offset from the centroid, distance along ``d``, distance from the line
+            through the centroid along ``d``, on-target flag), through a shared MLP
+            (``swept_hidden``), max-pooled, then an MLP on ``[pooled, d]``. It sees directly which
+            points lie in the path of a retrieval along ``d``; the cVAE still uses ``c``.
         norm: ``"layer"`` or ``"none"`` in the PointNet++ MLPs.
     """
 
@@ -226,6 +242,10 @@ class DirectionCVAEConfig:
     kl_weight: float = 0.1
     score_weight: float = 1.0
     score_loss: str = "log_l1"
+    grid_candidates: int = 0
+    scorer: str = "mlp"
+    swept_points: int = 768
+    swept_hidden: tuple[int, ...] = (64, 128)
     norm: str = "layer"
 
     def __post_init__(self) -> None:
@@ -233,6 +253,7 @@ class DirectionCVAEConfig:
             ("sa_centers", 1), ("sa_radii", 1), ("sa_neighbors", 1), ("sa_mlps", 2), ("global_mlp", 1),
             ("object_sa_centers", 1), ("object_sa_radii", 1), ("object_sa_neighbors", 1), ("object_sa_mlps", 2),
             ("object_global_mlp", 1), ("encoder_hidden", 1), ("decoder_hidden", 1), ("score_hidden", 1),
+            ("swept_hidden", 1),
         ])
         _check_sa("", self.sa_centers, self.sa_radii, self.sa_neighbors, self.sa_mlps, self.global_mlp)
         if self.object_points < 0:
@@ -251,6 +272,12 @@ class DirectionCVAEConfig:
                 raise ValueError(f"{name} must be zero or positive, got {getattr(self, name)}")
         if self.score_loss not in SCORE_LOSSES:
             raise ValueError(f"score_loss must be one of {SCORE_LOSSES}, got {self.score_loss!r}")
+        if self.grid_candidates < 0 or (self.grid_candidates and (self.grid_candidates - 1) % 2):
+            raise ValueError(f"grid_candidates must be 0 or 1 + 2k (up, k tilted, k horizontal), got {self.grid_candidates}")
+        if self.scorer not in SCORERS:
+            raise ValueError(f"scorer must be one of {SCORERS}, got {self.scorer!r}")
+        if self.swept_points < 1 or not self.swept_hidden:
+            raise ValueError(f"swept_points must be positive and swept_hidden non-empty, got {self.swept_points}, {self.swept_hidden}")
         if self.norm not in NORMS:
             raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
 
@@ -294,7 +321,12 @@ class DirectionCVAE(nn.Module):
             self.cond_dim += self.object_encoder.out_channels
         self.encoder = mlp(3 + self.cond_dim, config.encoder_hidden, 2 * config.latent_dim)
         self.decoder = mlp(config.latent_dim + self.cond_dim, config.decoder_hidden, 3)
-        self.scorer = mlp(3 + self.cond_dim, config.score_hidden, 1)
+        if config.scorer == "mlp":
+            self.scorer = mlp(3 + self.cond_dim, config.score_hidden, 1)
+        else:
+            *hidden, width = config.swept_hidden
+            self.swept_mlp = mlp(SWEPT_FEATURES, hidden, width)
+            self.scorer = mlp(width + 3, config.score_hidden, 1)
 
     # ------------------------------------------------------------------ pieces
 
@@ -326,12 +358,33 @@ class DirectionCVAE(nn.Module):
         c = cond.unsqueeze(1).expand(-1, z.shape[1], -1)
         return to_upper_hemisphere(self.decoder(torch.cat([z, c], -1)))
 
-    def score_logits(self, directions: Tensor, cond: Tensor) -> Tensor:
-        """Scorer logits ``(B, k)`` for ``directions (B, k, 3)`` under ``cond (B, C)``."""
+    def score_logits(self, directions: Tensor, cond: Tensor, scene: tuple[Tensor, Tensor] | None = None) -> Tensor:
+        """Scorer logits ``(B, k)`` for ``directions (B, k, 3)`` under ``cond (B, C)``; the
+        ``"swept"`` scorer also needs ``scene = (points, mask)``."""
         if directions.dim() != 3 or directions.shape[0] != cond.shape[0] or directions.shape[-1] != 3:
             raise ValueError(f"directions must have shape ({cond.shape[0]}, k, 3), got {tuple(directions.shape)}")
-        c = cond.unsqueeze(1).expand(-1, directions.shape[1], -1)
-        return self.scorer(torch.cat([directions.to(cond.dtype), c], -1)).squeeze(-1)
+        directions = directions.to(cond.dtype)
+        if self.config.scorer == "mlp":
+            c = cond.unsqueeze(1).expand(-1, directions.shape[1], -1)
+            return self.scorer(torch.cat([directions, c], -1)).squeeze(-1)
+        if scene is None:
+            raise ValueError("the swept scorer needs the scene: score_logits(directions, cond, (points, mask))")
+        return self._swept_logits(directions, *scene)
+
+    def _swept_logits(self, directions: Tensor, points: Tensor, mask: Tensor) -> Tensor:
+        b, k = directions.shape[:2]
+        m = min(self.config.swept_points, points.shape[1])
+        rel = points - masked_centroid(points, mask).unsqueeze(1)  # (B, N, 3)
+        near = rel.norm(dim=-1).topk(m, dim=1, largest=False).indices  # (B, m), deterministic
+        rel = index_points(rel, near)
+        flag = torch.gather(mask.to(points.dtype), 1, near).unsqueeze(-1)  # (B, m, 1)
+        d = F.normalize(directions, dim=-1)  # (B, k, 3)
+        along = torch.einsum("bmc,bkc->bkm", rel, d).unsqueeze(-1)  # (B, k, m, 1)
+        across = (rel.unsqueeze(1) - along * d.unsqueeze(2)).norm(dim=-1, keepdim=True)
+        feats = torch.cat([rel.unsqueeze(1).expand(-1, k, -1, -1), along, across, flag.unsqueeze(1).expand(-1, k, -1, -1),
+                           d.unsqueeze(2).expand(-1, -1, m, -1)], dim=-1)  # (B, k, m, SWEPT_FEATURES)
+        pooled = self.swept_mlp(feats).amax(dim=2)  # (B, k, width)
+        return self.scorer(torch.cat([pooled, d], -1)).squeeze(-1)
 
     def sample_latent(self, batch: int, k: int, like: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """``(batch, k, latent_dim)`` draws from ``N(0, I)`` (torch's global RNG unless ``generator``)."""
@@ -361,7 +414,7 @@ class DirectionCVAE(nn.Module):
 
     def score(self, points: Tensor, mask: Tensor, directions: Tensor) -> Tensor:
         """Predicted direction scores ``(B, k)`` in (0, 1) for ``directions (B, k, 3)`` (unit vectors)."""
-        return torch.sigmoid(self.score_logits(directions, self.condition(points, mask)))
+        return torch.sigmoid(self.score_logits(directions, self.condition(points, mask), check_scene(points, mask)))
 
     def forward(self, points: Tensor, mask: Tensor, k: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """Propose ``k`` directions and score them (the scene is encoded once).
@@ -371,7 +424,7 @@ class DirectionCVAE(nn.Module):
         """
         cond = self.condition(points, mask)
         directions = self.decode(self.sample_latent(cond.shape[0], k, cond, generator), cond)
-        return directions, torch.sigmoid(self.score_logits(directions, cond))
+        return directions, torch.sigmoid(self.score_logits(directions, cond, (points, mask)))
 
     @torch.no_grad()
     def select(
@@ -389,7 +442,8 @@ class DirectionCVAE(nn.Module):
             mask: ``(B, N)`` bool, the target's points.
             k: proposals per item.
             extra: optional fixed candidates scored alongside the proposals, ``(M, 3)`` or
-                ``(B, M, 3)`` unit vectors (e.g. the dataset's hemisphere directions).
+                ``(B, M, 3)`` unit vectors (e.g. the dataset's hemisphere directions); default:
+                the config's ``grid_candidates`` hemisphere directions, if any.
             generator: optional RNG for the proposals (else torch's global RNG).
 
         Returns:
@@ -397,6 +451,10 @@ class DirectionCVAE(nn.Module):
         """
         cond = self.condition(points, mask)
         cands = self.decode(self.sample_latent(cond.shape[0], k, cond, generator), cond)
+        if extra is None and self.config.grid_candidates:
+            from ..datagen.probe import hemisphere_directions
+
+            extra = torch.from_numpy(hemisphere_directions(self.config.grid_candidates))
         if extra is not None:
             extra = extra.to(device=cands.device, dtype=cands.dtype)
             if extra.dim() == 2:
@@ -404,7 +462,7 @@ class DirectionCVAE(nn.Module):
             if extra.dim() != 3 or extra.shape[0] != cands.shape[0] or extra.shape[-1] != 3:
                 raise ValueError(f"extra must have shape (M, 3) or ({cands.shape[0]}, M, 3), got {tuple(extra.shape)}")
             cands = torch.cat([cands, extra], dim=1)
-        best = self.score_logits(cands, cond).argmax(dim=1)
+        best = self.score_logits(cands, cond, (points, check_scene(points, mask)[1])).argmax(dim=1)
         return cands[torch.arange(cands.shape[0], device=cands.device), best]
 
     def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
@@ -447,10 +505,13 @@ class DirectionCVAE(nn.Module):
         recon = (per * per_item).sum(1).mean()
         kl = (kl_standard_normal(mu, logvar) * per_item).sum(1).mean()
 
-        logits = self.score_logits(directions, cond)
+        logits = self.score_logits(directions, cond, (batch["points"], check_scene(batch["points"], batch["mask"])[1]))
         score_l1 = (torch.sigmoid(logits) - scores).abs().mean()
         if cfg.score_loss == "log_l1":
             score_term = (F.logsigmoid(logits) - torch.log(scores.clamp_min(SCORE_FLOOR))).abs().mean()
+        elif cfg.score_loss == "listwise":
+            target = scores.clamp_min(0.0) / scores.clamp_min(0.0).sum(1, keepdim=True).clamp_min(1e-12)
+            score_term = -(target * F.log_softmax(logits, dim=1)).sum(1).mean()
         else:
             score_term = score_l1
         total = cfg.recon_weight * recon + cfg.kl_weight * kl + cfg.score_weight * score_term

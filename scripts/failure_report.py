@@ -5,7 +5,13 @@
 For every failed episode, the first step that moved another object is blamed on
 - "direction": the chosen direction was not within the tolerance of the best probed one;
 - "missed relation": an object that moved was not in the method's graph as supported by the object
-  retrieved (the dynamics predictor or graph adjustment missed it);
+  retrieved, split by why (solver methods record the retrieved object's neighbours):
+  - "mutual": the moved object supports the retrieved one in the graph (an ancestor), so the query
+    was skipped under the paper's no-mutual-support assumption; no leaf-first order avoids it;
+  - "not adjacent": it was not within the adjacency distance of the retrieved object in the view,
+    so it was never asked about;
+  - "said no": it was asked about and the dynamics answer was "does not move" (for the oracle:
+    the probe on the rebuilt state and the live execution disagree);
 - "target too early": the step retrieved the target itself;
 - "other": the relation was predicted and the direction was fine (e.g. the removal let something fall);
 plus "step limit" (nothing moved but the target was not out) and "grasp" (gripper execution).
@@ -33,11 +39,28 @@ def blame(rec: dict) -> str:
         if s["obj"] == rec["target"]:
             return "target too early"
         graph = s.get("graph") or {}
-        children = {j for i, j in graph.get("edges", []) if i == s["obj"]}
-        if any(m not in children for m in s["moved"]):
-            return "missed relation"
+        edges = [tuple(e) for e in graph.get("edges", [])]
+        children = {j for i, j in edges if i == s["obj"]}
+        missed = [m for m in s["moved"] if m not in children]
+        if missed:
+            return "missed relation: " + _why_missed(missed[0], s["obj"], edges, s.get("neighbours"))
         return "other"
     return "step limit" if not rec["target_retrieved"] else "other"
+
+
+def _why_missed(m: int, obj: int, edges: list[tuple[int, int]], neighbours) -> str:
+    ancestors, stack = set(), [obj]
+    while stack:
+        k = stack.pop()
+        for i, j in edges:
+            if j == k and i not in ancestors:
+                ancestors.add(i)
+                stack.append(i)
+    if m in ancestors:
+        return "mutual"
+    if neighbours is None:
+        return "unknown"
+    return "said no" if m in neighbours else "not adjacent"
 
 
 def main(runs: list[str]) -> int:
@@ -49,7 +72,10 @@ def main(runs: list[str]) -> int:
             for m in sorted(p.name for p in ep_dir.iterdir()):
                 recs = [json.loads(p.read_text()) for p in sorted((ep_dir / m).glob("*.json"))]
                 c = Counter(blame(r) for r in recs if not r["success"])
-                print(f"| {m} | {len(recs)} | {sum(c.values())} | " + " | ".join(str(c.get(k, 0)) for k in KINDS) + " |")
+                missed = sum(v for k, v in c.items() if k.startswith("missed relation"))
+                cells = [str(missed) + (" (" + ", ".join(f"{k.split(': ')[1]} {v}" for k, v in sorted(c.items())
+                                                         if k.startswith("missed relation: ")) + ")" if missed else "")]
+                print(f"| {m} | {len(recs)} | {sum(c.values())} | " + " | ".join(cells + [str(c.get(k, 0)) for k in KINDS[1:]]) + " |")
             print()
     return 0
 

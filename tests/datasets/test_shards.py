@@ -153,3 +153,25 @@ def test_first_n_clutters_of_a_parent(tiny, tmp_path, tiny_cfg):
     full = {s["__key__"].split("_")[0] for s in read_samples(tiny["dynamics"].shards("dynamics", "train"))}
     assert len(keys) == 1 and keys < full
     assert "first" not in tiny["directions"].manifest["generator"]
+
+
+def test_one_split_of_a_parent(tiny, tmp_path, tiny_cfg):
+    """--split test derives an evaluation release from the parent's test clutters only; dynamics
+    follows the split its directions parent covers; ``split`` is recorded only when set."""
+    import shutil
+
+    store = tmp_path / "store"
+    shutil.copytree(tiny["clutters"].dir, store / "demo-clutters" / "0.1.0")
+    clutters = open_dataset("demo-clutters@0.1.0", store=store)
+    assert set(clutters.manifest["splits"]) == {"train", "test"}
+    d = generate_stage("directions", dataclasses.replace(tiny_cfg, split="test"), "0.2.0", store, {"clutters": clutters},
+                       progress=False)
+    assert d.manifest["generator"]["split"] == "test" and set(d.manifest["splits"]) == {"test"}
+    assert {s["split"] for s in d.manifest["shards"]} == {"test"}
+    same = [s for s in tiny["directions"].manifest["shards"] if s["split"] == "test"]
+    assert sorted(s["sha256"] for s in d.manifest["shards"]) == sorted(s["sha256"] for s in same)
+    dyn = generate_stage("dynamics", tiny_cfg, "0.2.0", store, {"clutters": clutters, "directions": d}, progress=False)
+    assert "split" not in dyn.manifest["generator"] and set(dyn.manifest["splits"]) == {"test"}
+    assert "split" not in tiny["directions"].manifest["generator"]
+    with pytest.raises(ValueError, match="split must be one of train, test .*got 'val'"):
+        dataclasses.replace(tiny_cfg, split="val").validate()

@@ -37,3 +37,20 @@ def test_unknown_method_and_missing_checkpoint():
     with pytest.raises(ValueError, match="needs a ldp-particle checkpoint"):
         create_method("wo-dp")
     assert {"naive", "oracle", "wo-dp"} <= set(list_methods())
+
+
+def test_steps_are_averaged_over_episodes_every_compared_method_solved():
+    """The bounds are references: naive failing everywhere does not empty the common set."""
+    from clutterbench.eval.runner import aggregate
+
+    def rec(m, e, success, steps):
+        return {"method": m, "episode": e, "success": success, "steps": steps, "displacement_cm": 0.0, "queries": 0,
+                "time_s": {"total": 1.0}, "n_objects": 3, "step_records": []}
+
+    records = [rec("ours", "a", True, 2), rec("ours", "b", True, 4), rec("wo-dp", "a", True, 3), rec("wo-dp", "b", False, 12),
+               rec("naive", "a", False, 1), rec("naive", "b", False, 1), rec("oracle", "a", True, 2), rec("oracle", "b", True, 3)]
+    a = aggregate(records, ["ours", "wo-dp", "oracle", "naive"])
+    assert a["ours"]["common_episodes"] == 1 and a["ours"]["steps_common"] == 2 and a["wo-dp"]["steps_common"] == 3
+    assert a["oracle"]["steps_common"] == 2 and a["naive"]["steps_common"] == 1
+    only_bounds = aggregate([r for r in records if r["method"] in ("oracle", "naive")], ["oracle", "naive"])
+    assert only_bounds["oracle"]["common_episodes"] == 0

@@ -144,3 +144,24 @@ def test_scenario_run_writes_tables_csv_charts_and_resumes(zoo_models, tiny_stor
     assert {p: p.stat().st_mtime_ns for p in out.glob("demo/episodes/*/*.json")} == mtimes
     with pytest.raises(ValueError, match="holds a run with a different checks"):
         evaluate_scenarios(["demo"], methods, out, **{**kw, "checks": ChecksConfig(relation_sources=2, direction_q=3)})
+
+
+def test_an_object_pushed_off_the_table_counts_once_and_leaves_the_scene():
+    """The table has no floor: a fallen object is counted in the step that pushed it off, then taken
+    away, so it cannot add metres of free fall to later steps; a fallen target is not retrieved."""
+    from scenes import box
+
+    items = [box(0.28, 0.0, 0.02, (0.06, 0.06, 0.04)), box(0.345, 0.0, 0.02, (0.06, 0.06, 0.04)),
+             box(-0.2, 0.0, 0.02, (0.06, 0.06, 0.04))]
+    spec = settled_spec([s for s, _ in items], np.stack([p for _, p in items]))
+    push = np.array([1.0, 0.0, 0.0])
+    env = RetrievalEnv(spec, 2, EpisodeConfig(), seed=0)
+    first = env.step(Action(0, push))
+    assert first.fell == [1] and 1 in first.moved and env.fallen[1] and not env.present[1]
+    assert 0 < first.displacement_cm < 100
+    second = env.step(Action(2, M.UP.copy()))
+    assert second.translation[1] is None and second.moved == [] and second.fell == []
+    assert env.target_retrieved and not env.success and env.done
+    env = RetrievalEnv(spec, 1, EpisodeConfig(), seed=0)
+    env.step(Action(0, push))
+    assert env.done and not env.target_retrieved and not env.success

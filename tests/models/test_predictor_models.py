@@ -236,6 +236,82 @@ def test_direction_loss_parts_and_overfit():
     assert ((model.select(batch["points"], batch["mask"], 8) * best).sum(-1) > 0.95).all()
 
 
+def test_direction_listwise_score_loss_ranks_and_grid_candidates_are_scored():
+    """score_loss="listwise" is the cross-entropy to the item's normalised scores and learns the
+    ranking; grid_candidates puts the probe hemisphere among the candidates select() scores."""
+    torch.manual_seed(0)
+    model = create_model("direction-cvae", **{**DIR_TINY, "score_hidden": (64, 64), "score_loss": "listwise",
+                                              "grid_candidates": 9})
+    batch = direction_batch()
+    with torch.no_grad():
+        logits = model.score_logits(batch["directions"], model.condition(batch["points"], batch["mask"]))
+    target = batch["scores"] / batch["scores"].sum(1, keepdim=True)
+    expected = -(target * torch.log_softmax(logits, 1)).sum(1).mean()
+    torch.manual_seed(1)
+    _, parts = model.loss(batch)
+    assert torch.allclose(parts["score_loss"], expected, atol=1e-5)
+    hist = overfit(model, batch, lambda m, b: m.loss(b), steps=300, lr=1e-2)
+    assert hist[-1][1]["score_loss"] < hist[0][1]["score_loss"]
+    with torch.no_grad():
+        pred = model.score(batch["points"], batch["mask"], batch["directions"])
+    assert torch.equal(pred.argmax(1), batch["scores"].argmax(1))
+    # the choice is among the proposals and the 9 grid directions, as if they were passed as extra
+    from clutterbench.datagen.probe import hemisphere_directions
+
+    grid = torch.from_numpy(hemisphere_directions(9)).float()
+    torch.manual_seed(0)
+    a = model.select(batch["points"], batch["mask"], 1)
+    torch.manual_seed(0)
+    b = model.select(batch["points"], batch["mask"], 1, extra=grid)
+    assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="grid_candidates must be 0 or 1 \\+ 2k"):
+        DirectionCVAEConfig(grid_candidates=4)
+    with pytest.raises(ValueError, match="score_loss must be one of"):
+        DirectionCVAEConfig(score_loss="l2")
+
+
+def _blocked_scenes(b: int, g: torch.Generator):
+    """A target blob at the origin and a blocker blob 6 cm away at a random azimuth; of 9 hemisphere
+    directions those pointing at the blocker score low, the rest high."""
+    from clutterbench.datagen.probe import hemisphere_directions
+
+    dirs = torch.from_numpy(hemisphere_directions(9)).float()
+    az = torch.rand(b, generator=g) * 2 * math.pi
+    toward = torch.stack([az.cos(), az.sin(), torch.zeros(b)], -1)
+    target = torch.randn(b, 32, 3, generator=g) * 0.01 + torch.tensor([0.0, 0.0, 0.03])
+    blocker = torch.randn(b, 32, 3, generator=g) * 0.01 + torch.tensor([0.0, 0.0, 0.03]) + 0.06 * toward[:, None]
+    points = torch.cat([target, blocker], 1)
+    mask = torch.cat([torch.ones(b, 32, dtype=torch.bool), torch.zeros(b, 32, dtype=torch.bool)], 1)
+    scores = torch.exp(-4.0 * (dirs[None] @ toward[..., None]).squeeze(-1).clamp_min(0.0))
+    return {"points": points, "mask": mask, "directions": dirs.expand(b, -1, -1).clone(), "scores": scores}, toward
+
+
+def test_direction_swept_scorer_learns_to_avoid_a_blocker_in_new_scenes():
+    """The swept scorer, trained on random scenes, ranks the direction away from a blocker above the
+    one toward it in scenes it never saw; select() follows it."""
+    torch.manual_seed(0)
+    model = create_model("direction-cvae", **{**DIR_TINY, "scorer": "swept", "swept_points": 64, "swept_hidden": (32, 32),
+                                              "score_loss": "listwise", "grid_candidates": 9})
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(150):
+        batch, _ = _blocked_scenes(16, g)
+        loss, _ = model.loss(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    test, toward = _blocked_scenes(32, torch.Generator().manual_seed(99))
+    with torch.no_grad():
+        s = model.score(test["points"], test["mask"], torch.stack([toward, -toward], 1))
+        chosen = model.select(test["points"], test["mask"], 4)
+    assert (s[:, 1] > s[:, 0]).float().mean() >= 0.9, s
+    assert ((chosen * toward).sum(-1) < 0.5).float().mean() >= 0.9
+    with pytest.raises(ValueError, match="scorer must be one of"):
+        DirectionCVAEConfig(scorer="gnn")
+    with pytest.raises(ValueError, match="the swept scorer needs the scene"):
+        model.score_logits(test["directions"], model.condition(test["points"], test["mask"]))
+
+
 def test_direction_checkpoint_round_trip(tmp_path):
     torch.manual_seed(0)
     model = create_model("direction-cvae", **DIR_TINY)
