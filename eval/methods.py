@@ -253,7 +253,7 @@ class SolverPolicy(Policy):
         if d is None:
             d = self.graph.directions[k] = np.asarray(self.direction(k), float)
         log.append(f"retrieve {k} along {np.round(d, 3).tolist()}")
-        return Action(k, d, {"graph": self.graph.to_json(), "log": log, "neighbours": np.flatnonzero(adj[k]).tolist()})
+        return Action(k, d, {"graph": self.graph.to_json(), "log": log})
 
 
 # ---------------------------------------------------------------------------- whole-graph policies

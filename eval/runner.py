@@ -141,6 +141,8 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
         t = time.perf_counter()
         rel = check_relations(env, policy, checks, cache, len(steps))
         dcheck = check_direction(env, action.obj, action.direction, checks, cache)
+        # what the view offered as neighbours of the retrieved object (failure attribution)
+        neighbours = np.flatnonzero(env.adjacency(obs)[action.obj]).tolist()
         check_s += time.perf_counter() - t
         if cfg.execution == "gripper" and action.grasp is None:
             env.steps.append(_failed_step(env, action))
@@ -148,7 +150,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
         else:
             res = env.step(action)
         steps.append({**res.to_json(), "log": action.info.get("log", []), "relations": rel, "direction_check": dcheck,
-                      "graph": action.info.get("graph"), "neighbours": action.info.get("neighbours")})
+                      "graph": action.info.get("graph"), "neighbours": neighbours})
         if recorder is not None:
             recorder.step(len(steps) - 1, obs, action, action.info.get("graph"), res, action.info.get("log"))
     rel_c = sum(s["relations"][0] for s in steps)

@@ -5,14 +5,14 @@
 For every failed episode, the first step that moved another object is blamed on
 - "direction": the chosen direction was not within the tolerance of the best probed one;
 - "missed relation": an object that moved was not in the method's graph as supported by the object
-  retrieved, split by why (solver methods record the retrieved object's neighbours):
+  retrieved, split by why (each step records the retrieved object's neighbours in the view):
   - "mutual": the moved object supports the retrieved one in the graph (an ancestor), so the query
     was skipped under the paper's no-mutual-support assumption; no leaf-first order avoids it;
   - "not adjacent": it was not within the adjacency distance of the retrieved object in the view,
     so it was never asked about;
   - "said no": it was asked about and the dynamics answer was "does not move" (for the oracle:
     the probe on the rebuilt state and the live execution disagree);
-- "target too early": the step retrieved the target itself;
+- "target too early": the step retrieved the target itself (split by why, as below);
 - "other": the relation was predicted and the direction was fine (e.g. the removal let something fall);
 plus "step limit" (nothing moved but the target was not out) and "grasp" (gripper execution).
 """
@@ -36,15 +36,14 @@ def blame(rec: dict) -> str:
         dc = s.get("direction_check")
         if dc is not None and not dc["ok"]:
             return "direction"
-        if s["obj"] == rec["target"]:
-            return "target too early"
         graph = s.get("graph") or {}
         edges = [tuple(e) for e in graph.get("edges", [])]
         children = {j for i, j in edges if i == s["obj"]}
         missed = [m for m in s["moved"] if m not in children]
+        kind = "target too early" if s["obj"] == rec["target"] else "missed relation"
         if missed:
-            return "missed relation: " + _why_missed(missed[0], s["obj"], edges, s.get("neighbours"))
-        return "other"
+            return f"{kind}: " + _why_missed(missed[0], s["obj"], edges, s.get("neighbours"))
+        return kind if kind == "target too early" else "other"
     return "step limit" if not rec["target_retrieved"] else "other"
 
 
@@ -63,6 +62,15 @@ def _why_missed(m: int, obj: int, edges: list[tuple[int, int]], neighbours) -> s
     return "said no" if m in neighbours else "not adjacent"
 
 
+def _cell(c: Counter, kind: str) -> str:
+    """The count of a kind, with its split by why in brackets."""
+    parts = {k.split(": ", 1)[1]: v for k, v in c.items() if k.startswith(kind + ": ")}
+    total = c.get(kind, 0) + sum(parts.values())
+    if not parts:
+        return str(total)
+    return f"{total} (" + ", ".join(f"{k} {v}" for k, v in sorted(parts.items())) + ")"
+
+
 def main(runs: list[str]) -> int:
     for run in runs:
         for ep_dir in sorted(Path(run).glob("**/episodes")):
@@ -72,10 +80,7 @@ def main(runs: list[str]) -> int:
             for m in sorted(p.name for p in ep_dir.iterdir()):
                 recs = [json.loads(p.read_text()) for p in sorted((ep_dir / m).glob("*.json"))]
                 c = Counter(blame(r) for r in recs if not r["success"])
-                missed = sum(v for k, v in c.items() if k.startswith("missed relation"))
-                cells = [str(missed) + (" (" + ", ".join(f"{k.split(': ')[1]} {v}" for k, v in sorted(c.items())
-                                                         if k.startswith("missed relation: ")) + ")" if missed else "")]
-                print(f"| {m} | {len(recs)} | {sum(c.values())} | " + " | ".join(cells + [str(c.get(k, 0)) for k in KINDS[1:]]) + " |")
+                print(f"| {m} | {len(recs)} | {sum(c.values())} | " + " | ".join(_cell(c, k) for k in KINDS) + " |")
             print()
     return 0
 

@@ -144,6 +144,18 @@ def test_scenario_run_writes_tables_csv_charts_and_resumes(zoo_models, tiny_stor
     assert {p: p.stat().st_mtime_ns for p in out.glob("demo/episodes/*/*.json")} == mtimes
     with pytest.raises(ValueError, match="holds a run with a different checks"):
         evaluate_scenarios(["demo"], methods, out, **{**kw, "checks": ChecksConfig(relation_sources=2, direction_q=3)})
+    # the README's scripts read the run folder: failure attribution, and the tables beside the paper's
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    rec = json.loads(next(out.glob("demo/episodes/ours/*.json")).read_text())
+    assert all(isinstance(st["neighbours"], list) and st["fell"] == [] for st in rec["step_records"])
+    rep = subprocess.run([sys.executable, str(root / "scripts/failure_report.py"), str(out)], capture_output=True, text=True)
+    assert rep.returncode == 0 and "| ours | 1 |" in rep.stdout, rep.stderr
+    tab = subprocess.run([sys.executable, str(root / "scripts/paper_table.py"), str(out)], capture_output=True, text=True)
+    assert tab.returncode == 0 and "### demo: 1 held-out clutters" in tab.stdout and "| ours |" in tab.stdout, tab.stderr
 
 
 def test_an_object_pushed_off_the_table_counts_once_and_leaves_the_scene():

@@ -1,0 +1,89 @@
+"""An evaluation run's tables beside the paper's Tables I-III (success, displacement, steps).
+
+    .venv/bin/python scripts/paper_table.py RUN        (a `clutterbench eval --scenarios ...` folder)
+
+Prints one markdown table per scenario: for each method, ours (mean ± std over this run's episodes)
+and the paper's figure, for the three metrics the paper reports per scenario; then relation and
+direction success and queries from this run. The success rate's ± is the std over episodes (the
+paper's ± is not defined in its text; it reads like a std over repeated runs).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+# The paper's Tables I (success rate), II (retrieval steps on the same successful cases) and
+# III (accumulated displacement, cm): method -> scenario -> (mean, ±).
+PAPER = {
+    "success_rate": {
+        "wo-dp": {"kitchen": (0.72, 0.038), "desk": (0.79, 0.041), "food": (0.73, 0.032), "sundries": (0.81, 0.037)},
+        "wo-ga": {"kitchen": (0.64, 0.046), "desk": (0.66, 0.041), "food": (0.62, 0.037), "sundries": (0.69, 0.045)},
+        "wo-rb": {"kitchen": (0.23, 0.080), "desk": (0.30, 0.074), "food": (0.19, 0.079), "sundries": (0.33, 0.081)},
+        "wo-pr": {"kitchen": (0.65, 0.043), "desk": (0.68, 0.046), "food": (0.64, 0.045), "sundries": (0.66, 0.039)},
+        "rd-gnn": {"kitchen": (0.30, 0.086), "desk": (0.33, 0.085), "food": (0.25, 0.097), "sundries": (0.25, 0.091)},
+        "safepicking": {"kitchen": (0.37, 0.085), "desk": (0.42, 0.078), "food": (0.34, 0.081), "sundries": (0.35, 0.077)},
+        "ours": {"kitchen": (0.79, 0.024), "desk": (0.84, 0.028), "food": (0.76, 0.029), "sundries": (0.83, 0.026)},
+    },
+    "steps_common": {
+        "wo-dp": {"kitchen": (5.21, 0.66), "desk": (4.75, 0.71), "food": (5.13, 0.62), "sundries": (5.62, 0.67)},
+        "wo-ga": {"kitchen": (4.31, 0.84), "desk": (5.02, 0.69), "food": (5.29, 0.75), "sundries": (4.96, 0.79)},
+        "wo-rb": {"kitchen": (7.95, 1.13), "desk": (7.72, 1.09), "food": (7.91, 1.21), "sundries": (7.75, 1.08)},
+        "wo-pr": {"kitchen": (5.08, 1.08), "desk": (4.86, 1.11), "food": (5.72, 1.07), "sundries": (5.4, 1.14)},
+        "rd-gnn": {"kitchen": (7.41, 1.38), "desk": (7.83, 1.27), "food": (7.56, 1.32), "sundries": (6.67, 1.43)},
+        "safepicking": {"kitchen": (7.85, 1.52), "desk": (7.57, 1.49), "food": (7.73, 1.45), "sundries": (7.24, 1.56)},
+        "ours": {"kitchen": (4.11, 0.52), "desk": (4.61, 0.43), "food": (4.95, 0.54), "sundries": (4.51, 0.49)},
+    },
+    "displacement_cm": {
+        "wo-dp": {"kitchen": (9.44, 0.86), "desk": (8.81, 0.94), "food": (9.63, 0.90), "sundries": (9.58, 0.91)},
+        "wo-ga": {"kitchen": (19.21, 1.14), "desk": (16.67, 1.27), "food": (17.15, 1.08), "sundries": (18.70, 1.19)},
+        "wo-rb": {"kitchen": (27.33, 2.74), "desk": (24.96, 2.45), "food": (28.21, 3.07), "sundries": (25.78, 2.51)},
+        "wo-pr": {"kitchen": (18.24, 1.02), "desk": (14.09, 0.95), "food": (16.93, 1.24), "sundries": (17.71, 1.16)},
+        "rd-gnn": {"kitchen": (23.49, 1.71), "desk": (23.57, 1.96), "food": (26.78, 1.85), "sundries": (28.14, 1.43)},
+        "safepicking": {"kitchen": (21.54, 1.68), "desk": (17.69, 1.72), "food": (23.26, 1.42), "sundries": (22.76, 1.59)},
+        "ours": {"kitchen": (6.57, 0.77), "desk": (5.89, 0.64), "food": (6.21, 0.79), "sundries": (6.04, 0.73)},
+    },
+}
+STD = {"success_rate": "success_std", "steps_common": "steps_common_std", "displacement_cm": "displacement_cm_std"}
+
+
+def _cell(mean, std, digits: int) -> str:
+    if mean is None or (isinstance(mean, float) and math.isnan(mean)):
+        return "–"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def _paper(metric: str, method: str, scenario: str) -> str:
+    v = PAPER[metric].get(method, {}).get(scenario)
+    return "–" if v is None else f"{v[0]:.2f} ± {v[1]:.2f}"
+
+
+def tables(run: Path) -> str:
+    res = json.loads((run / "results.json").read_text())
+    out = []
+    for s in res["scenarios"]:
+        per = res["metrics"][s]
+        n = max(a["episodes"] for a in per.values())
+        common = next(iter(per.values()))["common_episodes"]
+        out.append(f"### {s}: {n} held-out clutters (steps over the {common} solved by every compared method)\n")
+        out.append("| method | success | paper | displacement (cm) | paper | steps (common) | paper | relation success | direction success | queries |")
+        out.append("|---|---|---|---|---|---|---|---|---|---|")
+        for m in [m for m in res["methods"] if m in per]:
+            a, row = per[m], [m]
+            for metric, digits in (("success_rate", 2), ("displacement_cm", 2), ("steps_common", 2)):
+                row += [_cell(a[metric], a[STD[metric]], digits), _paper(metric, m, s)]
+            row += [_cell(a["relation_success"], a["relation_success_std"], 2),
+                    _cell(a["direction_success"], a["direction_success_std"], 2), _cell(a["queries"], a["queries_std"], 1)]
+            out.append("| " + " | ".join(row) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 2 or not (Path(sys.argv[1]) / "results.json").is_file():
+        print("usage: scripts/paper_table.py RUN  (a folder holding results.json from `clutterbench eval --scenarios`)",
+              file=sys.stderr)
+        sys.exit(2)
+    print(tables(Path(sys.argv[1])))
