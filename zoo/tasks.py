@@ -223,13 +223,22 @@ class DirectionTask(_SceneTask):
     role, kind = "direction", "directions"
     primary = ("direction_success", "max")
 
+    def __init__(self, arch: str, objects: str = "all"):
+        super().__init__(arch)
+        self.objects = objects  # "all" visible objects, or "leaves" (DirectionCVAEConfig.train_objects)
+
     def load(self, ds: Dataset, split: str) -> dict:
         from ..datasets.shards import read_samples
 
         index, points, labels, clutters = self._scenes(ds, split)
-        vis = {c["__key__"]: set(c["json"]["visible"]) for c in clutters}
+        keep = {c["__key__"]: set(c["json"]["visible"]) for c in clutters}  # hidden objects have no points to condition on
+        if self.objects == "leaves":
+            for g in read_samples(ds.shards("graphs", split)):
+                support = g["support.npy"].astype(bool)
+                np.fill_diagonal(support, False)
+                keep[g["__key__"]] &= set(np.flatnonzero(~support.any(1)).tolist())
         rows = [r for r in read_samples(ds.shards("directions", split))
-                if r["json"]["object"] in vis[r["__key__"].split("_", 1)[0]]]  # hidden objects have no points to condition on
+                if r["json"]["object"] in keep[r["__key__"].split("_", 1)[0]]]
         return {"keys": np.array([r["__key__"] for r in rows], dtype=object),
                 "scene": np.array([index[r["__key__"].split("_", 1)[0]] for r in rows], np.int64),
                 "object": np.array([r["json"]["object"] for r in rows], np.int64),
@@ -376,4 +385,6 @@ def task_for(model) -> Task:
     role = role_of(model)
     if role not in TASKS:
         raise ValueError(f"training for role {role!r} ({model.arch}) is not available yet; trainable roles: {', '.join(sorted(TASKS))}")
+    if role == "direction":
+        return TASKS[role](model.arch, getattr(model.config, "train_objects", "all"))
     return TASKS[role](model.arch)

@@ -38,3 +38,22 @@ def test_trains_and_round_trips(arch, tiny, tmp_path, one_thread):
     torch.manual_seed(0)
     mb = task.evaluate(b, data)
     assert ma == mb
+
+
+def test_direction_task_on_leaves_keeps_the_objects_that_support_nothing(tiny):
+    """train_objects="leaves": the direction task fits only objects whose best probed direction
+    moves no other object (what the solver retrieves), a subset of the visible ones."""
+    from clutterbench.datasets.shards import read_samples
+
+    ds = tiny["directions"]
+    every = task_for(create_model("direction-cvae")).load(ds, "train")
+    leaves_task = task_for(create_model("direction-cvae", train_objects="leaves"))
+    assert leaves_task.objects == "leaves"
+    leaves = leaves_task.load(ds, "train")
+    support = {g["__key__"]: g["support.npy"].astype(bool) for g in read_samples(ds.shards("graphs", "train"))}
+    kept = set(leaves["keys"].tolist())
+    assert kept and kept <= set(every["keys"].tolist())
+    for key, obj in zip(every["keys"], every["object"]):
+        s = support[key.split("_", 1)[0]].copy()
+        s[obj, obj] = False
+        assert (key in kept) == (not s[obj].any())
