@@ -200,9 +200,12 @@ class SolverPolicy(Policy):
     each retrieval (``ga``), then the leaf-first order."""
 
     def __init__(self, name: str, direction, dynamics, ga: bool = True, cfg: SolverConfig = SolverConfig(),
-                 exact: bool = False):
+                 exact: bool = False, neighbours: str = "view"):
+        if neighbours not in ("view", "all"):
+            raise ValueError(f"neighbours must be 'view' (adjacent in the observation) or 'all', got {neighbours!r}")
         self.name, self.direction, self.dynamics, self.ga, self.cfg = name, direction, dynamics, ga, cfg
         self.exact_relations = exact
+        self.neighbours = neighbours  # "all": every present object is asked about (a diagnostic)
 
     def reset(self, env: RetrievalEnv) -> None:
         super().reset(env)
@@ -217,7 +220,7 @@ class SolverPolicy(Policy):
     def act(self, obs: Observation) -> Action:
         env = self.env
         present = env.present
-        adj = env.adjacency(obs)
+        adj = env.adjacency(obs) if self.neighbours == "view" else ~np.eye(env.n, dtype=bool)
         self.direction.bind(env, obs)
         self.dynamics.bind(env, obs)
         heights = _heights(obs)
@@ -479,6 +482,13 @@ def _naive(m, solver):
 def _oracle_up(m, solver):
     """Simulator dynamics with the direction fixed to up: isolates the LDP's errors in wo-dp."""
     return SolverPolicy("oracle-up", UpDirection(), OracleDynamics(), cfg=solver, exact=True)
+
+
+@register_method("oracle-all", group="diagnostic")
+def _oracle_all(m, solver):
+    """The oracle asking about every present object, not only those adjacent in the view: isolates
+    the limit of view-based adjacency (occluded contacts, gaps over 4 cm)."""
+    return SolverPolicy("oracle-all", OracleDirection(), OracleDynamics(), cfg=solver, exact=True, neighbours="all")
 
 
 PAPER_METHODS = ["ours", "wo-dp", "wo-pr", "wo-rb", "wo-ga", "rd-gnn", "safepicking", "oracle", "naive"]

@@ -1,8 +1,10 @@
 """The recursive solver: hand-built relations, cycles, graph adjustment, and a real SAPIEN stack."""
 
 import numpy as np
+import pytest
 
 from clutterbench.eval.env import EpisodeConfig
+from clutterbench.eval import methods as M
 from clutterbench.eval.methods import create_method
 from clutterbench.eval.runner import run_episode
 from clutterbench.eval.solver import SupportGraph, broadcast, next_to_retrieve
@@ -92,6 +94,19 @@ def test_real_three_box_stack_is_solved_top_first():
     naive = run_episode(create_method("naive"), spec, target=0, cfg=EpisodeConfig(), seed=1, episode="stack")
     assert not naive["success"] and naive["steps"] == 1 and {1, 2} <= set(naive["moved_objects"])
     assert naive["displacement_cm"] > 10
+
+
+def test_oracle_all_asks_about_every_present_object_not_only_the_adjacent():
+    objects, poses = stack_of_boxes()
+    spec = settled_spec(objects, poses)
+    view = run_episode(create_method("oracle"), spec, target=0, cfg=EpisodeConfig(), seed=1, episode="stack")
+    every = run_episode(create_method("oracle-all"), spec, target=0, cfg=EpisodeConfig(), seed=1, episode="stack")
+    assert [s["obj"] for s in every["step_records"]] == [s["obj"] for s in view["step_records"]] == [2, 1, 0]
+    assert every["success"] and every["queries"] > view["queries"]
+    # the far box (3) is never adjacent to the stack, yet oracle-all asks about it
+    assert all(3 not in s["neighbours"] for s in view["step_records"])
+    with pytest.raises(ValueError, match="neighbours must be 'view'"):
+        M.SolverPolicy("x", M.UpDirection(), M.OracleDynamics(), neighbours="near")
 
 
 def test_stack_episode_with_the_sapien_camera():
