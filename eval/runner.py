@@ -217,10 +217,12 @@ def aggregate(records: list[dict], methods: list[str]) -> dict:
     out = {}
     for m in methods:
         rs = [by[m][e] for e in episodes if e in by[m]]
-        a = {"episodes": len(rs), "common_episodes": len(common)}
+        # a reference (bound) counts only the common episodes it solved too
+        mine = [e for e in common if m in compared or (e in by[m] and by[m][e]["success"])]
+        a = {"episodes": len(rs), "common_episodes": len(mine)}
         for key, values in (("success_rate", [float(r["success"]) for r in rs]),
                             ("displacement_cm", [r["displacement_cm"] for r in rs]),
-                            ("steps_common", [by[m][e]["steps"] for e in common]),
+                            ("steps_common", [by[m][e]["steps"] for e in mine]),
                             ("relation_success", [r.get("relation_success") for r in rs]),
                             ("direction_success", [r.get("direction_success") for r in rs]),
                             ("grasp_failures", [r.get("grasp_failures") for r in rs]),

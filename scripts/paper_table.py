@@ -66,7 +66,7 @@ def tables(run: Path) -> str:
     for s in res["scenarios"]:
         per = res["metrics"][s]
         n = max(a["episodes"] for a in per.values())
-        common = next(iter(per.values()))["common_episodes"]
+        common = max(a["common_episodes"] for a in per.values())
         out.append(f"### {s}: {n} held-out clutters (steps over the {common} solved by every compared method)\n")
         out.append("| method | success | paper | displacement (cm) | paper | steps (common) | paper | relation success | direction success | queries |")
         out.append("|---|---|---|---|---|---|---|---|---|---|")
@@ -78,7 +78,28 @@ def tables(run: Path) -> str:
                     _cell(a["direction_success"], a["direction_success_std"], 2), _cell(a["queries"], a["queries_std"], 1)]
             out.append("| " + " | ".join(row) + " |")
         out.append("")
+    out.append(perf_table(res))
     return "\n".join(out)
+
+
+def perf_table(res: dict) -> str:
+    """Predictor queries of recursive broadcasting (ours) against all-pairs prediction (wo-rb) on
+    the same clutters, and ours' episode time split (observe, plan, act; probes for the metrics apart)."""
+    out = ["### queries and time per episode (ours against all-pairs prediction)\n",
+           "| scenario | ours queries | wo-rb queries | ratio | all ordered pairs over the steps | ours observe (s) | plan (s) | act (s) | metric probes (s) |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for s in res["scenarios"]:
+        per = res["metrics"][s]
+        if "ours" not in per:
+            continue
+        o = per["ours"]
+        rb = per.get("wo-rb")
+        ratio = f"{o['queries'] / rb['queries']:.2f}×" if rb and rb["queries"] else "–"
+        out.append(f"| {s} | {o['queries']:.1f} | {rb['queries']:.1f} | {ratio} | {o['pairs_possible']:.1f} | "
+                   f"{o['time_observe_s']:.2f} | {o['time_plan_s']:.2f} | {o['time_act_s']:.2f} | {o['time_checks_s']:.2f} |"
+                   if rb else f"| {s} | {o['queries']:.1f} | – | – | {o['pairs_possible']:.1f} | {o['time_observe_s']:.2f} | "
+                   f"{o['time_plan_s']:.2f} | {o['time_act_s']:.2f} | {o['time_checks_s']:.2f} |")
+    return "\n".join(out) + "\n"
 
 
 if __name__ == "__main__":

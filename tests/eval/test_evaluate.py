@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from clutterbench.eval.runner import evaluate
@@ -51,6 +52,7 @@ def test_steps_are_averaged_over_episodes_every_compared_method_solved():
                rec("naive", "a", False, 1), rec("naive", "b", False, 1), rec("oracle", "a", True, 2), rec("oracle", "b", True, 3)]
     a = aggregate(records, ["ours", "wo-dp", "oracle", "naive"])
     assert a["ours"]["common_episodes"] == 1 and a["ours"]["steps_common"] == 2 and a["wo-dp"]["steps_common"] == 3
-    assert a["oracle"]["steps_common"] == 2 and a["naive"]["steps_common"] == 1
+    assert a["oracle"]["steps_common"] == 2 and np.isnan(a["naive"]["steps_common"])  # naive solved none of them
+    assert a["naive"]["common_episodes"] == 0 and a["oracle"]["common_episodes"] == 1
     only_bounds = aggregate([r for r in records if r["method"] in ("oracle", "naive")], ["oracle", "naive"])
     assert only_bounds["oracle"]["common_episodes"] == 0
