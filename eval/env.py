@@ -87,6 +87,7 @@ class RetrievalEnv:
         self.fallen = np.zeros(self.n, bool)  # fell off the table: taken out of the scene, never "retrieved"
         self.timing = {"observe": 0.0, "act": 0.0}
         self._obs: Observation | None = None
+        self._adj: np.ndarray | None = None
 
     @property
     def present(self) -> np.ndarray:
@@ -112,11 +113,20 @@ class RetrievalEnv:
         seed = self.seed * 1000 + len(self.steps)
         self._obs = observe(self.cfg.observation, self.geoms, self.poses(), self.present, self.cfg.camera, self.cfg.num_points, seed,
                             self.cfg.depth_noise, self.cfg.views)
+        self._adj = None
         self.timing["observe"] += time.perf_counter() - t
         return self._obs
 
     def adjacency(self, obs: Observation) -> np.ndarray:
-        return adjacency(obs, self.n, self.cfg.adjacency_eps)
+        """(n,n) bool adjacency of an observation, computed once for the current one (the policy and
+        the runner's failure attribution both ask); read-only."""
+        if obs is self._obs and self._adj is not None:
+            return self._adj
+        adj = adjacency(obs, self.n, self.cfg.adjacency_eps)
+        adj.flags.writeable = False
+        if obs is self._obs:
+            self._adj = adj
+        return adj
 
     def step(self, action: Action) -> StepResult:
         if not self.present[action.obj]:

@@ -424,7 +424,8 @@ class DirectionCVAE(nn.Module):
 
     def score(self, points: Tensor, mask: Tensor, directions: Tensor) -> Tensor:
         """Predicted direction scores ``(B, k)`` in (0, 1) for ``directions (B, k, 3)`` (unit vectors)."""
-        return torch.sigmoid(self.score_logits(directions, self.condition(points, mask), check_scene(points, mask)))
+        points, mask = check_scene(points, mask)
+        return torch.sigmoid(self.score_logits(directions, self.condition(points, mask), (points, mask)))
 
     def forward(self, points: Tensor, mask: Tensor, k: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """Propose ``k`` directions and score them (the scene is encoded once).
@@ -432,6 +433,7 @@ class DirectionCVAE(nn.Module):
         Returns:
             ``directions (B, k, 3)`` (as :meth:`propose`) and ``scores (B, k)`` in (0, 1).
         """
+        points, mask = check_scene(points, mask)
         cond = self.condition(points, mask)
         directions = self.decode(self.sample_latent(cond.shape[0], k, cond, generator), cond)
         return directions, torch.sigmoid(self.score_logits(directions, cond, (points, mask)))
@@ -459,6 +461,7 @@ class DirectionCVAE(nn.Module):
         Returns:
             ``(B, 3)`` unit direction with the highest predicted score (first one on ties).
         """
+        points, mask = check_scene(points, mask)
         cond = self.condition(points, mask)
         cands = self.decode(self.sample_latent(cond.shape[0], k, cond, generator), cond)
         if extra is None and self.config.grid_candidates:
@@ -472,7 +475,7 @@ class DirectionCVAE(nn.Module):
             if extra.dim() != 3 or extra.shape[0] != cands.shape[0] or extra.shape[-1] != 3:
                 raise ValueError(f"extra must have shape (M, 3) or ({cands.shape[0]}, M, 3), got {tuple(extra.shape)}")
             cands = torch.cat([cands, extra], dim=1)
-        best = self.score_logits(cands, cond, (points, check_scene(points, mask)[1])).argmax(dim=1)
+        best = self.score_logits(cands, cond, (points, mask)).argmax(dim=1)
         return cands[torch.arange(cands.shape[0], device=cands.device), best]
 
     def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
@@ -491,7 +494,8 @@ class DirectionCVAE(nn.Module):
         for key in ("points", "mask", "directions", "scores"):
             if key not in batch:
                 raise ValueError(f"batch is missing {key!r}; expected points, mask, directions and scores")
-        cond = self.condition(batch["points"], batch["mask"])
+        points, mask = check_scene(batch["points"], batch["mask"])
+        cond = self.condition(points, mask)
         directions = batch["directions"].to(device=cond.device, dtype=cond.dtype)
         scores = batch["scores"].to(device=cond.device, dtype=cond.dtype)
         b = cond.shape[0]
@@ -515,7 +519,7 @@ class DirectionCVAE(nn.Module):
         recon = (per * per_item).sum(1).mean()
         kl = (kl_standard_normal(mu, logvar) * per_item).sum(1).mean()
 
-        logits = self.score_logits(directions, cond, (batch["points"], check_scene(batch["points"], batch["mask"])[1]))
+        logits = self.score_logits(directions, cond, (points, mask))
         score_l1 = (torch.sigmoid(logits) - scores).abs().mean()
         if cfg.score_loss == "log_l1":
             score_term = (F.logsigmoid(logits) - torch.log(scores.clamp_min(SCORE_FLOOR))).abs().mean()

@@ -24,6 +24,8 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+from clutterbench.eval.solver import SupportGraph
+
 
 def blame(rec: dict) -> str:
     for s in rec["step_records"]:
@@ -48,14 +50,10 @@ def blame(rec: dict) -> str:
 
 
 def _why_missed(m: int, obj: int, edges: list[tuple[int, int]], neighbours) -> str:
-    ancestors, stack = set(), [obj]
-    while stack:
-        k = stack.pop()
-        for i, j in edges:
-            if j == k and i not in ancestors:
-                ancestors.add(i)
-                stack.append(i)
-    if m in ancestors:
+    graph = SupportGraph(obj)
+    for i, j in edges:
+        graph.children.setdefault(i, set()).add(j)
+    if m in graph.ancestors(obj):
         return "mutual"
     if neighbours is None:
         return "unknown"

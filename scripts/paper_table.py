@@ -16,36 +16,28 @@ import sys
 from pathlib import Path
 
 # The paper's Tables I (success rate), II (retrieval steps on the same successful cases) and
-# III (accumulated displacement, cm): method -> scenario -> (mean, ±).
-PAPER = {
+# III (accumulated displacement, cm), as printed: per method, (mean, ±) for each column of PAPER_COLUMNS.
+PAPER_COLUMNS = ("kitchen", "desk", "food", "sundries")
+PAPER_ROWS = {
     "success_rate": {
-        "wo-dp": {"kitchen": (0.72, 0.038), "desk": (0.79, 0.041), "food": (0.73, 0.032), "sundries": (0.81, 0.037)},
-        "wo-ga": {"kitchen": (0.64, 0.046), "desk": (0.66, 0.041), "food": (0.62, 0.037), "sundries": (0.69, 0.045)},
-        "wo-rb": {"kitchen": (0.23, 0.080), "desk": (0.30, 0.074), "food": (0.19, 0.079), "sundries": (0.33, 0.081)},
-        "wo-pr": {"kitchen": (0.65, 0.043), "desk": (0.68, 0.046), "food": (0.64, 0.045), "sundries": (0.66, 0.039)},
-        "rd-gnn": {"kitchen": (0.30, 0.086), "desk": (0.33, 0.085), "food": (0.25, 0.097), "sundries": (0.25, 0.091)},
-        "safepicking": {"kitchen": (0.37, 0.085), "desk": (0.42, 0.078), "food": (0.34, 0.081), "sundries": (0.35, 0.077)},
-        "ours": {"kitchen": (0.79, 0.024), "desk": (0.84, 0.028), "food": (0.76, 0.029), "sundries": (0.83, 0.026)},
-    },
+        "wo-dp": "0.72 0.038 0.79 0.041 0.73 0.032 0.81 0.037", "wo-ga": "0.64 0.046 0.66 0.041 0.62 0.037 0.69 0.045",
+        "wo-rb": "0.23 0.080 0.30 0.074 0.19 0.079 0.33 0.081", "wo-pr": "0.65 0.043 0.68 0.046 0.64 0.045 0.66 0.039",
+        "rd-gnn": "0.30 0.086 0.33 0.085 0.25 0.097 0.25 0.091", "safepicking": "0.37 0.085 0.42 0.078 0.34 0.081 0.35 0.077",
+        "ours": "0.79 0.024 0.84 0.028 0.76 0.029 0.83 0.026"},
     "steps_common": {
-        "wo-dp": {"kitchen": (5.21, 0.66), "desk": (4.75, 0.71), "food": (5.13, 0.62), "sundries": (5.62, 0.67)},
-        "wo-ga": {"kitchen": (4.31, 0.84), "desk": (5.02, 0.69), "food": (5.29, 0.75), "sundries": (4.96, 0.79)},
-        "wo-rb": {"kitchen": (7.95, 1.13), "desk": (7.72, 1.09), "food": (7.91, 1.21), "sundries": (7.75, 1.08)},
-        "wo-pr": {"kitchen": (5.08, 1.08), "desk": (4.86, 1.11), "food": (5.72, 1.07), "sundries": (5.4, 1.14)},
-        "rd-gnn": {"kitchen": (7.41, 1.38), "desk": (7.83, 1.27), "food": (7.56, 1.32), "sundries": (6.67, 1.43)},
-        "safepicking": {"kitchen": (7.85, 1.52), "desk": (7.57, 1.49), "food": (7.73, 1.45), "sundries": (7.24, 1.56)},
-        "ours": {"kitchen": (4.11, 0.52), "desk": (4.61, 0.43), "food": (4.95, 0.54), "sundries": (4.51, 0.49)},
-    },
+        "wo-dp": "5.21 0.66 4.75 0.71 5.13 0.62 5.62 0.67", "wo-ga": "4.31 0.84 5.02 0.69 5.29 0.75 4.96 0.79",
+        "wo-rb": "7.95 1.13 7.72 1.09 7.91 1.21 7.75 1.08", "wo-pr": "5.08 1.08 4.86 1.11 5.72 1.07 5.4 1.14",
+        "rd-gnn": "7.41 1.38 7.83 1.27 7.56 1.32 6.67 1.43", "safepicking": "7.85 1.52 7.57 1.49 7.73 1.45 7.24 1.56",
+        "ours": "4.11 0.52 4.61 0.43 4.95 0.54 4.51 0.49"},
     "displacement_cm": {
-        "wo-dp": {"kitchen": (9.44, 0.86), "desk": (8.81, 0.94), "food": (9.63, 0.90), "sundries": (9.58, 0.91)},
-        "wo-ga": {"kitchen": (19.21, 1.14), "desk": (16.67, 1.27), "food": (17.15, 1.08), "sundries": (18.70, 1.19)},
-        "wo-rb": {"kitchen": (27.33, 2.74), "desk": (24.96, 2.45), "food": (28.21, 3.07), "sundries": (25.78, 2.51)},
-        "wo-pr": {"kitchen": (18.24, 1.02), "desk": (14.09, 0.95), "food": (16.93, 1.24), "sundries": (17.71, 1.16)},
-        "rd-gnn": {"kitchen": (23.49, 1.71), "desk": (23.57, 1.96), "food": (26.78, 1.85), "sundries": (28.14, 1.43)},
-        "safepicking": {"kitchen": (21.54, 1.68), "desk": (17.69, 1.72), "food": (23.26, 1.42), "sundries": (22.76, 1.59)},
-        "ours": {"kitchen": (6.57, 0.77), "desk": (5.89, 0.64), "food": (6.21, 0.79), "sundries": (6.04, 0.73)},
-    },
+        "wo-dp": "9.44 0.86 8.81 0.94 9.63 0.90 9.58 0.91", "wo-ga": "19.21 1.14 16.67 1.27 17.15 1.08 18.70 1.19",
+        "wo-rb": "27.33 2.74 24.96 2.45 28.21 3.07 25.78 2.51", "wo-pr": "18.24 1.02 14.09 0.95 16.93 1.24 17.71 1.16",
+        "rd-gnn": "23.49 1.71 23.57 1.96 26.78 1.85 28.14 1.43", "safepicking": "21.54 1.68 17.69 1.72 23.26 1.42 22.76 1.59",
+        "ours": "6.57 0.77 5.89 0.64 6.21 0.79 6.04 0.73"},
 }
+# metric -> method -> scenario -> (mean, ±)
+PAPER = {metric: {m: {sc: tuple(map(float, row.split()[2 * k:2 * k + 2])) for k, sc in enumerate(PAPER_COLUMNS)}
+                  for m, row in rows.items()} for metric, rows in PAPER_ROWS.items()}
 STD = {"success_rate": "success_std", "steps_common": "steps_common_std", "displacement_cm": "displacement_cm_std"}
 
 
@@ -92,12 +84,9 @@ def perf_table(res: dict) -> str:
         per = res["metrics"][s]
         if "ours" not in per:
             continue
-        o = per["ours"]
-        rb = per.get("wo-rb")
-        ratio = f"{o['queries'] / rb['queries']:.2f}×" if rb and rb["queries"] else "–"
-        out.append(f"| {s} | {o['queries']:.1f} | {rb['queries']:.1f} | {ratio} | {o['pairs_possible']:.1f} | "
-                   f"{o['time_observe_s']:.2f} | {o['time_plan_s']:.2f} | {o['time_act_s']:.2f} | {o['time_checks_s']:.2f} |"
-                   if rb else f"| {s} | {o['queries']:.1f} | – | – | {o['pairs_possible']:.1f} | {o['time_observe_s']:.2f} | "
+        o, rb = per["ours"], per.get("wo-rb")
+        rb_queries, ratio = (f"{rb['queries']:.1f}", f"{o['queries'] / rb['queries']:.2f}×") if rb and rb["queries"] else ("–", "–")
+        out.append(f"| {s} | {o['queries']:.1f} | {rb_queries} | {ratio} | {o['pairs_possible']:.1f} | {o['time_observe_s']:.2f} | "
                    f"{o['time_plan_s']:.2f} | {o['time_act_s']:.2f} | {o['time_checks_s']:.2f} |")
     return "\n".join(out) + "\n"
 
