@@ -17,7 +17,7 @@ import tempfile
 
 import numpy as np
 
-from clutterbench.eval.env import EpisodeConfig
+from clutterbench.datagen.episode import EpisodeConfig
 from clutterbench.eval.methods import method_needs
 from clutterbench.eval.runner import ChecksConfig, evaluate, pairs_possible, resolve_checkpoints
 

@@ -64,7 +64,7 @@ def _gen_config(a, **extra):
                        ("seed", "seed"), ("directions", "directions"), ("num_points", "points"), ("particles", "particles"),
                        ("shard_size", "shard_size"), ("observation", "observation"), ("grasps", "grasps"),
                        ("depth_noise", "depth_noise"), ("views", "views"), ("first", "first"),
-                       ("split", "split")):
+                       ("split", "split"), ("certify_rollouts", "max_rollouts")):
         if getattr(a, attr, None) is not None:
             fields[name] = getattr(a, attr)
     fields.update(extra)
@@ -82,6 +82,8 @@ def cmd_datagen(a) -> int:
     from .datasets.registry import committed_manifest_path, parse_ref
 
     run = dict(workers=a.workers, executor=a.executor, progress=not a.quiet)
+    if a.stage == "certify":
+        a.stage = "certificates"
     if a.stage == "all":
         cfg = _gen_config(a)
         stages = tuple(s for s in ("clutters", "directions", "dynamics", "grasps") if not (s == "grasps" and a.grasps == 0))
@@ -115,6 +117,9 @@ def cmd_datagen(a) -> int:
     else:
         src = _open(a.source, a.store)
         parents = {src.kind: src}
+        if a.stage == "certificates" and src.kind == "clutters":
+            # the directions dataset of the same release holds the targets and the support graphs
+            parents["directions"] = _open(f"{src.manifest['scenario']}-directions@{src.version}", a.store)
         for k in PARENTS[a.stage]:
             if k not in parents:
                 parents[k] = src.parent(k, a.store) if src.kind != "clutters" else None
@@ -142,6 +147,11 @@ def _print_summary(ds) -> None:
                     + " ".join(f"{k}:{v}" for k, v in s["support_depth_hist"].items()))
         elif m["kind"] == "dynamics":
             line = f"{s['pairs']} pairs ({s['adjacent_pairs']} adjacent, {s['positives']} moved)"
+        elif m["kind"] == "certificates":
+            cost = m.get("cost", {}).get(split, {})
+            line = (f"{s['clutters']} clutters: {s['certified']} certified, tracks standard {s['standard']} / hard {s['hard']}; "
+                    f"{s['rollouts']} probe rollouts, {s['disagreements']} live disagreements"
+                    + (f", {cost['seconds_per_clutter']:.1f} s per clutter" if cost else ""))
         else:
             line = f"{s['grasps']} grasps ({s['grasp_successes']} held, {s['safe_grasps']} safe)"
         print(f"  {split}: {line}")
@@ -298,7 +308,7 @@ def _metric_summary(split: dict) -> str:
 
 
 def cmd_eval(a) -> int:
-    from .eval.env import EpisodeConfig
+    from .datagen.episode import EpisodeConfig
     from .eval.methods import method_needs
     from .eval.runner import ChecksConfig, evaluate, evaluate_scenarios, needed_archs
 
@@ -516,6 +526,19 @@ def build_parser() -> argparse.ArgumentParser:
                        help="only this parent split, e.g. an evaluation release of the test clutters (default: every split)")
         opts(x)
         common(x)
+    x = gsub.add_parser("certify", help="safe retrieval plans on privileged state, replayed live -> <scenario>-certificates@VERSION",
+                        description="For each clutter's target, search a safe retrieval plan on the simulator's privileged "
+                                    "state: removals verified in fresh scenes, then the plan replayed as a live episode. "
+                                    "Certified clutters with a leaf-first plan form the standard track, the rest the hard "
+                                    "track. Reads <scenario>-clutters@VERSION and the directions dataset of the same "
+                                    "version (or pass the directions dataset).")
+    x.add_argument("--from", dest="source", required=True, metavar="DATASET",
+                   help="<scenario>-clutters@VERSION (its directions@VERSION beside it) or <scenario>-directions@VERSION")
+    x.add_argument("--first", type=_nonnegative("first"), default=0, help="only the first N clutters of each split (default: 0 = all)")
+    x.add_argument("--split", choices=("train", "test"), default=None, help="only this split (default: every split the directions cover)")
+    x.add_argument("--max-rollouts", type=_positive("max-rollouts"), default=400,
+                   help="fresh-scene probes the search may spend per clutter (default: 400)")
+    common(x)
     x = gsub.add_parser("all", help="every stage in order, all at --version")
     clutter_opts(x)
     dir_opts(x)

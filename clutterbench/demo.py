@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from .datagen.pipeline import GenConfig, generate_all
-from .eval.env import EpisodeConfig
+from .datagen.episode import EpisodeConfig
 from .eval.methods import PAPER_METHODS, method_needs
 from .eval.runner import ChecksConfig, evaluate, resolve_checkpoints
 from .zoo.checkpoint import CONFIG, load_checkpoint

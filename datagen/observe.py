@@ -62,6 +62,11 @@ class Observation:
         return np.unique(self.labels)
 
 
+def visible_points(labels: np.ndarray, n: int) -> list[int]:
+    """Observed points of each of the n objects (0: hidden from every view)."""
+    return np.bincount(np.asarray(labels, np.int64), minlength=n)[:n].astype(int).tolist()
+
+
 def posed_scene_mesh(geoms: list[ObjectGeometry], poses: np.ndarray, present: np.ndarray) -> tuple[trimesh.Trimesh, np.ndarray]:
     """One mesh of all present objects at their poses, and the object id of every triangle."""
     meshes, owner = [], []

@@ -51,21 +51,26 @@ from ..datasets.manifest import FORMAT_VERSION, MANIFEST, DatasetError, load_man
 from ..datasets.registry import Dataset, check_version, dataset_name, lineage_entry, open_dataset, store_dir
 from ..datasets.shards import ShardSetWriter, encode_tar, iter_raw, read_samples
 from .clutter import ClutterSpec, UnstableClutter, generate_clutter, get_scenario
-from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe
+from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe, visible_points
 from .probe import choose_target, graph_hops, hemisphere_directions, longest_chain, null_probe, sweep, transitive_closure
-from .sim import PullConfig, Sim, Thresholds
+from .sim import Sim, Thresholds
+from .step import LABEL_RULE, LABEL_RULES, pull_config
 
 SPLIT_OFFSET = {"train": 0, "test": 500_000}
 SPLITS = ("train", "test")
-STAGES = ("clutters", "directions", "dynamics", "grasps")
-STREAMS = {"clutters": ("clutters",), "directions": ("directions", "graphs"), "dynamics": ("dynamics",), "grasps": ("grasps",)}
-PARENTS = {"clutters": (), "directions": ("clutters",), "dynamics": ("clutters", "directions"), "grasps": ("clutters",)}
+STAGES = ("clutters", "directions", "dynamics", "grasps", "certificates")
+TRAINING_STAGES = STAGES[:4]  # what `datagen all` makes; certificates are for evaluation releases
+STREAMS = {"clutters": ("clutters",), "directions": ("directions", "graphs"), "dynamics": ("dynamics",), "grasps": ("grasps",),
+           "certificates": ("certificates",)}
+PARENTS = {"clutters": (), "directions": ("clutters",), "dynamics": ("clutters", "directions"), "grasps": ("clutters",),
+           "certificates": ("clutters", "directions")}
 STAGE_FIELDS = {
     "clutters": ("scenario", "train_clutters", "test_clutters", "seed", "num_points", "adjacency_eps", "observation",
-                 "depth_noise", "views", "shard_size"),
-    "directions": ("directions", "first", "split", "shard_size"),
-    "dynamics": ("particles", "first", "split", "shard_size"),
-    "grasps": ("grasps", "first", "split", "shard_size"),
+                 "depth_noise", "views", "shard_size", "labels"),
+    "directions": ("directions", "first", "split", "shard_size", "labels"),
+    "dynamics": ("particles", "first", "split", "shard_size", "labels"),
+    "grasps": ("grasps", "first", "split", "shard_size", "labels"),
+    "certificates": ("certify_rollouts", "first", "split", "shard_size", "labels"),
 }
 # kept for readers of older code: the record kinds are the stage names
 KINDS = STAGES
@@ -90,10 +95,12 @@ class GenConfig:
     views: int = 1  # cameras on a ring around the pile
     first: int = 0  # derived stages: only the first N clutters of each parent split (0: all)
     split: str = ""  # derived stages: only this parent split ("": every split), e.g. an evaluation release
+    labels: int = LABEL_RULE  # label rule (datagen/step.py LABEL_RULES); derived stages take their clutters'
+    certify_rollouts: int = 400  # certificates: fresh-scene probes the plan search may spend per clutter
 
     def validate(self) -> None:
         get_scenario(self.scenario)
-        for name in ("train_clutters", "directions", "num_points", "particles", "shard_size", "grasps"):
+        for name in ("train_clutters", "directions", "num_points", "particles", "shard_size", "grasps", "certify_rollouts"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
@@ -110,12 +117,16 @@ class GenConfig:
         if self.split not in ("", *SPLIT_OFFSET):
             raise ValueError(f"split must be one of {', '.join(SPLIT_OFFSET)} (or unset for every split), got {self.split!r}")
         hemisphere_directions(self.directions)
+        if self.labels not in LABEL_RULES:
+            raise ValueError(f"labels must be a label rule, one of {', '.join(map(str, LABEL_RULES))}, got {self.labels!r}")
         if self.observation not in BACKENDS:
             raise ValueError(f"unknown observation backend {self.observation!r}; expected one of {sorted(BACKENDS)}")
 
     def stage_config(self, stage: str) -> dict:
-        # ``first`` and ``split`` are recorded only when set, so full derived datasets keep the same config
-        return {f: getattr(self, f) for f in STAGE_FIELDS[stage] if not (f in ("first", "split") and not getattr(self, f))}
+        # ``first`` and ``split`` are recorded only when set, so full derived datasets keep the same config;
+        # label rule 1 is not recorded (it is what manifests without the field were made with)
+        return {f: getattr(self, f) for f in STAGE_FIELDS[stage]
+                if not (f in ("first", "split") and not getattr(self, f)) and not (f == "labels" and self.labels == 1)}
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -126,6 +137,7 @@ class GenConfig:
         fields = {}
         for m in manifests:
             fields.update(m["generator"])
+        fields.setdefault("labels", 1)  # manifests from before label rule 2 do not name their rule
         known = {f.name for f in dataclasses.fields(GenConfig)}
         return GenConfig(**{k: v for k, v in fields.items() if k in known})
 
@@ -155,7 +167,7 @@ def clutters_unit(cfg: GenConfig, seed: int) -> dict:
         return {"status": "rejected", "reason": str(e)}
     geoms = spec.geometries()
     n = len(geoms)
-    th, pull = Thresholds(), PullConfig()
+    th, pull = Thresholds(), pull_config(cfg.labels)
     # Noise floor: two null rollouts per clutter (an object held still for a pull's length). Holding
     # an object makes it immovable, and in rare piles that alone topples a neighbour; such a pile's
     # labels would not be about retrieval, so it is rejected.
@@ -177,6 +189,8 @@ def clutters_unit(cfg: GenConfig, seed: int) -> dict:
     meta = {"clutter": spec.to_json(), "n": n, "seed": seed, "visible": [int(v) for v in visible],
             "null_translation_max": float(max(r.translation.max() for r in null)),
             "null_rotation_max": float(max(r.rotation.max() for r in null))}
+    if cfg.labels >= 2:
+        meta["visible_points"] = visible_points(obs.labels, n)
     rec = {"json": meta, "points.npy": obs.points, "labels.npy": obs.labels, "adjacency.npy": adj.astype(np.uint8),
            "contact.npy": contact.astype(np.uint8)}
     return {"status": "accepted", "tars": {"clutters": encode_tar([(_key(seed), rec)])},
@@ -191,7 +205,7 @@ def directions_unit(cfg: GenConfig, clutter: dict) -> dict:
     seed, n, key = meta["seed"], meta["n"], clutter["__key__"]
     geoms = spec.geometries()
     dirs = hemisphere_directions(cfg.directions)
-    sw = sweep(geoms, spec.poses, dirs, Thresholds(), PullConfig())
+    sw = sweep(geoms, spec.poses, dirs, Thresholds(), pull_config(cfg.labels), rule=cfg.labels)
     support = sw.support_graph()
     visible = np.zeros(n, bool)
     visible[meta["visible"]] = True
@@ -209,10 +223,19 @@ def directions_unit(cfg: GenConfig, clutter: dict) -> dict:
                       "support_depth": longest_chain(support, target), "visible": meta["visible"],
                       "best": sw.best_direction.tolist()},
              "support.npy": support.astype(np.uint8)}
+    stats = {}
+    if cfg.labels >= 2:
+        points = meta["visible_points"]
+        for k, (_, rec) in enumerate(recs):
+            rec["json"]["visible_points"] = points[k]
+        # objects that must go before the target but show no point in the view
+        hidden = [int(k) for k in graph["json"]["support_set"] if points[k] == 0]
+        graph["json"].update(visible_points=points, hidden_support=hidden)
+        stats = {"targets_with_hidden_support": int(bool(hidden)), "mutual_support_clutters": int(bool((support & support.T).any()))}
     return {"status": "accepted", "tars": {"directions": encode_tar(recs), "graphs": encode_tar([(key, graph)])},
             "stats": {"clutters": 1, "objects": n, "rollouts": n * len(dirs), "support_edges": int(support.sum()),
                       "offers_target_2": int((sizes >= 2).any()), "target_support_set": len(graph["json"]["support_set"]),
-                      "support_depth": graph["json"]["support_depth"]}}
+                      "support_depth": graph["json"]["support_depth"], **stats}}
 
 
 def dynamics_unit(cfg: GenConfig, clutter: dict, directions: list[dict]) -> dict:
@@ -228,6 +251,7 @@ def dynamics_unit(cfg: GenConfig, clutter: dict, directions: list[dict]) -> dict
     dirs = by_obj[0]["directions.npy"]
     particles = {int(k): farthest_point_sample(obs.object_points(k), cfg.particles).astype(np.float32) for k in meta["visible"]}
     up = 0  # hemisphere_directions puts straight up first
+    points = meta.get("visible_points") if cfg.labels >= 2 else None
     recs = []
     for i in particles:
         d = by_obj[i]
@@ -241,7 +265,8 @@ def dynamics_unit(cfg: GenConfig, clutter: dict, directions: list[dict]) -> dict
                 recs.append((f"{key}_o{i:02d}_o{j:02d}_d{k:02d}", {
                     "json": {"i": i, "j": j, "direction_index": k, "seed": seed, "adjacent": bool(adj[i, j]),
                              "hops": int(hops[i, j]), "best_direction": k == best, "moved": bool(d["moved.npy"][k, j]),
-                             "translation": float(d["translation.npy"][k, j]), "rotation": float(d["rotation.npy"][k, j])},
+                             "translation": float(d["translation.npy"][k, j]), "rotation": float(d["rotation.npy"][k, j]),
+                             **({"visible_points_i": points[i], "visible_points_j": points[j]} if points else {})},
                     "pts_i.npy": particles[i], "pts_j.npy": particles[j], "direction.npy": dirs[k].astype(np.float32)}))
     adjacent = sum(r[1]["json"]["adjacent"] for r in recs)
     return {"status": "accepted", "tars": {"dynamics": encode_tar(recs)},
@@ -274,15 +299,45 @@ def grasps_unit(cfg: GenConfig, clutter: dict) -> dict:
                 "json": {"object": i, "index": gi, "seed": seed, "success": r.success, "reason": r.reason, "lifted": r.lifted,
                          "opening": opening,
                          "moved": np.flatnonzero(r.moved).tolist(), "disturbance": disturbance,
-                         "safe": bool(r.success and not r.moved.any())},
+                         "safe": bool(r.success and not r.moved.any()),
+                         **({"visible_points": len(pts)} if cfg.labels >= 2 else {})},
                 "point.npy": point.astype(np.float32), "rotation.npy": rot.astype(np.float32)}))
     return {"status": "accepted", "tars": {"grasps": encode_tar(recs)},
             "stats": {"clutters": 1, "grasps": len(recs), "grasp_successes": sum(r[1]["json"]["success"] for r in recs),
                       "safe_grasps": sum(r[1]["json"]["safe"] for r in recs)}}
 
 
+def certificates_unit(cfg: GenConfig, clutter: dict, directions: list[dict], graph: dict) -> dict:
+    """A safe retrieval plan for the clutter's target, searched on privileged state and replayed live
+    (:mod:`clutterbench.datagen.certify`); one record per clutter, key ``c<seed>``."""
+    from .certify import CertifyConfig, certify
+    from .episode import EpisodeConfig
+
+    meta = clutter["json"]
+    key, seed, n = clutter["__key__"], meta["seed"], meta["n"]
+    spec = ClutterSpec.from_json(meta["clutter"])
+    by_obj = {d["json"]["object"]: d for d in directions}
+    if sorted(by_obj) != list(range(n)):
+        raise DatasetError(f"clutter {key}: directions records cover objects {sorted(by_obj)}, expected 0..{n - 1}")
+    tr = np.stack([by_obj[i]["translation.npy"] for i in range(n)]).astype(np.float64)
+    ro = np.stack([by_obj[i]["rotation.npy"] for i in range(n)]).astype(np.float64)
+    target = int(graph["json"]["target"])
+    episode = EpisodeConfig(pull=pull_config(cfg.labels))
+    cert = certify(spec, target, graph["support.npy"].astype(bool), tr, ro, by_obj[0]["directions.npy"].astype(np.float64),
+                   episode, CertifyConfig(max_rollouts=cfg.certify_rollouts), seed=seed)
+    seconds = cert.pop("seconds")  # wall time is not part of the bytes
+    rec = {"seed": seed, "target": target, "support_set": graph["json"]["support_set"], **cert}
+    stats = {"clutters": 1, "certified": int(cert["certified"]), "standard": int(cert["track"] == "standard"),
+             "hard": int(cert["track"] == "hard"), "rollouts": cert["rollouts"],
+             "disagreements": len(cert["disagreements"]), "mutual_support_clutters": int(bool(cert["mutual_support"]))}
+    if cert["certified"]:
+        stats["plan_length"] = cert["plan_length"]
+    return {"status": "accepted", "tars": {"certificates": encode_tar([(key, {"json": rec})])}, "stats": stats,
+            "cost": {"seconds": seconds}}
+
+
 UNITS: dict[str, Callable[..., dict]] = {"clutters": clutters_unit, "directions": directions_unit,
-                                         "dynamics": dynamics_unit, "grasps": grasps_unit}
+                                         "dynamics": dynamics_unit, "grasps": grasps_unit, "certificates": certificates_unit}
 
 
 def _run_unit(stage: str, cfg: GenConfig, args: tuple) -> dict:
@@ -438,7 +493,7 @@ def _sum_stats(markers: list[dict]) -> dict:
         for k, v in m["stats"].items():
             if k.endswith("_max"):
                 out[k] = max(out.get(k, 0.0), v)
-            elif k in ("support_depth", "target_support_set"):
+            elif k in ("support_depth", "target_support_set", "plan_length"):
                 out.setdefault(k + "_hist", {})
                 out[k + "_hist"][str(v)] = out[k + "_hist"].get(str(v), 0) + 1
             else:
@@ -471,8 +526,9 @@ def _parent_jobs(stage: str, parents: dict[str, Dataset], split: str, first: int
     clutters = read_samples(parents["clutters"].shards("clutters", split))
     if first:
         clutters = itertools.islice(clutters, first)
-    if stage == "dynamics":
+    if stage in ("dynamics", "certificates"):
         groups = _group_by_clutter(read_samples(parents["directions"].shards("directions", split)))
+        graphs = read_samples(parents["directions"].shards("graphs", split)) if stage == "certificates" else None
         for c in clutters:
             gkey, group = next(groups, (None, None))
             if gkey is None:
@@ -480,7 +536,14 @@ def _parent_jobs(stage: str, parents: dict[str, Dataset], split: str, first: int
             if gkey != c["__key__"]:
                 raise DatasetError(f"directions records of {parents['directions'].ref} are out of step with its clutters "
                                    f"(clutter {c['__key__']}, directions {gkey}); regenerate the directions dataset")
-            yield c["__key__"], (c, group)
+            if graphs is None:
+                yield c["__key__"], (c, group)
+            else:
+                g = next(graphs)
+                if g["__key__"] != c["__key__"]:
+                    raise DatasetError(f"graphs records of {parents['directions'].ref} are out of step with its clutters "
+                                       f"(clutter {c['__key__']}, graph {g['__key__']}); regenerate the directions dataset")
+                yield c["__key__"], (c, group, g)
     else:
         for c in clutters:
             yield c["__key__"], (c,)
@@ -520,8 +583,12 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
         scen = {p.manifest["scenario"] for p in parents.values()}
         if len(scen) != 1:
             raise ValueError(f"parent datasets come from different scenarios {sorted(scen)}")
-        cfg = dataclasses.replace(cfg, scenario=scen.pop())
-        if stage == "dynamics":
+        # a derived dataset's labels follow its clutters' rule (the records of one lineage agree)
+        cfg = dataclasses.replace(cfg, scenario=scen.pop(), labels=parents["clutters"].manifest["generator"].get("labels", 1))
+        if stage == "certificates" and cfg.labels < 2:
+            raise ValueError(f"certificates need label rule 2 parents (1.0.0 releases and later); {parents['clutters'].ref} "
+                             f"was made with label rule {cfg.labels}: {LABEL_RULES[cfg.labels]}")
+        if stage in ("dynamics", "certificates"):
             lin = {(p["name"], p["version"], p["manifest_sha256"]) for p in parents["directions"].manifest["lineage"]}
             c = parents["clutters"]
             if (c.name, c.version, c.manifest_sha256) not in lin:
@@ -564,7 +631,7 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
 
     ex = make_executor(executor, workers)
     window = 2 * workers if executor == "ray" or workers > 1 else 1
-    splits, accepted_keys = {}, {}
+    splits, accepted_keys, cost = {}, {}, {}
     try:
         for split, count in (("train", cfg.train_clutters), ("test", cfg.test_clutters)):
             if stage == "clutters":
@@ -576,10 +643,10 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
             else:
                 if split not in parents["clutters"].manifest["splits"] or (cfg.split and split != cfg.split):
                     continue
-                if stage == "dynamics" and split not in parents["directions"].manifest["splits"]:
+                if stage in ("dynamics", "certificates") and split not in parents["directions"].manifest["splits"]:
                     continue  # the directions dataset covers one split only
                 jobs = _parent_jobs(stage, parents, split, cfg.first)
-                src = parents["directions"] if stage == "dynamics" else parents["clutters"]
+                src = parents["directions"] if stage in ("dynamics", "certificates") else parents["clutters"]
                 total = src.manifest["splits"][split]["clutters"]
                 needed, total = None, min(total, cfg.first) if cfg.first else total
             units = _Units(work, split)
@@ -590,6 +657,9 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
                 raise RuntimeError(f"only {len(acc)} of {needed} {split} clutters were stable in {len(cands)} candidates; "
                                    f"first rejections: {rej[:3]}")
             info = _sum_stats([mk for _, mk in acc])
+            seconds = [mk["cost"]["seconds"] for _, mk in acc if "cost" in mk]
+            if seconds:
+                cost[split] = {"seconds": float(sum(seconds)), "seconds_per_clutter": float(np.mean(seconds))}
             if stage == "clutters":
                 last = int(acc[-1][0][1:]) if acc else cands[0]
                 info["seed_range"] = [cands[0], last + 1]
@@ -616,18 +686,20 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
         os.replace(shard_dir / s.file, out / s.file)
     manifest = {"format_version": FORMAT_VERSION, "name": name, "version": version, "kind": stage, "scenario": cfg.scenario,
                 "generator": generator, "lineage": lineage, "code_version": __version__, "sapien_version": _sapien_version(),
-                "thresholds": dataclasses.asdict(Thresholds()), "pull": dataclasses.asdict(PullConfig()),
+                "thresholds": dataclasses.asdict(Thresholds()), "pull": pull_config(cfg.labels).to_json(),
                 "splits": splits, "shards": [s.to_json() for s in shards]}
     if stage == "clutters":
         manifest["camera"] = dataclasses.asdict(Camera())
+    if cost:
+        manifest["cost"] = cost  # wall time of this build: not compared when a dataset is rebuilt
     write_json_atomic(out / MANIFEST, manifest)
     shutil.rmtree(work, ignore_errors=True)
     return open_dataset(out, check_lineage=False)
 
 
 def generate_all(cfg: GenConfig, version: str, store: str | os.PathLike | None = None, workers: int = 1,
-                 executor: str = "local", progress: bool = True, stages: tuple[str, ...] = STAGES) -> dict[str, Dataset]:
-    """Every stage in order, all at ``version``: clutters, directions, dynamics, grasps."""
+                 executor: str = "local", progress: bool = True, stages: tuple[str, ...] = TRAINING_STAGES) -> dict[str, Dataset]:
+    """Every stage of ``stages`` in order, all at ``version`` (default: clutters, directions, dynamics, grasps)."""
     out: dict[str, Dataset] = {}
     for stage in STAGES:
         if stage not in stages:
@@ -674,7 +746,7 @@ def compare_manifests(built: dict, expected: dict) -> list[str]:
         elif got[f]["sha256"] != want[f]["sha256"]:
             problems.append(f"shard {f} rebuilt with sha256 {got[f]['sha256'][:16]}…, expected {want[f]['sha256'][:16]}…")
     for k in sorted(set(built) | set(expected)):
-        if k not in ("shards", "code_version") and built.get(k) != expected.get(k):
+        if k not in ("shards", "code_version", "cost") and built.get(k) != expected.get(k):
             problems.append(f"manifest field {k!r} differs: rebuilt {json.dumps(built.get(k), sort_keys=True)[:120]}, "
                             f"expected {json.dumps(expected.get(k), sort_keys=True)[:120]}")
     return problems

@@ -1,9 +1,11 @@
 """Physics probes: deterministic what-if retrievals in fresh scenes, and the labels derived from them.
 
-``probe(spec, i, d)`` rebuilds the settled clutter in a fresh SAPIEN scene, retrieves object i
-kinematically along d, and reports every other object's translation (m) and rotation (rad) change.
-From a full sweep of directions we derive direction scores, each object's best direction, the
-ground-truth support graph (i -> j: retrieving i along its best direction moves j) and the target.
+``probe(spec, i, d)`` rebuilds the settled clutter in a fresh SAPIEN scene, runs the one retrieval
+step of object i along d (:mod:`clutterbench.datagen.step`: pull until clear, hold, take away,
+settle) and reports every other object's translation (m) and rotation (rad) change. From a full
+sweep of directions we derive direction scores, each object's best direction (fewest objects moved,
+then the least disturbance), the ground-truth support graph (i -> j: retrieving i along its best
+direction moves j) and the target.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import numpy as np
 
 from .objects import ObjectGeometry
 from .sim import PullConfig, Sim, Thresholds, pose_change
+from .step import LABEL_RULE, retrieve
 
 SCORE_SCALE = 0.05  # m of summed displacement at which the direction score falls to 1/e
 SCORE_SCALE_ROT = float(np.deg2rad(30.0))  # rad of summed rotation with the same weight
@@ -37,22 +40,24 @@ def hemisphere_directions(q: int = 9) -> np.ndarray:
 
 @dataclasses.dataclass
 class ProbeResult:
-    """translation / rotation: (n,) change of every object (the pulled one set to 0)."""
+    """translation / rotation: (n,) change of every object (the pulled one and absent ones set to 0);
+    distance: m the object was pulled (the pull goes on until it clears its neighbours)."""
 
     translation: np.ndarray
     rotation: np.ndarray
+    distance: float = 0.0
 
 
 def probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, direction: np.ndarray,
           present: np.ndarray | None = None, pull: PullConfig = PullConfig()) -> ProbeResult:
+    """The retrieval step of object i along ``direction`` in a fresh scene rebuilt from ``poses``."""
     sim = Sim.from_poses(geoms, poses, present)
-    before = sim.poses()
-    sim.pull(i, direction, pull)
-    dt, dr = pose_change(before, sim.poses())
+    r = retrieve(sim, i, direction, pull)
+    dt, dr = r.change(pull.measured_held)
     dt[i] = dr[i] = 0.0
     if present is not None:
         dt[~present] = dr[~present] = 0.0
-    return ProbeResult(np.nan_to_num(dt), np.nan_to_num(dr))
+    return ProbeResult(np.nan_to_num(dt), np.nan_to_num(dr), r.distance)
 
 
 def null_probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, pull: PullConfig = PullConfig()) -> ProbeResult:
@@ -66,16 +71,35 @@ def null_probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, pull: Pul
     return ProbeResult(dt, dr)
 
 
-def direction_score(translation: np.ndarray, th: Thresholds, rotation: np.ndarray | None = None) -> np.ndarray:
-    """Score in (0, 1], higher is safer: exp(-(summed translation above the noise floor / 5 cm
-    + summed rotation above the rotation floor / 30 deg)).
-
-    translation, rotation: (..., n) per-object changes (m, rad).
-    """
+def disturbance(translation: np.ndarray, th: Thresholds, rotation: np.ndarray | None = None) -> np.ndarray:
+    """-log of the direction score: summed translation above the noise floor / 5 cm + summed
+    rotation above the rotation floor / 30 deg. translation, rotation: (..., n) (m, rad)."""
     excess = np.clip(np.asarray(translation) - th.floor, 0.0, None).sum(-1) / SCORE_SCALE
     if rotation is not None:
         excess = excess + np.clip(np.asarray(rotation) - th.rotation_floor, 0.0, None).sum(-1) / SCORE_SCALE_ROT
-    return np.exp(-excess)
+    return excess
+
+
+def direction_score(translation: np.ndarray, th: Thresholds, rotation: np.ndarray | None = None) -> np.ndarray:
+    """Score in (0, 1], higher is safer: exp(-disturbance)."""
+    return np.exp(-disturbance(translation, th, rotation))
+
+
+def direction_rank(translation: np.ndarray, rotation: np.ndarray, th: Thresholds) -> tuple[np.ndarray, np.ndarray]:
+    """The order of directions (label rule 2): (objects moved, disturbance), lower is better, compared
+    lexicographically, so one object moved a lot beats two moved a little. (..., n) -> (...), (...)."""
+    return th.moved(translation, rotation).sum(-1), disturbance(translation, th, rotation)
+
+
+def best_index(translation: np.ndarray, rotation: np.ndarray, th: Thresholds, rule: int = LABEL_RULE) -> np.ndarray:
+    """Index of the best direction along the second-to-last axis of (..., q, n) changes; ties go to
+    the first direction ("up"). Rule 1 took the highest score; rule 2 ranks by :func:`direction_rank`."""
+    if rule == 1:
+        return np.argmax(direction_score(translation, th, rotation), axis=-1)
+    count, dist = direction_rank(translation, rotation, th)
+    # count is an integer < n and dist >= 0: scaling dist into [0, 1) keeps the order lexicographic
+    key = count + dist / (1.0 + dist.max(axis=-1, keepdims=True)) if dist.size else count
+    return np.argmin(key, axis=-1)
 
 
 @dataclasses.dataclass
@@ -86,6 +110,7 @@ class SweepResult:
     translation: np.ndarray
     rotation: np.ndarray
     thresholds: Thresholds
+    rule: int = LABEL_RULE
 
     @property
     def moved(self) -> np.ndarray:
@@ -99,7 +124,7 @@ class SweepResult:
     @property
     def best_direction(self) -> np.ndarray:
         """(n,) index of the best direction per object (first wins ties, so 'up' is preferred)."""
-        return np.argmax(self.scores, axis=1)
+        return best_index(self.translation, self.rotation, self.thresholds, self.rule)
 
     def support_graph(self) -> np.ndarray:
         """(n,n) bool, [i, j] = retrieving i along its best direction moves j."""
@@ -108,7 +133,7 @@ class SweepResult:
 
 
 def sweep(geoms: list[ObjectGeometry], poses: np.ndarray, directions: np.ndarray,
-          th: Thresholds = Thresholds(), pull: PullConfig = PullConfig(), progress=None) -> SweepResult:
+          th: Thresholds = Thresholds(), pull: PullConfig = PullConfig(), progress=None, rule: int = LABEL_RULE) -> SweepResult:
     n, q = len(geoms), len(directions)
     tr = np.zeros((n, q, n))
     ro = np.zeros((n, q, n))
@@ -118,7 +143,7 @@ def sweep(geoms: list[ObjectGeometry], poses: np.ndarray, directions: np.ndarray
             tr[i, k], ro[i, k] = r.translation, r.rotation
             if progress is not None:
                 progress(1)
-    return SweepResult(directions, tr, ro, th)
+    return SweepResult(directions, tr, ro, th, rule)
 
 
 def transitive_closure(adj: np.ndarray) -> np.ndarray:

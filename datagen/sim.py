@@ -30,11 +30,49 @@ FALLEN_Z = -0.05  # m: below this an object has fallen off the table
 
 @dataclasses.dataclass(frozen=True)
 class PullConfig:
-    """Kinematic retrieval: move the object ``distance`` m along d over ``steps``, then hold ``hold`` steps."""
+    """The kinematic retrieval of one object (:func:`clutterbench.datagen.step.retrieve`).
+
+    The object moves ``distance`` m along d over ``steps`` physics steps; while any other object
+    still touches it (closer than ``clearance`` m) the pull goes on at the same speed in stretches
+    of ``extend`` m, up to ``max_distance`` m in all, so a neighbour is not measured while it still
+    leans on the pulled object. Then the object is held still for ``hold`` steps, taken away, and
+    the scene runs ``settle`` more steps before anything is measured (whatever rested on it falls).
+
+    ``settle == 0`` is label rule 1 (datasets before 1.0.0): no extension, no removal, measured
+    while the object is still held (:data:`RULE1_PULL`).
+    """
 
     distance: float = 0.20
     steps: int = 120
     hold: int = 60
+    settle: int = 60
+    max_distance: float = 0.40
+    extend: float = 0.05
+    clearance: float = 0.005
+
+    def validate(self) -> None:
+        for name in ("distance", "max_distance", "extend"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"pull {name} must be positive (m), got {getattr(self, name)!r}")
+        if self.max_distance < self.distance:
+            raise ValueError(f"pull max_distance {self.max_distance} m must be at least distance {self.distance} m")
+        for name in ("steps", "hold", "settle"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < (1 if name == "steps" else 0):
+                raise ValueError(f"pull {name} must be a {'positive' if name == 'steps' else 'non-negative'} step count, got {v!r}")
+
+    @property
+    def measured_held(self) -> bool:
+        """Label rule 1: measured while the object is still held, before it is taken away."""
+        return self.settle == 0
+
+    def to_json(self) -> dict:
+        """The manifest's ``pull`` field; rule 1 manifests carry the three fields that rule had."""
+        d = dataclasses.asdict(self)
+        return {k: d[k] for k in ("distance", "steps", "hold")} if self == RULE1_PULL else d
+
+
+RULE1_PULL = PullConfig(settle=0, max_distance=0.20)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -228,8 +266,9 @@ class Sim:
         return top
 
     # ------------------------------------------------------------------ actions
-    def pull(self, k: int, direction: np.ndarray, cfg: PullConfig = PullConfig(), remove: bool = False) -> None:
-        """Retrieve object k kinematically along unit ``direction``; optionally remove it afterwards."""
+    def pull(self, k: int, direction: np.ndarray, cfg: PullConfig = PullConfig()) -> float:
+        """Retrieve object k kinematically along unit ``direction`` and hold it there; returns the
+        distance pulled (m): ``cfg.distance``, extended while a neighbour still touches it."""
         body = self.bodies[k]
         d = np.asarray(direction, dtype=np.float64)
         d = d / np.linalg.norm(d)
@@ -240,9 +279,31 @@ class Sim:
             target[:3] += d * cfg.distance * s / cfg.steps
             body.set_kinematic_target(vec_to_pose(target))
             self.step_awake()
-        if remove:
-            self.remove(k)
+        pulled = cfg.distance
+        per_step = cfg.distance / cfg.steps  # m: the extension keeps the pull's speed
+        while pulled < cfg.max_distance - 1e-9 and self.touching(k, cfg.clearance):
+            goal = min(cfg.max_distance, pulled + cfg.extend)
+            n = max(1, int(round((goal - pulled) / per_step)))
+            for s in range(1, n + 1):
+                target = start.copy()
+                target[:3] += d * (pulled + (goal - pulled) * s / n)
+                body.set_kinematic_target(vec_to_pose(target))
+                self.step_awake()
+            pulled = goal
         self.step_awake(cfg.hold)
+        return pulled
+
+    def touching(self, k: int, tol: float) -> bool:
+        """Does any other object come closer than ``tol`` m to object k (PhysX contact pairs, which
+        are reported within the shapes' contact offset of 1 cm)?"""
+        name = self.entities[k].name
+        others = {e.name for j, e in enumerate(self.entities) if e is not None and j != k}
+        for c in self.scene.get_contacts():
+            a, b = (x.entity.name for x in c.bodies)
+            if (a == name and b in others) or (b == name and a in others):
+                if c.points and min(p.separation for p in c.points) < tol:
+                    return True
+        return False
 
     def step_awake(self, n: int = 1) -> None:
         """Step with every dynamic body woken first. PhysX does not wake a sleeping body when a

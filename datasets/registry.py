@@ -34,7 +34,7 @@ def registry_dir() -> Path:
     test's), else this repository's ``datasets/`` folder."""
     env = os.environ.get("CLUTTERBENCH_REGISTRY")
     return Path(env).expanduser() if env else REGISTRY_DIR
-KINDS = ("clutters", "directions", "dynamics", "grasps")
+KINDS = ("clutters", "directions", "dynamics", "grasps", "certificates")
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_]*(-[a-z0-9_]+)*$")
 _VERSION = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)$")
 

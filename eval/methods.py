@@ -24,8 +24,8 @@ from typing import Callable
 import numpy as np
 
 from ..datagen.observe import Observation, farthest_point_sample
-from ..datagen.probe import direction_score, hemisphere_directions, probe
-from .env import Action, RetrievalEnv
+from ..datagen.probe import best_index, hemisphere_directions, probe
+from ..datagen.episode import Action, RetrievalEnv
 from .solver import SolverConfig, SupportGraph, broadcast, next_to_retrieve
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -118,7 +118,8 @@ class CVAEDirection:
 
 
 class OracleDirection:
-    """The simulator scores q hemisphere directions on the current state; the best wins."""
+    """The simulator probes q hemisphere directions on the current state; the best (fewest objects
+    moved, then the least disturbance: the ground truth's rule) wins."""
 
     def __init__(self, q: int = 9):
         self.dirs = hemisphere_directions(q)
@@ -131,12 +132,10 @@ class OracleDirection:
     def __call__(self, i: int) -> np.ndarray:
         env = self.env
         poses, present = env.poses(), env.present
-        scores = []
-        for d in self.dirs:
-            r = probe(env.geoms, poses, i, d, present, env.cfg.pull)
-            scores.append(direction_score(r.translation, env.cfg.thresholds, r.rotation))
-            self.rollouts += 1
-        return self.dirs[int(np.argmax(scores))].copy()
+        rs = [probe(env.geoms, poses, i, d, present, env.cfg.pull) for d in self.dirs]
+        self.rollouts += len(rs)
+        best = best_index(np.stack([r.translation for r in rs]), np.stack([r.rotation for r in rs]), env.cfg.thresholds)
+        return self.dirs[int(best)].copy()
 
 
 # ---------------------------------------------------------------------------- dynamics sources

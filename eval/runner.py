@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from ..datagen.clutter import ClutterSpec
-from ..datagen.probe import direction_score, hemisphere_directions, probe
+from ..datagen.probe import direction_rank, hemisphere_directions, probe
 from ..datasets.loaders import load_episodes
 from ..datasets.manifest import write_json_atomic
 from ..datasets.registry import open_dataset
-from .env import EpisodeConfig, RetrievalEnv
+from ..datagen.episode import EpisodeConfig, RetrievalEnv
 from .methods import METHODS, Policy, create_method, method_needs
 from .solver import SolverConfig
 
@@ -96,19 +96,22 @@ def check_relations(env: RetrievalEnv, policy: Policy, checks: ChecksConfig, cac
 
 
 def check_direction(env: RetrievalEnv, obj: int, d: np.ndarray, checks: ChecksConfig, cache: ProbeCache) -> dict | None:
-    """Is the chosen direction within the tolerance of the best probed one on the current state?"""
+    """Is the chosen direction as good as the best probed one on the current state? It must move no
+    more objects, and its disturbance (-log score) must be within ``DIRECTION_TOLERANCE`` of the best's
+    (the ground truth's order: fewest objects moved, then the least disturbance)."""
     if checks.direction_q <= 0:
         return None
     th = env.cfg.thresholds
-    dirs = hemisphere_directions(checks.direction_q)
 
-    def dist(v):
+    def rank(v):
         r = cache(env, obj, v)
-        return float(-np.log(max(float(direction_score(r.translation, th, r.rotation)), 1e-12)))
+        count, dist = direction_rank(r.translation, r.rotation, th)
+        return int(count), float(dist)
 
-    best = min(dist(v) for v in dirs)
-    chosen = dist(np.asarray(d, float) / np.linalg.norm(d))
-    return {"ok": bool(chosen <= min(best, chosen) + DIRECTION_TOLERANCE), "chosen": chosen, "best": min(best, chosen)}
+    chosen = rank(np.asarray(d, float) / np.linalg.norm(d))
+    best = min([rank(v) for v in hemisphere_directions(checks.direction_q)] + [chosen])
+    ok = chosen[0] == best[0] and chosen[1] <= best[1] + DIRECTION_TOLERANCE
+    return {"ok": bool(ok), "chosen": chosen[1], "best": best[1], "chosen_moved": chosen[0], "best_moved": best[0]}
 
 
 def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConfig = EpisodeConfig(), seed: int = 0,
@@ -177,7 +180,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
 
 
 def _failed_step(env: RetrievalEnv, action):
-    from .env import StepResult
+    from ..datagen.episode import StepResult
 
     nan = [None] * env.n
     d = np.asarray(action.direction, float)

@@ -62,3 +62,25 @@ def side_by_side():
     """0, 1: two boxes whose faces touch; neither supports the other."""
     objs = [ObjectSpec("box", {"size": [0.06, 0.06, 0.06]}), ObjectSpec("box", {"size": [0.06, 0.06, 0.06]})]
     return objs, np.array([[0, 0, 0.03, 1, 0, 0, 0], [0.06, 0, 0.03, 1, 0, 0, 0]], float)
+
+
+def book_leaning_on_wide_box(lean=np.deg2rad(15.0)):
+    """0: a box 40 cm wide; 1: a book leaning on its +x face. Pulled 20 cm along the tilted +y
+    direction, the box still holds the book up; taken away, the book falls."""
+    t, w, h = 0.03, 0.14, 0.18
+    box_size = (0.08, 0.40, 0.18)
+    b = np.array([box_size[0] / 2 + h * np.sin(lean), 0.0, 0.001])
+    centre = b + (t / 2) * np.array([np.cos(lean), 0, np.sin(lean)]) + (h / 2) * np.array([-np.sin(lean), 0, np.cos(lean)])
+    objs = [ObjectSpec("box", {"size": list(box_size)}), ObjectSpec("book", {"size": [t, w, h]})]
+    return objs, np.array([[0, 0, box_size[2] / 2, 1, 0, 0, 0], [*centre, *quat_y(-lean)]], float)
+
+
+def book_tent(lean=np.deg2rad(20.0)):
+    """0, 1: two books leaning on each other like a tent: each holds the other up (mutual support)."""
+    t, w, h = 0.03, 0.14, 0.18
+    objs, poses = [], []
+    for sgn in (+1, -1):
+        c = np.array([sgn * (h / 2 * np.sin(lean) + t / 2 * np.cos(lean)), 0, h / 2 * np.cos(lean) + t / 2 * np.sin(lean)])
+        objs.append(ObjectSpec("book", {"size": [t, w, h]}))
+        poses.append([*c, *quat_y(-sgn * lean)])
+    return objs, np.array(poses, float)

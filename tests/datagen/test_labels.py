@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from clutterbench.datagen.probe import choose_target, graph_hops, longest_chain, transitive_closure
+from clutterbench.datagen.probe import best_index, choose_target, direction_rank, graph_hops, longest_chain, transitive_closure
+from clutterbench.datagen.sim import Thresholds
 from clutterbench.datasets.loaders import load_clutters, load_pairs
 from clutterbench.datasets.shards import read_samples
 
@@ -49,12 +50,19 @@ def test_records_carry_labels(tiny):
         vis[meta["visible"]] = True
         assert target == choose_target(sup, vis, meta["seed"])
         assert meta["null_translation_max"] < 0.01, "null rollouts must stay under the movement threshold"
+        assert meta["visible_points"] == np.bincount(c["labels.npy"], minlength=n).tolist()
+        assert set(meta["visible"]) == {k for k in range(n) if meta["visible_points"][k] > 0}
         mine = [d for d in dirs if d["__key__"].startswith(c["__key__"] + "_")]
         assert [d["json"]["object"] for d in mine] == list(range(n))
         for d in mine:  # the support graph is the moved row under each object's best direction
             i, b = d["json"]["object"], d["json"]["best"]
             assert (d["moved.npy"][b].astype(bool) == sup[i]).all()
-            assert b == int(np.argmax(d["scores.npy"]))
+            # rule 2: fewest objects moved first, then the least disturbance
+            assert b == int(best_index(d["translation.npy"].astype(np.float64), d["rotation.npy"].astype(np.float64), Thresholds()))
+            count, _ = direction_rank(d["translation.npy"], d["rotation.npy"], Thresholds())
+            assert count[b] == count.min()
+            assert d["json"]["visible_points"] == meta["visible_points"][i]
+        assert g["json"]["hidden_support"] == [k for k in g["json"]["support_set"] if meta["visible_points"][k] == 0]
     samples = list(read_samples(tiny["dynamics"].shards("dynamics", "train")))
     adjacent = [s for s in samples if s["json"]["adjacent"]]
     others = [s for s in samples if not s["json"]["adjacent"]]

@@ -9,7 +9,7 @@ import pytest
 
 from clutterbench.datagen.observe import Observation
 from clutterbench.eval import methods as M
-from clutterbench.eval.env import Action, EpisodeConfig, RetrievalEnv
+from clutterbench.datagen.episode import Action, EpisodeConfig, RetrievalEnv
 from clutterbench.eval.grasping import TopGrasp
 from clutterbench.eval.methods import PAPER_METHODS, create_method, method_needs, register_method
 from clutterbench.eval.rerun_log import recording_entities

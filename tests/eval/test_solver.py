@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from clutterbench.eval.env import EpisodeConfig
+from clutterbench.datagen.episode import EpisodeConfig
 from clutterbench.eval import methods as M
 from clutterbench.eval.methods import create_method
 from clutterbench.eval.runner import run_episode

@@ -7,10 +7,11 @@ import time
 
 import numpy as np
 
-from ..datagen.clutter import ClutterSpec
-from ..datagen.gripper import GraspConfig, execute_grasp, pregrasp_in_collision
-from ..datagen.observe import BACKENDS, Camera, Observation, adjacency, observe
-from ..datagen.sim import FALLEN_Z, PullConfig, Sim, Thresholds, pose_change
+from .clutter import ClutterSpec
+from .gripper import GraspConfig, execute_grasp, pregrasp_in_collision
+from .observe import BACKENDS, Camera, Observation, adjacency, observe
+from .sim import FALLEN_Z, PullConfig, Sim, Thresholds
+from .step import retrieve, settle_after
 
 EXECUTIONS = ("kinematic", "gripper")
 
@@ -78,6 +79,10 @@ class RetrievalEnv:
             raise ValueError(f"unknown execution mode {cfg.execution!r}; expected one of {', '.join(EXECUTIONS)}")
         if cfg.observation not in BACKENDS:
             raise ValueError(f"unknown observation backend {cfg.observation!r}; expected one of {sorted(BACKENDS)}")
+        if cfg.pull.measured_held:
+            raise ValueError("an episode step takes the retrieved object away: pull.settle must be at least 1 step "
+                             "(settle=0 is label rule 1, for regenerating old datasets only)")
+        cfg.pull.validate()
         self.spec, self.target, self.cfg, self.seed = spec, int(target), cfg, int(seed)
         self.geoms = spec.geometries()
         self.n = len(self.geoms)
@@ -134,16 +139,14 @@ class RetrievalEnv:
         if self.cfg.execution == "gripper" and action.grasp is None:
             raise ValueError(f"gripper execution needs a grasp for object {action.obj} (Action.grasp)")
         t = time.perf_counter()
-        # Measured like a probe (after the retrieval and hold, object still held), then the object is
-        # taken away and whatever rode on it falls: both segments count, as path lengths.
+        # The one retrieval step that probes run too (clutterbench.datagen.step): pull until clear,
+        # hold, take away, settle, measure both segments as path lengths.
         before = self.poses()
         d = np.asarray(action.direction, float)
         d = d / np.linalg.norm(d)
         grasp_info, retrieved = None, True
         if self.cfg.execution == "kinematic":
-            self.sim.pull(action.obj, d, self.cfg.pull)
-            held = self.poses()
-            self.sim.remove(action.obj)
+            step = retrieve(self.sim, action.obj, d, self.cfg.pull)
         else:
             g = action.grasp
             point, rot, opening = np.asarray(g["point"], float), np.asarray(g["rotation"], float), float(g.get("opening", 0.09))
@@ -157,19 +160,12 @@ class RetrievalEnv:
                 self.timing["act"] += time.perf_counter() - t
                 return res
             out = execute_grasp(self.sim, action.obj, point, rot, d, self.cfg.grasp, opening)
-            held = self.poses()
             retrieved = out.success
-            if retrieved:
-                self.sim.remove(action.obj)
             out.gripper.remove()
+            step = settle_after(self.sim, before, action.obj, retrieved, self.cfg.pull)
             grasp_info.update(success=bool(out.success), reason=out.reason, lifted_m=float(out.lifted))
-        self.sim.step_awake(self.cfg.pull.hold)
-        after = self.poses()
-        # Positions are measured as if the table top went on past its edges (centres clamped to z >= 0):
-        # an object knocked off counts its slide and its drop to the table's level, not its free fall.
-        dt1, dr1 = pose_change(*_on_table_level(before, held))
-        dt2, dr2 = pose_change(*_on_table_level(held, after))
-        dt, dr = dt1 + dt2, dr1 + dr2
+        after = step.after
+        dt, dr = step.change(self.cfg.pull.measured_held)
         others = self.present.copy()
         others[action.obj] = False  # the manipulated object: gone, or still in the gripper's failed grasp
         th = self.cfg.thresholds
@@ -191,13 +187,6 @@ class RetrievalEnv:
     def state_key(self) -> bytes:
         """Bytes that identify the current physical state (poses and which objects are present)."""
         return self.poses().tobytes() + self.present.tobytes()
-
-
-def _on_table_level(*poses: np.ndarray) -> list[np.ndarray]:
-    out = [p.copy() for p in poses]
-    for p in out:
-        p[:, 2] = np.where(np.isfinite(p[:, 2]), np.maximum(p[:, 2], 0.0), p[:, 2])
-    return out
 
 
 def _nan_list(a: np.ndarray) -> list:
