@@ -329,7 +329,7 @@ def cmd_eval(a) -> int:
     from .eval.solver import SolverConfig
 
     kw = dict(solver=SolverConfig(threshold=a.threshold), episodes=a.episodes, cfg=cfg, rerun=not a.no_rerun, progress=not a.quiet, store=a.store, checks=checks,
-              workers=a.workers, executor=a.executor, with_affordance=not a.no_affordance)
+              workers=a.workers, executor=a.executor, with_affordance=not a.no_affordance, track=a.track)
     if a.spec:
         from .datagen.clutter import UnstableClutter, settle_spec, spec_from_user_json
         from .eval.runner import evaluate_spec, resolve_checkpoints
@@ -352,6 +352,8 @@ def cmd_eval(a) -> int:
         archs = needed_archs(methods, a.execution, not a.no_affordance)
         ck = resolve_checkpoints(archs, spec.scenario, a.zoo_tag, overrides)
         kw.pop("episodes"), kw.pop("store")
+        if kw.pop("track") != "all":
+            raise UsageError("--track selects certified clutters of a release; a --spec has no certificate")
         r = evaluate_spec(spec, a.target, methods, a.out, name=path.stem, checkpoints=ck, **kw)
         print(r["table"])
         print(f"results: {Path(a.out) / 'results.md'}, {Path(a.out) / 'results.csv'}")
@@ -371,6 +373,21 @@ def cmd_eval(a) -> int:
         print(f"results: {Path(a.out) / 'results.md'}, {Path(a.out) / 'results.csv'}")
     if not a.no_rerun:
         print(f"recordings: {Path(a.out)}/**/recordings/<method>/<episode>.rrd (open one with `clutterbench view FILE`)")
+    return 0
+
+
+def cmd_report(a) -> int:
+    from .eval.report import write_report
+
+    try:
+        md, pngs = write_report(a.run, a.out, paper=a.paper, failures=a.failures, track=a.track, seed=a.seed,
+                                with_plots=not a.no_plots)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    print(md)
+    out = Path(a.out or a.run)
+    print(f"report: {out / 'report.md'}, {out / 'report.csv'}, {out / 'report.json'}"
+          + (f", plots: {out / 'report-plots'} ({len(pngs)} PNG)" if pngs else ""))
     return 0
 
 
@@ -614,6 +631,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--zoo-tag", help="use ARCH.TAG from the zoo for every architecture")
     e.add_argument("--out", required=True, help="run folder (config.json, episodes/, recordings/, results.*, plots/)")
     e.add_argument("--episodes", type=_positive("episodes"), help="test clutters per scenario (default: all)")
+    e.add_argument("--track", default="all", choices=["all", "standard", "hard"],
+                   help="standard: certified clutters with a leaf-first plan; hard: the rest (needs the release's "
+                        "<scenario>-certificates; default: all clutters)")
     e.add_argument("--max-steps", type=_positive("max-steps"), default=12, help="step limit per episode (default: 12)")
     e.add_argument("--execution", default="kinematic", choices=["kinematic", "gripper"],
                    help="kinematic: the object is moved along the direction, as in the probes that made the "
@@ -633,6 +653,21 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-rerun", action="store_true", help="do not write .rrd recordings")
     e.add_argument("--quiet", action="store_true", help="no progress bars")
     e.set_defaults(fn=cmd_eval)
+
+    r = sub.add_parser("report", help="tables with 95% CIs and paired tests from an eval run (finished or partial)",
+                       description="Read the episode records of an eval run folder and write report.md, report.csv, "
+                                   "report.json and report-plots/: every metric with its 95% bootstrap CI over episodes, "
+                                   "and ours against every other method on the same episodes (paired bootstrap, McNemar's "
+                                   "exact test for success). Split by certificate track when the episodes carry one.")
+    r.add_argument("run", help="a `clutterbench eval` run folder")
+    r.add_argument("--paper", action="store_true", help="put the paper's Tables I-III beside success, displacement and steps")
+    r.add_argument("--failures", action="store_true", help="add the failure attribution (the first disturbing step's cause)")
+    r.add_argument("--track", default="auto", choices=["auto", "all", "standard", "hard"],
+                   help="which episodes (auto: all, plus each certificate track present; default: auto)")
+    r.add_argument("--out", help="where to write the report (default: the run folder)")
+    r.add_argument("--seed", type=_nonnegative("seed"), default=0, help="bootstrap seed (default: 0)")
+    r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    r.set_defaults(fn=cmd_report)
 
     v = sub.add_parser("view", help="open an episode recording (.rrd) in the rerun viewer")
     v.add_argument("recording", help="path to a .rrd file written by `clutterbench eval`")

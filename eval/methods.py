@@ -214,7 +214,43 @@ class SolverPolicy(Policy):
 
     @property
     def queries(self) -> int:
-        return (0 if self.graph is None else self.graph.queries) + getattr(self.direction, "queries", 0)
+        return (0 if self.graph is None else self.graph.queries) + getattr(self.direction, "queries", 0) + self._queries
+
+    def _fallback(self, k: int, d: np.ndarray, neighbours, present: np.ndarray, dynamics, log: list) -> tuple[int, np.ndarray]:
+        """``SolverConfig.fallback == "least-disturbance"``: keep leaf k unless it is predicted to move a
+        neighbour (parents included); then the graph's (object, direction) with the fewest predicted
+        movers, then the least summed P(moved)."""
+        th = self.cfg.threshold
+        own = [(k, int(j), d) for j in neighbours(k)]
+        if own:
+            p = np.asarray(dynamics(own), float).reshape(-1)
+            self._queries += len(own)
+            if not (p > th).any():
+                return k, d
+        else:
+            return k, d
+        movers = [q[1] for q, pk in zip(own, p) if pk > th]
+        options = []
+        for c in sorted(c for c in self.graph.nodes if present[c]):
+            dc = self.graph.directions.get(c)
+            if dc is None:
+                dc = self.graph.directions[c] = np.asarray(self.direction(c), float)
+            for dd in [dc, *hemisphere_directions(self.cfg.fallback_q)]:
+                options.append((c, np.asarray(dd, float), [(c, int(j), dd) for j in neighbours(c)]))
+        queries = [q for _, _, qs in options for q in qs]
+        p = np.asarray(dynamics(queries), float).reshape(-1) if queries else np.zeros(0)
+        self._queries += len(queries)
+        best, at = None, 0
+        for c, dd, qs in options:
+            pc = p[at:at + len(qs)]
+            at += len(qs)
+            key = (int((pc > th).sum()), float(pc.sum()), c != k, c == self.env.target)
+            if best is None or key < best[0]:
+                best = (key, c, dd)
+        (count, total, _, _), c, dd = best
+        log.append(f"no safe leaf: {k} is predicted to move {movers}; least predicted disturbance: {c} along "
+                   f"{np.round(dd, 3).tolist()} ({count} predicted to move, summed P {total:.2f}, {len(queries)} queries)")
+        return c, dd
 
     def act(self, obs: Observation) -> Action:
         env = self.env
@@ -254,6 +290,9 @@ class SolverPolicy(Policy):
         d = self.graph.directions.get(k)
         if d is None:
             d = self.graph.directions[k] = np.asarray(self.direction(k), float)
+        if self.cfg.fallback == "least-disturbance":
+            k, d = self._fallback(k, d, lambda i: [j for j in np.flatnonzero(adj[i]) if j != i and present[j]], present,
+                                  dynamics, log)
         log.append(f"retrieve {k} along {np.round(d, 3).tolist()}")
         return Action(k, d, {"graph": self.graph.to_json(), "log": log})
 
@@ -488,6 +527,21 @@ def _oracle_all(m, solver):
     """The oracle asking about every present object, not only those adjacent in the view: isolates
     the limit of view-based adjacency (occluded contacts, gaps over 4 cm)."""
     return SolverPolicy("oracle-all", OracleDirection(), OracleDynamics(), cfg=solver, exact=True, neighbours="all")
+
+
+@register_method("ours-ms", needs=("ldp-particle", "direction-cvae"), group="extension")
+def _ours_ms(m, solver):
+    """Ours with the mutual-support fallback: when the chosen leaf is predicted to move a neighbour,
+    retrieve the (object, direction) with the least predicted disturbance (beyond the paper)."""
+    return SolverPolicy("ours-ms", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-particle"]),
+                        cfg=dataclasses.replace(solver, fallback="least-disturbance"))
+
+
+@register_method("oracle-ms", group="bound")
+def _oracle_ms(m, solver):
+    """The oracle with the mutual-support fallback (the simulator answers every query)."""
+    return SolverPolicy("oracle-ms", OracleDirection(), OracleDynamics(),
+                        cfg=dataclasses.replace(solver, fallback="least-disturbance"), exact=True)
 
 
 PAPER_METHODS = ["ours", "wo-dp", "wo-pr", "wo-rb", "wo-ga", "rd-gnn", "safepicking", "oracle", "naive"]

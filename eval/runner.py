@@ -418,7 +418,7 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
              checkpoints: dict[str, str] | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
              progress: bool = True, split: str = "test", store: str | Path | None = None,
              checks: ChecksConfig = ChecksConfig(), workers: int = 1, executor: str = "local",
-             with_affordance: bool = True, solver: SolverConfig = SolverConfig()) -> dict:
+             with_affordance: bool = True, solver: SolverConfig = SolverConfig(), track: str = "all") -> dict:
     """Run every method on the first ``episodes`` clutters of ``split`` of a directions dataset
     (``NAME@VERSION``, a directory, or an opened Dataset; targets come from its graphs); writes ``out``:
 
@@ -427,22 +427,65 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
     again (resume). ``checkpoints`` maps a zoo architecture to a checkpoint folder or zoo name
     (see :func:`resolve_checkpoints`); in ``gripper`` execution an ``affordance`` checkpoint, when
     given, plans every method's grasps.
+
+    ``track``: ``standard`` or ``hard`` keeps the clutters of that track of the release's
+    certificates (``<scenario>-certificates`` at the dataset's version); ``all`` keeps every clutter.
+    Whenever the certificates exist, every episode record carries its clutter's ``certificate``
+    (track, plan length), so a report can split any run by track.
     """
     ds = data if not isinstance(data, (str, Path)) else open_dataset(data, store=store)
     if episodes is not None and (not isinstance(episodes, int) or episodes < 1):
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     scenario = ds.name.rsplit("-", 1)[0]
     checkpoints, models = _prepare_checkpoints(methods, cfg, with_affordance, checkpoints, scenario)
+    if track not in TRACK_CHOICES:
+        raise ValueError(f"track {track!r} must be one of {', '.join(TRACK_CHOICES)}")
     clutters = load_episodes(ds, split, store=store)
+    certs, cert_ref = load_certificates(ds, split, store, required=track != "all")
+    if track != "all":
+        clutters = [c for c in clutters if certs.get(c["__key__"], {}).get("track") == track]
     if not clutters:
-        raise ValueError(f"dataset {ds.ref} has no {split!r} clutters to evaluate on")
+        raise ValueError(f"dataset {ds.ref} has no {split!r} clutters" + (f" on the {track} track" if track != "all" else "")
+                         + " to evaluate on")
     if episodes is not None and episodes > len(clutters):
-        raise ValueError(f"--episodes {episodes} is more than the {len(clutters)} {split} clutters of {ds.ref}")
+        raise ValueError(f"--episodes {episodes} is more than the {len(clutters)} {split} clutters of {ds.ref}"
+                         + (f" on the {track} track" if track != "all" else ""))
     clutters = clutters[: episodes or len(clutters)]
     eps = [(c["__key__"], c["json"]["clutter"], int(c["graph"]["json"]["target"])) for c in clutters]
-    source = {"data": ds.ref, "manifest_sha256": ds.manifest_sha256, "dataset": ds.name, "split": split}
+    source = {"data": ds.ref, "manifest_sha256": ds.manifest_sha256, "dataset": ds.name, "split": split, "track": track,
+              "certificates": cert_ref}
+    source["certificate_of"] = {k: {"track": certs[k]["track"], "plan_length": certs[k]["plan_length"]}
+                                for k, _, _ in eps if k in certs}
     return _evaluate_episodes(eps, source, scenario, methods, Path(out), checkpoints, models, cfg, rerun, progress,
                               checks, workers, executor, solver)
+
+
+TRACK_CHOICES = ("all", "standard", "hard")
+
+
+def load_certificates(ds, split: str, store=None, required: bool = False) -> tuple[dict[str, dict], str | None]:
+    """The certificates of a directions dataset's release (``<scenario>-certificates`` at its version,
+    beside it in the store): clutter key -> certificate record, and the dataset's ref (None when
+    there are none and ``required`` is False)."""
+    from ..datasets.manifest import DatasetError
+    from ..datasets.shards import read_samples
+
+    name = ds.name.rsplit("-", 1)[0] + "-certificates"
+    try:
+        cert = open_dataset(f"{name}@{ds.version}", store=store, _near=ds.dir)
+    except (DatasetError, FileNotFoundError, ValueError) as e:
+        if required:
+            raise ValueError(f"--track needs the certificates of {ds.ref}: {name}@{ds.version} ({e}); "
+                             f"make them with `clutterbench datagen certify --from {ds.name.rsplit('-', 1)[0]}-clutters@{ds.version}`") from None
+        return {}, None
+    lineage = {(p["name"], p["version"], p["manifest_sha256"]) for p in cert.manifest.get("lineage", [])}
+    if (ds.name, ds.version, ds.manifest_sha256) not in lineage:
+        raise ValueError(f"{cert.ref} was not made from {ds.ref}; regenerate the certificates")
+    if split not in cert.manifest["splits"]:
+        if required:
+            raise ValueError(f"{cert.ref} has no {split!r} split")
+        return {}, cert.ref
+    return {c["__key__"]: c["json"] for c in read_samples(cert.shards("certificates", split))}, cert.ref
 
 
 def evaluate_spec(spec, target: int, methods: list[str], out: str | Path, name: str = "custom",
@@ -466,7 +509,7 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     out.mkdir(parents=True, exist_ok=True)
-    resolved = {**source, "methods": methods, "episodes": len(eps), "episode_config": _cfg_json(cfg),
+    resolved = {**{k: v for k, v in source.items() if k != "certificate_of"}, "methods": methods, "episodes": len(eps), "episode_config": _cfg_json(cfg),
                 "checks": dataclasses.asdict(checks), "solver": dataclasses.asdict(solver), "checkpoints": checkpoints,
                 "checkpoint_data": {a: getattr(m, "checkpoint_config", {}).get("training", {}).get("data", "")
                                     for a, m in models.items()},
@@ -474,7 +517,8 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
     old = out / "config.json"
     if old.is_file():
         prev = json.loads(old.read_text())
-        diff = [k for k in ("data", "episode_config", "checks", "solver", "checkpoints", "split") if prev.get(k) != resolved.get(k)]
+        diff = [k for k in ("data", "episode_config", "checks", "solver", "checkpoints", "split", "track", "certificates")
+                if prev.get(k, "all" if k == "track" else None) != resolved.get(k, "all" if k == "track" else None)]
         if diff:
             raise ValueError(f"{out} holds a run with a different {diff[0]}; resume it with the same settings or choose another --out")
     write_json_atomic(out / "config.json", resolved)
@@ -513,6 +557,8 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
                     tmp.replace(p)
                 path = out / "episodes" / m / f"{ep}.json"
                 path.parent.mkdir(parents=True, exist_ok=True)
+                if ep in source.get("certificate_of", {}):
+                    r["certificate"] = source["certificate_of"][ep]
                 write_json_atomic(path, r)  # last: an episode counts as done only with its recording in place
                 records[(m, ep)] = r
                 bar.update(1)

@@ -70,12 +70,35 @@ class SupportGraph:
                 "directions": {str(k): [float(x) for x in v] for k, v in sorted(self.directions.items())}}
 
 
-@dataclasses.dataclass
+FALLBACKS = ("none", "least-disturbance")
+
+
+@dataclasses.dataclass(frozen=True)
 class SolverConfig:
-    """``threshold``: P(moved) above which j counts as supported by i. ``max_levels`` bounds the recursion."""
+    """``threshold``: P(moved) above which j counts as supported by i. ``max_levels`` bounds the recursion.
+
+    ``fallback``: what happens when the leaf chosen for retrieval is predicted to move a neighbour
+    (mutual support: the paper's solver skips the queries about a node's parents, so it cannot see
+    it). ``none`` (the paper) retrieves it anyway; ``least-disturbance`` asks about every neighbour
+    of the leaf, parents included, and when one is predicted to move, retrieves instead the
+    (object, direction) of the graph with the fewest predicted movers, then the least summed
+    P(moved), over each node's predicted direction and ``fallback_q`` hemisphere directions.
+    """
 
     threshold: float = 0.5
     max_levels: int = 32
+    fallback: str = "none"
+    fallback_q: int = 9
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.threshold < 1.0:
+            raise ValueError(f"solver threshold {self.threshold!r} must be a probability strictly between 0 and 1")
+        if not isinstance(self.max_levels, int) or self.max_levels < 1:
+            raise ValueError(f"solver max_levels must be a positive integer, got {self.max_levels!r}")
+        if self.fallback not in FALLBACKS:
+            raise ValueError(f"solver fallback {self.fallback!r} must be one of {', '.join(FALLBACKS)}")
+        if not isinstance(self.fallback_q, int) or self.fallback_q < 1 or (self.fallback_q - 1) % 2:
+            raise ValueError(f"solver fallback_q {self.fallback_q!r} must be 1 + 2k hemisphere directions")
 
 
 def broadcast(

@@ -144,18 +144,19 @@ def test_scenario_run_writes_tables_csv_charts_and_resumes(zoo_models, tiny_stor
     assert {p: p.stat().st_mtime_ns for p in out.glob("demo/episodes/*/*.json")} == mtimes
     with pytest.raises(ValueError, match="holds a run with a different checks"):
         evaluate_scenarios(["demo"], methods, out, **{**kw, "checks": ChecksConfig(relation_sources=2, direction_q=3)})
-    # the README's scripts read the run folder: failure attribution, and the tables beside the paper's
-    import subprocess
-    import sys
-    from pathlib import Path
+    # the report reads the run folder: CIs, paired differences, the paper's tables, the failure attribution
+    from clutterbench.cli import main
 
-    root = Path(__file__).resolve().parents[2]
     rec = json.loads(next(out.glob("demo/episodes/ours/*.json")).read_text())
     assert all(isinstance(st["neighbours"], list) and st["fell"] == [] for st in rec["step_records"])
-    rep = subprocess.run([sys.executable, str(root / "scripts/failure_report.py"), str(out)], capture_output=True, text=True)
-    assert rep.returncode == 0 and "| ours | 1 |" in rep.stdout, rep.stderr
-    tab = subprocess.run([sys.executable, str(root / "scripts/paper_table.py"), str(out)], capture_output=True, text=True)
-    assert tab.returncode == 0 and "### demo: 1 held-out clutters" in tab.stdout and "| ours |" in tab.stdout, tab.stderr
+    assert main(["report", str(out), "--paper", "--failures"]) == 0
+    md = (out / "report.md").read_text()
+    assert "## demo" in md and "| ours | 1 |" in md and "Paired differences" in md and "| oracle | 1 |" in md
+    assert "Failed episodes by the first disturbing step's cause" in md
+    rows = list(csv.DictReader(open(out / "report.csv")))
+    assert {r["metric"] for r in rows} >= {"success_rate", "success_rate_diff"} and all(r["track"] == "all" for r in rows)
+    assert (out / "report-plots" / "success_rate.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["report", str(tmp_path / "nothing-here")]) == 2
 
 
 def test_an_object_pushed_off_the_table_counts_once_and_leaves_the_scene():
@@ -177,3 +178,25 @@ def test_an_object_pushed_off_the_table_counts_once_and_leaves_the_scene():
     env = RetrievalEnv(spec, 1, EpisodeConfig(), seed=0)
     env.step(Action(0, push))
     assert env.done and not env.target_retrieved and not env.success
+
+
+def test_mutual_support_fallback_looks_for_the_least_disturbing_removal(stack):
+    from clutterbench.eval.solver import SolverConfig
+
+    from scenes import book_tent
+
+    off = ChecksConfig(relation_sources=0, direction_q=0)
+    tent = settled_spec(*book_tent())
+    rec = run_episode(create_method("oracle-ms"), tent, 0, EpisodeConfig(max_steps=1), seed=1, checks=off)
+    log = rec["step_records"][0]["log"]
+    assert any(line.startswith("no safe leaf: 1 is predicted to move [0]") for line in log), log
+    plain = run_episode(create_method("oracle"), tent, 0, EpisodeConfig(max_steps=1), seed=1, checks=off)
+    assert not any("no safe leaf" in line for line in plain["step_records"][0]["log"])
+    # where the leaf is safe, the fallback changes nothing
+    a = run_episode(create_method("oracle-ms"), stack, 0, EpisodeConfig(), seed=1, checks=off)
+    b = run_episode(create_method("oracle"), stack, 0, EpisodeConfig(), seed=1, checks=off)
+    assert a["success"] and [s["obj"] for s in a["step_records"]] == [s["obj"] for s in b["step_records"]]
+    with pytest.raises(ValueError, match="fallback 'random' must be one of none, least-disturbance"):
+        SolverConfig(fallback="random")
+    with pytest.raises(ValueError, match="threshold 1.5 must be a probability"):
+        SolverConfig(threshold=1.5)

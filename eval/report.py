@@ -1,0 +1,297 @@
+"""Reports of an evaluation run, finished or partial: every figure with its 95% bootstrap CI, and
+``ours`` against every other method on the same episodes (paired bootstrap; McNemar's exact test
+for success), split by certificate track when the episodes carry one.
+
+``clutterbench report RUN [--paper] [--failures] [--track T]`` reads the episode records under RUN
+(``<scenario>/episodes/<method>/<episode>.json`` of ``eval --scenarios``, or ``episodes/...`` of a
+single-dataset run) and writes ``report.md``, ``report.csv``, ``report.json`` and
+``report-plots/<metric>.png`` into RUN (or ``--out``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..datasets.manifest import write_json_atomic
+from .failures import KINDS, failure_cell, failure_counts
+from .paper import paper_cell
+from .stats import Interval, bootstrap_mean, paired
+
+# metric key, column title, digits, value of one episode record
+METRICS = [
+    ("success_rate", "success", 2, lambda r: float(r["success"])),
+    ("displacement_cm", "displacement (cm)", 2, lambda r: r["displacement_cm"]),
+    ("steps_common", "steps (common)", 2, lambda r: r["steps"]),
+    ("relation_success", "relation success", 2, lambda r: r.get("relation_success")),
+    ("direction_success", "direction success", 2, lambda r: r.get("direction_success")),
+    ("queries", "queries", 1, lambda r: r["queries"]),
+    ("time_s", "time/episode (s)", 2, lambda r: r["time_s"]["total"]),
+]
+PAIRED = [("success_rate", True), ("displacement_cm", False)]
+TRACKS = ("all", "standard", "hard")
+REFERENCE = "ours"
+
+
+def load_run(run: str | Path) -> dict[str, dict[str, dict[str, dict]]]:
+    """scenario -> method -> episode -> record, from every ``episodes`` folder under ``run``; the
+    scenario is the folder holding ``episodes`` (the run itself for a single-dataset run)."""
+    run = Path(run)
+    if not run.is_dir():
+        raise ValueError(f"run folder {run} does not exist")
+    out: dict[str, dict[str, dict[str, dict]]] = {}
+    for ep_dir in sorted(run.glob("**/episodes")):
+        if not ep_dir.is_dir():
+            continue
+        scenario = ep_dir.parent.name if ep_dir.parent != run else _scenario_of(run)
+        methods = _method_order(ep_dir.parent, [p.name for p in ep_dir.iterdir() if p.is_dir()])
+        per = out.setdefault(scenario, {})
+        for m in methods:
+            recs = {}
+            for p in sorted((ep_dir / m).glob("*.json")):
+                try:
+                    r = json.loads(p.read_text())
+                except json.JSONDecodeError as e:
+                    raise ValueError(f"episode record {p} is not valid JSON ({e.msg}); delete it to rerun that episode") from None
+                recs[r["episode"]] = r
+            if recs:
+                per[m] = recs
+    if not any(out.values()):
+        raise ValueError(f"run folder {run} holds no episode records (episodes/<method>/<episode>.json)")
+    return out
+
+
+def _scenario_of(run: Path) -> str:
+    cfg = run / "config.json"
+    if cfg.is_file():
+        d = json.loads(cfg.read_text()).get("dataset", "")
+        if d:
+            return d.rsplit("-", 1)[0] if d.endswith("-directions") else d
+    return run.name
+
+
+def _method_order(folder: Path, found: list[str]) -> list[str]:
+    cfg = folder / "config.json"
+    order = json.loads(cfg.read_text()).get("methods", []) if cfg.is_file() else []
+    return [m for m in order if m in found] + sorted(m for m in found if m not in order)
+
+
+def _track_of(r: dict) -> str | None:
+    return (r.get("certificate") or {}).get("track")
+
+
+def select(per: dict[str, dict[str, dict]], track: str) -> dict[str, dict[str, dict]]:
+    if track == "all":
+        return per
+    return {m: {e: r for e, r in recs.items() if _track_of(r) == track} for m, recs in per.items()}
+
+
+def _compared(methods: list[str]) -> list[str]:
+    from .methods import METHODS
+
+    return [m for m in methods if m not in METHODS or METHODS[m].group not in ("bound", "diagnostic")] or methods
+
+
+def summarise(per: dict[str, dict[str, dict]], seed: int = 0) -> dict:
+    """Per method: every metric's mean with its CI; steps over the episodes every compared method
+    solved (a bound or diagnostic counts only the common episodes it solved too); and ``ours``
+    against every other method, paired on the episodes both ran."""
+    methods = list(per)
+    episodes = sorted({e for recs in per.values() for e in recs})
+    compared = _compared(methods)
+    common = [e for e in episodes if all(e in per[m] and per[m][e]["success"] for m in compared)]
+    out: dict = {"methods": {}, "paired": {}, "common_episodes": len(common)}
+    for k, m in enumerate(methods):
+        recs = per[m]
+        row = {"episodes": len(recs)}
+        for key, _, _, value in METRICS:
+            if key == "steps_common":
+                mine = [e for e in common if e in recs and (m in compared or recs[e]["success"])]
+                vals = [value(recs[e]) for e in mine]
+            else:
+                vals = [value(r) for r in recs.values()]
+            row[key] = bootstrap_mean(vals, seed=seed * 1000 + k)
+        out["methods"][m] = row
+    if REFERENCE in per:
+        for k, m in enumerate(x for x in methods if x != REFERENCE):
+            out["paired"][m] = {key: paired({e: value_of(key)(r) for e, r in per[REFERENCE].items()},
+                                            {e: value_of(key)(r) for e, r in per[m].items()}, seed=seed * 1000 + 500 + k,
+                                            binary=binary) for key, binary in PAIRED}
+    return out
+
+
+def value_of(key: str):
+    return next(v for k, _, _, v in METRICS if k == key)
+
+
+def plan_lengths(per: dict[str, dict[str, dict]], seed: int = 0) -> dict[str, dict]:
+    """Each method's steps against the certificate's plan length, on the certified episodes it solved."""
+    out = {}
+    for k, (m, recs) in enumerate(per.items()):
+        solved = {e: r for e, r in recs.items() if r["success"] and (r.get("certificate") or {}).get("plan_length")}
+        if not solved:
+            continue
+        out[m] = {"n": len(solved), "steps": bootstrap_mean([r["steps"] for r in solved.values()], seed * 1000 + k),
+                  "plan_length": bootstrap_mean([r["certificate"]["plan_length"] for r in solved.values()], seed * 1000 + k),
+                  "extra_steps": paired({e: r["steps"] for e, r in solved.items()},
+                                        {e: r["certificate"]["plan_length"] for e, r in solved.items()}, seed * 1000 + 900 + k)}
+    return out
+
+
+def _cell(iv: Interval, digits: int) -> str:
+    return iv.fmt(digits) if iv.n else "–"
+
+
+def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
+    lines = [f"# Report: {report['run']}", "",
+             "Every cell: mean [95% bootstrap CI] over the episodes (n in the episodes column; steps over the episodes "
+             "every compared method solved). Paired: ours − method on the same episodes, [95% paired bootstrap CI], "
+             "McNemar's exact p for success; * marks a CI that excludes zero.", ""]
+    for scenario, tracks in report["scenarios"].items():
+        for track, s in tracks.items():
+            methods = list(s["summary"]["methods"])
+            lines += [f"## {scenario} — {track} track" if track != "all" else f"## {scenario}", ""]
+            head = ["method", "episodes"]
+            for key, title, _, _ in METRICS:
+                head.append(title + (f" (n={s['summary']['common_episodes']})" if key == "steps_common" else ""))
+                if paper and key in ("success_rate", "displacement_cm", "steps_common"):
+                    head.append("paper")
+            lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+            for m in methods:
+                row = s["summary"]["methods"][m]
+                cells = [m, str(row["episodes"])]
+                for key, _, digits, _ in METRICS:
+                    cells.append(_cell(row[key], digits))
+                    if paper and key in ("success_rate", "displacement_cm", "steps_common"):
+                        cells.append(paper_cell(key, m, scenario))
+                lines.append("| " + " | ".join(cells) + " |")
+            if s["summary"]["paired"]:
+                lines += ["", f"Paired differences, {REFERENCE} − method:", "",
+                          "| method | episodes | Δ success | ours better / worse | Δ displacement (cm) |", "|---|---|---|---|---|"]
+                for m, p in s["summary"]["paired"].items():
+                    sr, dc = p["success_rate"], p["displacement_cm"]
+                    lines.append(f"| {m} | {sr.diff.n} | {sr.fmt(2)} | {sr.wins} / {sr.losses} | {dc.fmt(2)} |")
+            if s["plans"]:
+                lines += ["", "Steps against the certificate's plan length, on the certified episodes each method solved:", "",
+                          "| method | episodes | steps | plan length | steps − plan length |", "|---|---|---|---|---|"]
+                for m, p in s["plans"].items():
+                    lines.append(f"| {m} | {p['n']} | {p['steps'].fmt(2)} | {p['plan_length'].fmt(2)} | {p['extra_steps'].fmt(2)} |")
+            if failures:
+                lines += ["", "Failed episodes by the first disturbing step's cause:", "",
+                          "| method | episodes | failed | " + " | ".join(KINDS) + " |", "|---|---|---|" + "---|" * len(KINDS)]
+                for m, c in s["failures"].items():
+                    lines.append(f"| {m} | {s['summary']['methods'][m]['episodes']} | {sum(c.values())} | "
+                                 + " | ".join(failure_cell(c, k) for k in KINDS) + " |")
+            lines.append("")
+    return "\n".join(lines)
+
+
+def csv_text(report: dict) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["scenario", "track", "method", "metric", "mean", "ci_low", "ci_high", "n", "vs", "p_value", "significant"])
+    for scenario, tracks in report["scenarios"].items():
+        for track, s in tracks.items():
+            for m, row in s["summary"]["methods"].items():
+                for key, _, _, _ in METRICS:
+                    iv = row[key]
+                    w.writerow([scenario, track, m, key, *_nums(iv), iv.n, "", "", ""])
+            for m, p in s["summary"]["paired"].items():
+                for key, _ in PAIRED:
+                    pr = p[key]
+                    w.writerow([scenario, track, REFERENCE, f"{key}_diff", *_nums(pr.diff), pr.diff.n, m,
+                                "" if pr.p_value is None else f"{pr.p_value:.6g}", int(pr.significant)])
+    return buf.getvalue()
+
+
+def _nums(iv: Interval) -> list[str]:
+    return ["" if not iv.n else f"{x:.6g}" for x in (iv.mean, iv.low, iv.high)]
+
+
+def plots(report: dict, out: Path) -> list[Path]:
+    """One PNG per headline metric and track: grouped bars (scenario × method) with 95% CI error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    scenarios = list(report["scenarios"])
+    tracks = list(dict.fromkeys(t for s in report["scenarios"].values() for t in s))
+    for track in tracks:
+        methods = list(dict.fromkeys(m for s in scenarios for m in report["scenarios"][s].get(track, {}).get("summary", {}).get("methods", {})))
+        for key, title, _, _ in METRICS[:5]:
+            fig, ax = plt.subplots(figsize=(1.6 + 0.45 * len(methods) * len(scenarios), 3.4), dpi=100)
+            w = 0.8 / max(1, len(methods))
+            for k, m in enumerate(methods):
+                ivs = [report["scenarios"][s].get(track, {}).get("summary", {}).get("methods", {}).get(m, {}).get(key)
+                       for s in scenarios]
+                mean = np.array([iv.mean if iv is not None and iv.n else np.nan for iv in ivs])
+                lo = np.array([iv.mean - iv.low if iv is not None and iv.n else 0 for iv in ivs])
+                hi = np.array([iv.high - iv.mean if iv is not None and iv.n else 0 for iv in ivs])
+                x = np.arange(len(scenarios)) + (k - (len(methods) - 1) / 2) * w
+                ax.bar(x, np.nan_to_num(mean), w, yerr=[lo, hi], capsize=2, label=m)
+            ax.set_xticks(np.arange(len(scenarios)), scenarios)
+            ax.set_ylabel(title)
+            ax.set_title(f"{title}, {track} track, 95% CI" if track != "all" else f"{title}, 95% CI", fontsize=9)
+            ax.legend(fontsize=7, ncol=min(len(methods), 5), loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
+            fig.tight_layout()
+            p = out / (f"{key}.png" if track == "all" else f"{key}-{track}.png")
+            tmp = p.with_name(p.name + ".partial.png")
+            fig.savefig(tmp, metadata={"Software": None})
+            plt.close(fig)
+            tmp.replace(p)
+            paths.append(p)
+    return paths
+
+
+def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: bool = False) -> dict:
+    """The report's figures. ``track``: ``all``, ``standard``, ``hard``, or ``auto`` (all, plus each
+    track the records carry a certificate for)."""
+    if track not in TRACKS + ("auto",):
+        raise ValueError(f"track {track!r} must be one of auto, {', '.join(TRACKS)}")
+    data = load_run(run)
+    rep = {"run": str(run), "scenarios": {}}
+    for scenario, per in data.items():
+        have = {_track_of(r) for recs in per.values() for r in recs.values()} - {None}
+        tracks = (["all"] + [t for t in ("standard", "hard") if t in have]) if track == "auto" else [track]
+        rep["scenarios"][scenario] = {}
+        for t in tracks:
+            sel = {m: recs for m, recs in select(per, t).items() if recs}
+            if not sel:
+                continue
+            rep["scenarios"][scenario][t] = {"summary": summarise(sel, seed), "plans": plan_lengths(sel, seed),
+                                             "failures": {m: failure_counts(recs.values()) for m, recs in sel.items()} if failures else {}}
+    return rep
+
+
+def report_json(report: dict) -> dict:
+    def conv(x):
+        if isinstance(x, dict):
+            return {k: conv(v) for k, v in x.items()}
+        if hasattr(x, "to_json"):
+            return x.to_json()
+        return x
+
+    return conv(report)
+
+
+def write_report(run: str | Path, out: str | Path | None = None, paper: bool = False, failures: bool = False,
+                 track: str = "auto", seed: int = 0, with_plots: bool = True) -> tuple[str, list[Path]]:
+    """Build the report and write ``report.md``, ``report.csv``, ``report.json`` and plots (each atomically)."""
+    rep = build_report(run, track, seed, failures)
+    out = Path(out) if out is not None else Path(run)
+    out.mkdir(parents=True, exist_ok=True)
+    md = markdown(rep, paper, failures)
+    for name, text in (("report.md", md), ("report.csv", csv_text(rep))):
+        tmp = out / (name + ".partial")
+        tmp.write_text(text)
+        tmp.replace(out / name)
+    write_json_atomic(out / "report.json", report_json(rep))
+    pngs = plots(rep, out / "report-plots") if with_plots else []
+    return md, pngs

@@ -1,0 +1,74 @@
+"""Confidence intervals, paired differences and the report built from episode records."""
+
+import json
+
+import numpy as np
+import pytest
+
+from clutterbench.eval.report import build_report, markdown, write_report
+from clutterbench.eval.stats import bootstrap_mean, mcnemar_exact, paired
+
+
+def test_bootstrap_interval_covers_the_mean_and_is_seeded():
+    v = np.random.default_rng(0).normal(1.0, 0.5, 200)
+    iv = bootstrap_mean(v, seed=3)
+    assert iv.low < iv.mean < iv.high and iv.n == 200
+    assert abs((iv.high - iv.low) / 2 - 1.96 * 0.5 / np.sqrt(200)) < 0.02, "close to the normal CI for n=200"
+    assert bootstrap_mean(v, seed=3) == iv and bootstrap_mean(v, seed=4) != iv
+    assert bootstrap_mean([None, None]).n == 0 and bootstrap_mean([None, None]).fmt() == "–"
+    assert bootstrap_mean([1.0, None, 0.0]).n == 2
+
+
+def test_mcnemar_exact():
+    assert mcnemar_exact(0, 0) == 1.0
+    assert mcnemar_exact(10, 0) == pytest.approx(2 / 2 ** 10)
+    assert mcnemar_exact(5, 5) == 1.0
+    assert mcnemar_exact(3, 9) == mcnemar_exact(9, 3) == pytest.approx(2 * sum(__import__("math").comb(12, i) for i in range(4)) / 2 ** 12)
+
+
+def test_paired_difference_uses_shared_episodes_only():
+    a = {f"e{k}": 1.0 for k in range(40)}
+    b = {f"e{k}": float(k % 4 == 0) for k in range(40)}
+    b["extra"] = 0.0
+    p = paired(a, b, binary=True)
+    assert p.diff.n == 40 and p.diff.mean == pytest.approx(0.75) and p.wins == 30 and p.losses == 0
+    assert p.significant and p.p_value < 1e-6 and p.fmt().endswith("*")
+    same = paired(a, dict(a), binary=True)
+    assert not same.significant and same.p_value == 1.0
+
+
+def _record(ep, method, success, steps=3, disp=0.0, track=None, plan=None):
+    r = {"episode": ep, "method": method, "success": success, "target_retrieved": True, "steps": steps,
+         "displacement_cm": disp, "queries": 5, "relation_success": None, "direction_success": 1.0,
+         "time_s": {"total": 1.0}, "target": 0, "step_records": [{"moved": [] if success else [1], "obj": 0, "graph": None,
+                                                                   "neighbours": [], "direction_check": {"ok": True}}]}
+    if track:
+        r["certificate"] = {"track": track, "plan_length": plan}
+    return r
+
+
+def test_report_splits_tracks_and_pairs_ours(tmp_path):
+    run = tmp_path / "run" / "desk"
+    for k in range(30):
+        track = "standard" if k < 20 else "hard"
+        recs = {"ours": _record(f"c{k}", "ours", k % 5 != 0, track=track, plan=3),
+                "wo-dp": _record(f"c{k}", "wo-dp", k % 2 == 0, disp=2.0, track=track, plan=3),
+                "oracle": _record(f"c{k}", "oracle", k < 20, steps=4, track=track, plan=3)}
+        for m, r in recs.items():
+            p = run / "episodes" / m / f"c{k}.json"
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_text(json.dumps(r))
+    rep = build_report(tmp_path / "run", failures=True)
+    assert list(rep["scenarios"]["desk"]) == ["all", "standard", "hard"]
+    std = rep["scenarios"]["desk"]["standard"]["summary"]
+    assert std["methods"]["oracle"]["success_rate"].mean == 1.0 and std["methods"]["ours"]["episodes"] == 20
+    assert std["paired"]["wo-dp"]["success_rate"].diff.n == 20
+    plans = rep["scenarios"]["desk"]["standard"]["plans"]["oracle"]
+    assert plans["steps"].mean == 4 and plans["plan_length"].mean == 3 and plans["extra_steps"].diff.mean == 1
+    md = markdown(rep, paper=True, failures=True)
+    assert "## desk — standard track" in md and "| oracle | 20 |" in md and "0.84 ± 0.03" in md  # the paper's desk success for ours
+    md2, pngs = write_report(tmp_path / "run", paper=True)
+    assert (tmp_path / "run" / "report.md").read_text() == md2 and len(pngs) == 15
+    assert build_report(tmp_path / "run", track="hard")["scenarios"]["desk"].keys() == {"hard"}
+    with pytest.raises(ValueError, match="holds no episode records"):
+        build_report(tmp_path / "run" / "desk" / "episodes" / "ours")
