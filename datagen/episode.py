@@ -93,6 +93,8 @@ class RetrievalEnv:
         self.timing = {"observe": 0.0, "act": 0.0}
         self._obs: Observation | None = None
         self._adj: np.ndarray | None = None
+        self._probes: dict[tuple, object] = {}
+        self.probe_rollouts = 0  # fresh-scene probes made through :meth:`probe`
 
     @property
     def present(self) -> np.ndarray:
@@ -183,6 +185,20 @@ class RetrievalEnv:
         self.steps.append(res)
         self.timing["act"] += time.perf_counter() - t
         return res
+
+    def probe(self, i: int, direction: np.ndarray):
+        """The retrieval step of object i along ``direction`` in a fresh scene rebuilt from the current
+        state (what the oracle asks); cached per state, so the direction and dynamics questions of one
+        observation share their rollouts. Returns :class:`~clutterbench.datagen.probe.ProbeResult`."""
+        from .probe import probe
+
+        key = (self.state_key(), int(i), np.asarray(direction, np.float64).round(9).tobytes())
+        if key not in self._probes:
+            if len(self._probes) > 4096:
+                self._probes.clear()
+            self._probes[key] = probe(self.geoms, self.poses(), int(i), np.asarray(direction, float), self.present, self.cfg.pull)
+            self.probe_rollouts += 1
+        return self._probes[key]
 
     def state_key(self) -> bytes:
         """Bytes that identify the current physical state (poses and which objects are present)."""

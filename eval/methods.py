@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 from ..datagen.observe import Observation, farthest_point_sample
-from ..datagen.probe import best_index, hemisphere_directions, probe
+from ..datagen.probe import best_index, hemisphere_directions
 from ..datagen.episode import Action, RetrievalEnv
 from .solver import SolverConfig, SupportGraph, broadcast, next_to_retrieve
 
@@ -119,22 +119,19 @@ class CVAEDirection:
 
 class OracleDirection:
     """The simulator probes q hemisphere directions on the current state; the best (fewest objects
-    moved, then the least disturbance: the ground truth's rule) wins."""
+    moved, then the least disturbance: the ground truth's rule) wins. q = 17 is the releases' probe
+    set, so the oracle can choose every direction a certificate may use."""
 
-    def __init__(self, q: int = 9):
+    def __init__(self, q: int = 17):
         self.dirs = hemisphere_directions(q)
-        self.rollouts = 0
         self.queries = 0
 
     def bind(self, env: RetrievalEnv, obs: Observation) -> None:
         self.env = env
 
     def __call__(self, i: int) -> np.ndarray:
-        env = self.env
-        poses, present = env.poses(), env.present
-        rs = [probe(env.geoms, poses, i, d, present, env.cfg.pull) for d in self.dirs]
-        self.rollouts += len(rs)
-        best = best_index(np.stack([r.translation for r in rs]), np.stack([r.rotation for r in rs]), env.cfg.thresholds)
+        rs = [self.env.probe(i, d) for d in self.dirs]
+        best = best_index(np.stack([r.translation for r in rs]), np.stack([r.rotation for r in rs]), self.env.cfg.thresholds)
         return self.dirs[int(best)].copy()
 
 
@@ -172,19 +169,13 @@ class OracleDynamics:
 
     def bind(self, env: RetrievalEnv, obs: Observation) -> None:
         self.env = env
-        self._cache: dict[tuple, np.ndarray] = {}
-        self.rollouts = 0
 
     def __call__(self, queries) -> np.ndarray:
-        env = self.env
+        th = self.env.cfg.thresholds
         out = []
         for i, j, d in queries:
-            key = (i, tuple(np.round(d, 6)))
-            if key not in self._cache:
-                r = probe(env.geoms, env.poses(), i, d, env.present, env.cfg.pull)
-                self._cache[key] = env.cfg.thresholds.moved(r.translation, r.rotation)
-                self.rollouts += 1
-            out.append(1.0 if self._cache[key][j] else 0.0)
+            r = self.env.probe(i, d)
+            out.append(1.0 if th.moved(r.translation, r.rotation)[j] else 0.0)
         return np.asarray(out)
 
 

@@ -168,6 +168,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
         "relation_success": rel_c / rel_n if rel_n else None, "relations_checked": rel_n,
         "direction_success": float(np.mean(dirs)) if dirs else None,
         "grasp_failures": sum(1 for s in steps if not s["retrieved"]) if cfg.execution == "gripper" else None,
+        "probe_rollouts": env.probe_rollouts,  # the oracle's own what-if rollouts (the checks' are apart)
         "time_s": {"total": setup_s + env.timing["observe"] + plan_s + env.timing["act"], "setup": setup_s,
                    "observe": env.timing["observe"], "plan": plan_s, "act": env.timing["act"], "checks": check_s},
         "step_records": steps, "episode_config": _cfg_json(cfg), "checks": dataclasses.asdict(checks),
