@@ -351,6 +351,10 @@ def cmd_eval(a) -> int:
             raise UsageError(f"--target {a.target} is not an object id of {path}; expected 0..{len(spec.objects) - 1}")
         archs = needed_archs(methods, a.execution, not a.no_affordance)
         ck = resolve_checkpoints(archs, spec.scenario, a.zoo_tag, overrides)
+        from .eval.runner import visibility_warnings
+
+        for w in visibility_warnings(spec, a.target, cfg, spec.seed):
+            print(f"clutterbench eval: warning: {w}", file=sys.stderr)
         kw.pop("episodes"), kw.pop("store")
         if kw.pop("track") != "all":
             raise UsageError("--track selects certified clutters of a release; a --spec has no certificate")

@@ -82,6 +82,12 @@ def datasheet(directory: str | os.PathLike) -> str:
                     "", "### target support-set size (objects that must go first)", "", _hist(support),
                     "", "### target support-chain depth", "", _hist(depth),
                     "", "### best direction index per object (0 = straight up)", "", _hist(best)]
+            if graphs and "hidden_support" in graphs[0]:
+                hidden = [g for g in graphs if g["hidden_support"]]
+                out += ["", f"Targets with hidden supporters (an object that must go before the target shows no point in "
+                            f"the view): {len(hidden)} of {len(graphs)} ({len(hidden) / max(1, len(graphs)):.0%}); "
+                            f"clutters with mutual support (two objects that each move the other under their best "
+                            f"direction): {info.get('mutual_support_clutters', 0)} of {len(graphs)}."]
         elif kind == "dynamics":
             dyn = list(_json_members(shard_paths(directory, m, "dynamics", split)))
             adj = [d for d in dyn if d.get("adjacent", True)]
@@ -96,6 +102,24 @@ def datasheet(directory: str | os.PathLike) -> str:
                     "", "### adjacent pairs by direction", "", "| direction index | adjacent pairs | moved |", "|---|---|---|"]
             out += [f"| {k} | {len(v)} | {np.mean(v):.0%} |" for k, v in sorted(by_dir.items())]
             out += ["", "### observed-adjacency hops between i and j (-1: unreachable)", "", _hist(hops)]
+        elif kind == "certificates":
+            certs = list(_json_members(shard_paths(directory, m, "certificates", split)))
+            n = max(1, len(certs))
+            tracks = collections.Counter(c["track"] for c in certs)
+            certified = [c for c in certs if c["certified"]]
+            cost = m.get("cost", {}).get(split, {})
+            out += [f"{len(certs)} clutters: {len(certified)} certified ({len(certified) / n:.0%}); tracks: standard "
+                    f"{tracks['standard']} ({tracks['standard'] / n:.0%}), hard {tracks['hard']} ({tracks['hard'] / n:.0%}); "
+                    f"certified but not leaf-first: {sum(1 for c in certified if not c['leaf_first'])}; "
+                    f"{info['rollouts']} probe rollouts ({info['rollouts'] / n:.1f} per clutter), "
+                    f"{info['disagreements']} live disagreements (a removal safe in a fresh scene that moved something live)"
+                    + (f"; {cost['seconds_per_clutter']:.1f} s per clutter on the machine that built it" if cost else "") + ".",
+                    "", "### plan length of the certified clutters", "", _hist([c["plan_length"] for c in certified]),
+                    "", "### sizes of the mutual-support cycles that touch the target's support set", "",
+                    _hist([len(cy) for c in certs for cy in c["mutual_support"]]),
+                    "", "### why the others are not certified", "", "| reason | count |", "|---|---|"]
+            why = collections.Counter(c["reason"].split(":")[0].split(" (after")[0] for c in certs if not c["certified"])
+            out += [f"| {k} | {v} |" for k, v in why.most_common()]
         elif kind == "grasps":
             grasps = list(_json_members(shard_paths(directory, m, "grasps", split)))
             reasons = collections.Counter(g["reason"].split(" (")[0] for g in grasps)

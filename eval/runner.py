@@ -489,6 +489,30 @@ def load_certificates(ds, split: str, store=None, required: bool = False) -> tup
     return {c["__key__"]: c["json"] for c in read_samples(cert.shards("certificates", split))}, cert.ref
 
 
+def visibility_warnings(spec: ClutterSpec, target: int, cfg: EpisodeConfig = EpisodeConfig(), seed: int = 0) -> list[str]:
+    """Sentences about what the episode's first observation cannot show: the target without a visible
+    point, or a hidden object touching it (resting on it or under it), which a view-based method
+    cannot ask about."""
+    from ..datagen.observe import observe, visible_points
+    from ..datagen.sim import Sim
+
+    env = RetrievalEnv(spec, target, cfg, seed)
+    obs = observe(cfg.observation, env.geoms, env.poses(), env.present, cfg.camera, cfg.num_points, seed * 1000,
+                  cfg.depth_noise, cfg.views)
+    points = visible_points(obs.labels, env.n)
+    out = []
+    if points[target] == 0:
+        out.append(f"the target, object {target}, has no visible point in the first observation: view-based methods cannot see it")
+    sim = Sim.from_poses(env.geoms, env.poses())
+    sim.step(1)
+    touching = np.flatnonzero(sim.contacts()[target]).tolist()
+    hidden = [k for k in touching if points[k] == 0]
+    if hidden:
+        out.append(f"object(s) {', '.join(map(str, hidden))} touch the target {target} but show no visible point: "
+                   "view-based methods cannot ask whether they move")
+    return out
+
+
 def evaluate_spec(spec, target: int, methods: list[str], out: str | Path, name: str = "custom",
                   checkpoints: dict[str, str] | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
                   progress: bool = True, checks: ChecksConfig = ChecksConfig(), workers: int = 1,

@@ -160,3 +160,14 @@ def test_scene_settles_example_and_refuses_bad_json(tmp_path, capsys):
     assert main(["scene", str(bad), "--out", str(tmp_path / "x.json")]) == 2
     assert "is not valid JSON" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_eval_spec_warns_about_what_the_view_hides(tmp_path, capsys):
+    """A 2 cm cube under a 30 cm tray: the camera sees none of it."""
+    args = ["eval", "--spec", "examples/cube-under-tray.json", "--methods", "naive", "--quiet", "--no-rerun", "--direction-q", "0"]
+    assert main([*args, "--target", "1", "--out", str(tmp_path / "a")]) == 0
+    assert "object(s) 0 touch the target 1 but show no visible point" in capsys.readouterr().err
+    assert main([*args, "--target", "0", "--out", str(tmp_path / "b")]) == 0
+    assert "the target, object 0, has no visible point in the first observation" in capsys.readouterr().err
+    assert main([*args, "--target", "2", "--out", str(tmp_path / "c")]) == 0
+    assert "warning" not in capsys.readouterr().err
