@@ -1,5 +1,6 @@
 """Generator throughput per stage: clutters/min, rollouts/s, share of wall time inside PhysX, the
-paper-scale cost in core-hours, and the parallel efficiency of 2 workers.
+paper-scale cost in core-hours, the certification cost per clutter (against the directions sweep it
+follows), and the parallel efficiency of 2 workers.
 
     .venv/bin/python bench/datagen.py [--scenarios kitchen,desk,food,sundries] [--clutters 2] [--directions 17] [--grasps 4]
     .venv/bin/python bench/datagen.py --scenarios kitchen --clutters 4 --parallel 2   # needs 2 idle cores
@@ -40,10 +41,10 @@ def main() -> None:
     p.add_argument("--stages", default=",".join(STAGES))
     a = p.parse_args()
     stages = [s for s in STAGES if s in a.stages.split(",")]
-    print("| scenario | stage | clutters | wall (s) | s/clutter | rollouts/s | PhysX share of wall |")
-    print("|---|---|---|---|---|---|---|")
+    print("| scenario | stage | clutters | wall (s) | s/clutter | rollouts/clutter | rollouts/s | PhysX share of wall |")
+    print("|---|---|---|---|---|---|---|---|")
     per_clutter: dict[str, list[float]] = {s: [] for s in stages}
-    eff = []
+    eff, certs = [], []
     for sc in a.scenarios.split(","):
         cfg = GenConfig(scenario=sc, train_clutters=a.clutters, test_clutters=0, directions=a.directions, grasps=a.grasps)
         with tempfile.TemporaryDirectory() as tmp:
@@ -52,7 +53,10 @@ def main() -> None:
                 n = info["clutters"]
                 ro = info.get("rollouts", info.get("grasps", 0))  # a grasp is one gripper rollout
                 per_clutter[stage].append(wall / n)
-                print(f"| {sc} | {stage} | {n} | {wall:.1f} | {wall / n:.2f} | {ro / wall:.1f} | {physx / wall:.0%} |")
+                print(f"| {sc} | {stage} | {n} | {wall:.1f} | {wall / n:.2f} | {ro / n:.1f} | {ro / wall:.1f} | {physx / wall:.0%} |")
+                if stage == "certificates":
+                    sweep = next(r for r in serial if r[0] == "directions")
+                    certs.append((sc, wall / n, ro / n, sweep[1] / sweep[3]["clutters"], sweep[3]["rollouts"] / sweep[3]["clutters"]))
             if a.parallel > 1:
                 t0 = time.perf_counter()
                 par = run_stages(cfg, Path(tmp) / "parallel", a.parallel, stages)
@@ -61,10 +65,14 @@ def main() -> None:
                 same = all((Path(tmp) / "serial" / f"{sc}-{st}" / "0.1.0" / "manifest.json").read_bytes()
                            == (Path(tmp) / "parallel" / f"{sc}-{st}" / "0.1.0" / "manifest.json").read_bytes() for st, *_ in par)
                 eff.append((sc, wall_s, wall_p, same))
-    total = sum(sum(v) / len(v) for v in per_clutter.values() if v)
+    for sc, cs, cr, ds, dr in certs:
+        print(f"certification ({sc}): {cs:.1f} s and {cr:.0f} probe rollouts per clutter, {cs / ds:.2f}x the seconds and "
+              f"{cr / dr:.2f}x the rollouts of its directions sweep ({ds:.1f} s, {dr:.0f} rollouts)")
+    # training data: certificates are made for evaluation releases only
+    total = sum(sum(v) / len(v) for s, v in per_clutter.items() if v and s != "certificates")
     print(f"\npaper scale (5,000 training clutters x 4 scenarios, {a.directions} directions, {a.grasps} grasps/object): "
           f"{20000 * total / 3600:.0f} core-hours at the measured {total:.1f} s/clutter over the stages "
-          + ", ".join(f"{s} {sum(v) / len(v):.1f}" for s, v in per_clutter.items() if v))
+          + ", ".join(f"{s} {sum(v) / len(v):.1f}" for s, v in per_clutter.items() if v and s != "certificates"))
     for sc, ws, wp, same in eff:
         print(f"parallel efficiency on {a.parallel} workers ({sc}): serial {ws:.1f} s, parallel {wp:.1f} s, "
               f"efficiency {ws / (a.parallel * wp):.0%}; bytes identical: {same}")

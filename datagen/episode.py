@@ -26,6 +26,13 @@ class EpisodeConfig:
     - ``gripper``: the floating parallel-jaw gripper approaches along the grasp pose to the grasp
       point, closes and retrieves along the direction (``grasp``); a held object is taken away,
       a failed grasp leaves it in the scene (the step counts, the episode goes on).
+
+    ``fresh_steps`` (default): every step runs in a scene rebuilt from the current poses, exactly
+    as a probe does, so a probe of the current state and the episode's step are the same rollout
+    bit for bit (a scene carried over from step to step keeps contact caches and sleep states that
+    no probe sees: on 40 desk piles, 7 removals that a fresh scene called safe moved something
+    there). Only poses carry over between steps; what a settled step leaves moving is a failure
+    already.
     """
 
     max_steps: int = 12
@@ -40,6 +47,7 @@ class EpisodeConfig:
     pull: PullConfig = PullConfig()
     thresholds: Thresholds = Thresholds()
     camera: Camera = Camera()
+    fresh_steps: bool = True
 
 
 @dataclasses.dataclass
@@ -141,6 +149,8 @@ class RetrievalEnv:
         if self.cfg.execution == "gripper" and action.grasp is None:
             raise ValueError(f"gripper execution needs a grasp for object {action.obj} (Action.grasp)")
         t = time.perf_counter()
+        if self.cfg.fresh_steps:
+            self.sim = Sim.from_poses(self.geoms, self.poses(), self.present)
         # The one retrieval step that probes run too (clutterbench.datagen.step): pull until clear,
         # hold, take away, settle, measure both segments as path lengths.
         before = self.poses()

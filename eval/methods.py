@@ -243,6 +243,28 @@ class SolverPolicy(Policy):
                    f"{np.round(dd, 3).tolist()} ({count} predicted to move, summed P {total:.2f}, {len(queries)} queries)")
         return c, dd
 
+    def _recheck(self, k: int, rechecked: set[int], dynamics, log: list) -> bool:
+        """Ask k's parents again (directions on the current observation) whether they still move k;
+        drop the edges that no longer hold. True when k left the graph."""
+        parents = sorted(self.graph.parents(k))
+        for p in parents:
+            if p not in rechecked:  # once per observation: the direction on this observation
+                self.graph.directions[p] = np.asarray(self.direction(p), float)
+                rechecked.add(p)
+        queries = [(p, k, self.graph.directions[p]) for p in parents]
+        if not queries:
+            return False
+        probs = np.asarray(dynamics(queries), float).reshape(-1)
+        self.graph.queries += len(queries)
+        stale = [p for p, pk in zip(parents, probs) if pk <= self.cfg.threshold]
+        for p in stale:
+            self.graph.remove_edge(p, k)
+        if not stale:
+            return False
+        gone = self.graph.prune()
+        log.append(f"recheck of {k}: no longer moved by {stale}; left the graph: {gone}")
+        return k in gone
+
     def act(self, obs: Observation) -> Action:
         env = self.env
         present = env.present
@@ -268,10 +290,19 @@ class SolverPolicy(Policy):
             log.append(f"broadcast from target {env.target}: edges {self.graph.edges()}")
         for k in [k for k in self.graph.nodes if not present[k]]:
             self.graph.remove_node(k)
-        for _ in range(env.n + 1):
+        rechecked: set[int] = set()
+        if self.ga and self.cfg.recheck:
+            # the target first: after earlier removals its direction on this observation may leave
+            # alone objects its first direction moved
+            for c in sorted(self.graph.children[env.target]):
+                if c in self.graph.nodes:
+                    self._recheck(c, rechecked, dynamics, log)
+        for _ in range(2 * env.n + 2):
             k = next_to_retrieve(self.graph, lambda k: heights.get(k, -np.inf))
             if not self.ga:
                 break
+            if self.cfg.recheck and k != env.target and self._recheck(k, rechecked, dynamics, log):
+                continue  # k is no longer needed: choose again
             before = self.graph.edges()
             self.graph.directions.pop(k, None)  # re-ask the direction on the new observation
             new = run([k])
@@ -497,8 +528,16 @@ def _safepicking(m, solver):
 
 @register_method("oracle", group="bound")
 def _oracle(m, solver):
-    """The simulator answers the direction and dynamics queries on the current state (upper bound)."""
-    return SolverPolicy("oracle", OracleDirection(), OracleDynamics(), cfg=solver, exact=True)
+    """The simulator answers the direction and dynamics queries on the current state, about every
+    present object (privileged neighbours, not only those adjacent in the view): the upper bound."""
+    return SolverPolicy("oracle", OracleDirection(), OracleDynamics(), cfg=solver, exact=True, neighbours="all")
+
+
+@register_method("oracle-view", group="diagnostic")
+def _oracle_view(m, solver):
+    """The oracle asking only about the objects adjacent in the view, as the learned methods do:
+    isolates the limit of view-based adjacency (occluded contacts, gaps over 4 cm)."""
+    return SolverPolicy("oracle-view", OracleDirection(), OracleDynamics(), cfg=solver, exact=True)
 
 
 @register_method("naive", group="bound")
@@ -513,13 +552,6 @@ def _oracle_up(m, solver):
     return SolverPolicy("oracle-up", UpDirection(), OracleDynamics(), cfg=solver, exact=True)
 
 
-@register_method("oracle-all", group="diagnostic")
-def _oracle_all(m, solver):
-    """The oracle asking about every present object, not only those adjacent in the view: isolates
-    the limit of view-based adjacency (occluded contacts, gaps over 4 cm)."""
-    return SolverPolicy("oracle-all", OracleDirection(), OracleDynamics(), cfg=solver, exact=True, neighbours="all")
-
-
 @register_method("ours-ms", needs=("ldp-particle", "direction-cvae"), group="extension")
 def _ours_ms(m, solver):
     """Ours with the mutual-support fallback: when the chosen leaf is predicted to move a neighbour,
@@ -532,7 +564,7 @@ def _ours_ms(m, solver):
 def _oracle_ms(m, solver):
     """The oracle with the mutual-support fallback (the simulator answers every query)."""
     return SolverPolicy("oracle-ms", OracleDirection(), OracleDynamics(),
-                        cfg=dataclasses.replace(solver, fallback="least-disturbance"), exact=True)
+                        cfg=dataclasses.replace(solver, fallback="least-disturbance"), exact=True, neighbours="all")
 
 
 PAPER_METHODS = ["ours", "wo-dp", "wo-pr", "wo-rb", "wo-ga", "rd-gnn", "safepicking", "oracle", "naive"]

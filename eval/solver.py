@@ -62,6 +62,22 @@ class SupportGraph:
         for c in self.children.values():
             c.discard(k)
 
+    def remove_edge(self, i: int, j: int) -> None:
+        self.children.get(i, set()).discard(j)
+
+    def prune(self) -> list[int]:
+        """Drop the nodes no longer reachable from the target; returns them."""
+        seen, stack = {self.target}, [self.target]
+        while stack:
+            for c in self.children.get(stack.pop(), ()):
+                if c not in seen:
+                    seen.add(c)
+                    stack.append(c)
+        gone = sorted(k for k in self.children if k not in seen)
+        for k in gone:
+            self.remove_node(k)
+        return gone
+
     def edges(self) -> list[tuple[int, int]]:
         return sorted((int(i), int(j)) for i, c in self.children.items() for j in c)
 
@@ -83,12 +99,20 @@ class SolverConfig:
     of the leaf, parents included, and when one is predicted to move, retrieves instead the
     (object, direction) of the graph with the fewest predicted movers, then the least summed
     P(moved), over each node's predicted direction and ``fallback_q`` hemisphere directions.
+
+    ``recheck`` (graph adjustment, on by default): before a node is retrieved, its parents are asked
+    again, with their directions on the current observation, whether they still move it; edges that
+    no longer hold are dropped, and nodes no longer reachable from the target leave the graph. The
+    paper's graph adjustment only adds edges, so an edge made stale by earlier removals (the
+    target's first direction moved an object that its direction now leaves alone) kept the solver
+    retrieving objects it no longer needed to touch, some of them mutually supported.
     """
 
     threshold: float = 0.5
     max_levels: int = 32
     fallback: str = "none"
     fallback_q: int = 9
+    recheck: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 1.0:

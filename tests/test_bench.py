@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize("script, args, expect", [
     ("datagen.py", ["--scenarios", "demo", "--clutters", "1", "--directions", "3", "--grasps", "1"],
-     ["| demo | directions |", "paper scale"]),
+     ["| demo | directions |", "| demo | certificates |", "certification (demo):", "paper scale"]),
     ("models.py", ["--archs", "ldp-object", "--steps", "1", "--repeats", "1"],
      ["| ldp-object |", "| farthest point sampling |", "| ball query |"]),
     ("loader.py", ["--num-shards", "2", "--per-shard", "20", "--repeats", "1", "--no-cold", "--workers", "0"],

@@ -27,12 +27,11 @@ def test_removal_not_the_pull_topples_the_book(book):
     r = probe(geoms, book.poses, 0, TILTED_Y)
     assert TH.moved(r.translation, r.rotation)[1], "taken away, the box leaves the book to fall"
     assert r.distance > 0.2, "the pull goes on while the book still touches the box"
-    # the episode's step, in the live scene, says the same
+    # the episode's step says the same: it is the same rollout, bit for bit
     env = RetrievalEnv(book, target=1)
-    live = probe(env.geoms, env.poses(), 0, TILTED_Y, env.present, env.cfg.pull)
+    live = env.probe(0, TILTED_Y)
     step = env.step(Action(0, TILTED_Y))
-    assert step.moved == [1]
-    assert abs(step.translation[1] - live.translation[1]) < 0.01
+    assert step.moved == [1] and step.translation[1] == live.translation[1] and step.rotation[1] == live.rotation[1]
 
 
 def test_ground_truth_has_the_edge_the_episode_shows(book):

@@ -96,14 +96,14 @@ def test_real_three_box_stack_is_solved_top_first():
     assert naive["displacement_cm"] > 10
 
 
-def test_oracle_all_asks_about_every_present_object_not_only_the_adjacent():
+def test_the_oracle_asks_about_every_present_object_not_only_the_adjacent():
     objects, poses = stack_of_boxes()
     spec = settled_spec(objects, poses)
-    view = run_episode(create_method("oracle"), spec, target=0, cfg=EpisodeConfig(), seed=1, episode="stack")
-    every = run_episode(create_method("oracle-all"), spec, target=0, cfg=EpisodeConfig(), seed=1, episode="stack")
+    view = run_episode(create_method("oracle-view"), spec, target=0, cfg=EpisodeConfig(), seed=1, episode="stack")
+    every = run_episode(create_method("oracle"), spec, target=0, cfg=EpisodeConfig(), seed=1, episode="stack")
     assert [s["obj"] for s in every["step_records"]] == [s["obj"] for s in view["step_records"]] == [2, 1, 0]
     assert every["success"] and every["queries"] > view["queries"]
-    # the far box (3) is never adjacent to the stack, yet oracle-all asks about it
+    # the far box (3) is never adjacent to the stack, yet the oracle asks about it
     assert all(3 not in s["neighbours"] for s in view["step_records"])
     with pytest.raises(ValueError, match="neighbours must be 'view'"):
         M.SolverPolicy("x", M.UpDirection(), M.OracleDynamics(), neighbours="near")
@@ -115,3 +115,12 @@ def test_stack_episode_with_the_sapien_camera():
     cfg = EpisodeConfig(observation="sapien")
     rec = run_episode(create_method("oracle-up"), spec, target=0, cfg=cfg, seed=1, episode="stack")
     assert [s["obj"] for s in rec["step_records"]] == [2, 1, 0] and rec["success"]
+
+
+def test_recheck_drops_edges_that_no_longer_hold():
+    from clutterbench.eval.solver import SupportGraph
+
+    g = SupportGraph(0)
+    g.add_edge(0, 1), g.add_edge(1, 2), g.add_edge(0, 3)
+    g.remove_edge(0, 1)
+    assert g.prune() == [1, 2] and g.edges() == [(0, 3)]
