@@ -258,8 +258,14 @@ def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: 
     data = load_run(run)
     rep = {"run": str(run), "scenarios": {}}
     for scenario, per in data.items():
-        have = {_track_of(r) for recs in per.values() for r in recs.values()} - {None}
-        tracks = (["all"] + [t for t in ("standard", "hard") if t in have]) if track == "auto" else [track]
+        seen = {_track_of(r) for recs in per.values() for r in recs.values()}
+        have = [t for t in ("standard", "hard") if t in seen]
+        if track != "auto":
+            tracks = [track]
+        elif len(seen) == 1 and have:  # every episode is on one track: one section, named by it
+            tracks = have
+        else:
+            tracks = ["all"] + have
         rep["scenarios"][scenario] = {}
         for t in tracks:
             sel = {m: recs for m, recs in select(per, t).items() if recs}
