@@ -239,15 +239,21 @@ def plots(report: dict, out: Path) -> list[Path]:
             ax.set_xticks(np.arange(len(scenarios)), scenarios)
             ax.set_ylabel(title)
             ax.set_title(f"{title}, {track} track, 95% CI" if track != "all" else f"{title}, 95% CI", fontsize=9)
-            ax.legend(fontsize=7, ncol=min(len(methods), 5), loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
-            fig.tight_layout()
-            p = out / (f"{key}.png" if track == "all" else f"{key}-{track}.png")
-            tmp = p.with_name(p.name + ".partial.png")
-            fig.savefig(tmp, metadata={"Software": None})
-            plt.close(fig)
-            tmp.replace(p)
-            paths.append(p)
+            paths.append(finish_chart(fig, ax, len(methods), out / (f"{key}.png" if track == "all" else f"{key}-{track}.png")))
     return paths
+
+
+def finish_chart(fig, ax, n_methods: int, path: Path) -> Path:
+    """Legend under the bars, then the PNG written atomically (no timestamp, so bytes repeat)."""
+    import matplotlib.pyplot as plt
+
+    ax.legend(fontsize=7, ncol=min(n_methods, 5), loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".partial.png")
+    fig.savefig(tmp, metadata={"Software": None})
+    plt.close(fig)
+    tmp.replace(path)
+    return path
 
 
 def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: bool = False) -> dict:

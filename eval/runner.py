@@ -295,6 +295,8 @@ def bar_charts(per_scenario: dict[str, dict], out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .report import finish_chart
+
     out.mkdir(parents=True, exist_ok=True)
     scenarios = list(per_scenario)
     methods = list(dict.fromkeys(m for agg in per_scenario.values() for m in agg))
@@ -311,14 +313,7 @@ def bar_charts(per_scenario: dict[str, dict], out: Path) -> list[Path]:
             ax.bar(x, means, w, yerr=[lower, stds], capsize=2, label=m)
         ax.set_xticks(np.arange(len(scenarios)), scenarios)
         ax.set_ylabel(title)
-        ax.legend(fontsize=7, ncol=min(len(methods), 5), loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
-        fig.tight_layout()
-        p = out / f"{key}.png"
-        tmp = p.with_name(p.name + ".partial.png")
-        fig.savefig(tmp, metadata={"Software": None})
-        plt.close(fig)
-        tmp.replace(p)
-        paths.append(p)
+        paths.append(finish_chart(fig, ax, len(methods), out / f"{key}.png"))
     return paths
 
 
