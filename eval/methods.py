@@ -426,6 +426,11 @@ class SafePickingPolicy(Policy):
         pts, lab = scene_tensors(obs)
         valid = torch.zeros(1, env.n, dtype=torch.bool)
         vis = [int(k) for k in obs.visible() if env.present[k]]
+        self.relations = []
+        if env.target not in vis:
+            # nothing of the target is observed, so it has no value to compute: pull it blind, as
+            # the solver methods do with a target they cannot see
+            return Action(env.target, UP.copy(), {"log": ["safepicking: the target is not visible; retrieve it straight up"]})
         valid[0, vis] = True
         obj, motion = self.model.act(pts, lab, env.n, valid, torch.tensor([env.target]))
         self._queries += 1

@@ -180,6 +180,17 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
     return record
 
 
+def _error_record(method: str, job: dict, spec: ClutterSpec, error: str) -> dict:
+    """A failed episode whose method raised: the same fields as :func:`run_episode`'s, plus the traceback."""
+    return {"episode": job["episode"], "method": method, "seed": spec.seed, "clutter_seed": spec.seed, "target": job["target"],
+            "n_objects": len(spec.objects), "success": False, "target_retrieved": False, "steps": 0, "displacement_cm": 0.0,
+            "moved_objects": [], "fell_objects": [], "queries": 0, "relation_success": None, "relations_checked": 0,
+            "direction_success": None, "grasp_failures": None, "probe_rollouts": 0,
+            "time_s": {"total": 0.0, "setup": 0.0, "observe": 0.0, "plan": 0.0, "act": 0.0, "checks": 0.0},
+            "step_records": [], "episode_config": _cfg_json(job["cfg"]), "checks": dataclasses.asdict(job["checks"]),
+            "grasp_planner": None, "error": error}
+
+
 def _failed_step(env: RetrievalEnv, action):
     from ..datagen.episode import StepResult
 
@@ -357,8 +368,13 @@ def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
 
                 rec = EpisodeRecorder(Path(tmp) / "e.rrd", f"{m}-{job['episode']}", len(spec.objects), job["target"],
                                       [o.category for o in spec.objects])
-            r = run_episode(policy, spec, job["target"], cfg, seed=spec.seed, recorder=rec, episode=job["episode"],
-                            grasps=grasps, checks=job["checks"], cache=cache)
+            try:
+                r = run_episode(policy, spec, job["target"], cfg, seed=spec.seed, recorder=rec, episode=job["episode"],
+                                grasps=grasps, checks=job["checks"], cache=cache)
+            except Exception:  # one method's error ends its episode as failed; the others go on
+                import traceback
+
+                r, rec = _error_record(m, job, spec, traceback.format_exc()), None
             if rec is not None:
                 rrd = (Path(tmp) / "e.rrd").read_bytes()
         r["checkpoints"] = {a: job["checkpoints"][a] for a in METHODS[m].needs}
@@ -586,6 +602,10 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
         ex.shutdown()
         bar.close()
     ordered = [records[(m, ep)] for ep, _, _ in eps for m in methods]
+    for r in ordered:
+        if r.get("error"):
+            print(f"clutterbench eval: warning: {r['method']} on {r['episode']} raised, counted as failed: "
+                  f"{r['error'].strip().splitlines()[-1]}", file=sys.stderr)
     agg = aggregate(ordered, methods)
     table = markdown_table(agg)
     write_json_atomic(out / "results.json", {"config": resolved, "metrics": agg})

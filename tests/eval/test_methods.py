@@ -200,3 +200,34 @@ def test_mutual_support_fallback_looks_for_the_least_disturbing_removal(stack):
         SolverConfig(fallback="random")
     with pytest.raises(ValueError, match="threshold 1.5 must be a probability"):
         SolverConfig(threshold=1.5)
+
+
+def test_an_unseen_target_and_a_raising_method_end_their_episode_only(zoo_models, tmp_path):
+    """The cube under the tray is never seen: SafePicking pulls it blind instead of raising, and a
+    method that raises ends only its own episode, recorded with the traceback."""
+    import json as _json
+
+    from clutterbench.datagen.clutter import settle_spec, spec_from_user_json
+    from clutterbench.eval.runner import evaluate_spec
+
+    spec = settle_spec(spec_from_user_json(_json.loads(open("examples/cube-under-tray.json").read()), "cube-under-tray"))
+    _, models = zoo_models
+    rec = run_episode(create_method("safepicking", models), spec, 0, EpisodeConfig(max_steps=2), seed=1,
+                      checks=ChecksConfig(relation_sources=0, direction_q=0))
+    assert rec["step_records"][0]["obj"] == 0 and "not visible" in rec["step_records"][0]["log"][0]
+
+    class Broken(M.Policy):
+        name = "broken"
+
+        def act(self, obs):
+            raise RuntimeError("this policy always fails")
+
+    register_method("broken", group="diagnostic")(lambda models, solver: Broken())
+    try:
+        r = evaluate_spec(spec, 2, ["broken", "naive"], tmp_path / "run", progress=False, rerun=False,
+                          checks=ChecksConfig(relation_sources=0, direction_q=0))
+    finally:
+        M.METHODS.pop("broken")
+    by = {x["method"]: x for x in r["records"]}
+    assert not by["broken"]["success"] and "this policy always fails" in by["broken"]["error"]
+    assert by["naive"]["success"] and "error" not in by["naive"]
