@@ -53,7 +53,7 @@ class Paired:
             return "–"
         s = f"{self.diff.mean:+.{digits}f} [{self.diff.low:+.{digits}f}, {self.diff.high:+.{digits}f}]"
         if self.p_value is not None:
-            s += f" p={self.p_value:.3f}"
+            s += " p<0.001" if self.p_value < 0.001 else f" p={self.p_value:.3f}"
         return s + (" *" if self.significant else "")
 
     def to_json(self) -> dict:
