@@ -385,7 +385,7 @@ def cmd_report(a) -> int:
 
     try:
         md, pngs = write_report(a.run, a.out, paper=a.paper, failures=a.failures, track=a.track, seed=a.seed,
-                                with_plots=not a.no_plots)
+                                with_plots=not a.no_plots, reference=a.reference)
     except ValueError as e:
         raise UsageError(str(e)) from None
     print(md)
@@ -670,6 +670,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which episodes (auto: all, plus each certificate track present; default: auto)")
     r.add_argument("--out", help="where to write the report (default: the run folder)")
     r.add_argument("--seed", type=_nonnegative("seed"), default=0, help="bootstrap seed (default: 0)")
+    r.add_argument("--reference", default="ours", help="the method every other is paired against (default: ours)")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.set_defaults(fn=cmd_report)
 

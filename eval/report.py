@@ -96,10 +96,10 @@ def _compared(methods: list[str]) -> list[str]:
     return [m for m in methods if m not in METHODS or METHODS[m].group not in ("bound", "diagnostic")] or methods
 
 
-def summarise(per: dict[str, dict[str, dict]], seed: int = 0) -> dict:
+def summarise(per: dict[str, dict[str, dict]], seed: int = 0, reference: str = REFERENCE) -> dict:
     """Per method: every metric's mean with its CI; steps over the episodes every compared method
-    solved (a bound or diagnostic counts only the common episodes it solved too); and ``ours``
-    against every other method, paired on the episodes both ran."""
+    solved (a bound or diagnostic counts only the common episodes it solved too); and ``reference``
+    (ours) against every other method, paired on the episodes both ran."""
     methods = list(per)
     episodes = sorted({e for recs in per.values() for e in recs})
     compared = _compared(methods)
@@ -116,9 +116,9 @@ def summarise(per: dict[str, dict[str, dict]], seed: int = 0) -> dict:
                 vals = [value(r) for r in recs.values()]
             row[key] = bootstrap_mean(vals, seed=seed * 1000 + k)
         out["methods"][m] = row
-    if REFERENCE in per:
-        for k, m in enumerate(x for x in methods if x != REFERENCE):
-            out["paired"][m] = {key: paired({e: value_of(key)(r) for e, r in per[REFERENCE].items()},
+    if reference in per:
+        for k, m in enumerate(x for x in methods if x != reference):
+            out["paired"][m] = {key: paired({e: value_of(key)(r) for e, r in per[reference].items()},
                                             {e: value_of(key)(r) for e, r in per[m].items()}, seed=seed * 1000 + 500 + k,
                                             binary=binary) for key, binary in PAIRED}
     return out
@@ -149,7 +149,7 @@ def _cell(iv: Interval, digits: int) -> str:
 def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
     lines = [f"# Report: {report['run']}", "",
              "Every cell: mean [95% bootstrap CI] over the episodes (n in the episodes column; steps over the episodes "
-             "every compared method solved). Paired: ours − method on the same episodes, [95% paired bootstrap CI], "
+             f"every compared method solved). Paired: {report['reference']} − method on the same episodes, [95% paired bootstrap CI], "
              "McNemar's exact p for success; * marks a CI that excludes zero.", ""]
     for scenario, tracks in report["scenarios"].items():
         for track, s in tracks.items():
@@ -170,7 +170,7 @@ def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
                         cells.append(paper_cell(key, m, scenario))
                 lines.append("| " + " | ".join(cells) + " |")
             if s["summary"]["paired"]:
-                lines += ["", f"Paired differences, {REFERENCE} − method:", "",
+                lines += ["", f"Paired differences, {report['reference']} − method:", "",
                           "| method | episodes | Δ success | ours better / worse | Δ displacement (cm) |", "|---|---|---|---|---|"]
                 for m, p in s["summary"]["paired"].items():
                     sr, dc = p["success_rate"], p["displacement_cm"]
@@ -203,7 +203,7 @@ def csv_text(report: dict) -> str:
             for m, p in s["summary"]["paired"].items():
                 for key, _ in PAIRED:
                     pr = p[key]
-                    w.writerow([scenario, track, REFERENCE, f"{key}_diff", *_nums(pr.diff), pr.diff.n, m,
+                    w.writerow([scenario, track, report["reference"], f"{key}_diff", *_nums(pr.diff), pr.diff.n, m,
                                 "" if pr.p_value is None else f"{pr.p_value:.6g}", int(pr.significant)])
     return buf.getvalue()
 
@@ -256,13 +256,16 @@ def finish_chart(fig, ax, n_methods: int, path: Path) -> Path:
     return path
 
 
-def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: bool = False) -> dict:
+def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: bool = False, reference: str = REFERENCE) -> dict:
     """The report's figures. ``track``: ``all``, ``standard``, ``hard``, or ``auto`` (all, plus each
     track the records carry a certificate for)."""
     if track not in TRACKS + ("auto",):
         raise ValueError(f"track {track!r} must be one of auto, {', '.join(TRACKS)}")
     data = load_run(run)
-    rep = {"run": str(run), "scenarios": {}}
+    methods = sorted({m for per in data.values() for m in per})
+    if reference not in methods:
+        raise ValueError(f"reference method {reference!r} has no episodes in {run}; the run holds {', '.join(methods)}")
+    rep = {"run": str(run), "reference": reference, "scenarios": {}}
     for scenario, per in data.items():
         seen = {_track_of(r) for recs in per.values() for r in recs.values()}
         have = [t for t in ("standard", "hard") if t in seen]
@@ -277,7 +280,7 @@ def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: 
             sel = {m: recs for m, recs in select(per, t).items() if recs}
             if not sel:
                 continue
-            rep["scenarios"][scenario][t] = {"summary": summarise(sel, seed), "plans": plan_lengths(sel, seed),
+            rep["scenarios"][scenario][t] = {"summary": summarise(sel, seed, reference), "plans": plan_lengths(sel, seed),
                                              "failures": {m: failure_counts(recs.values()) for m, recs in sel.items()} if failures else {}}
     return rep
 
@@ -294,9 +297,9 @@ def report_json(report: dict) -> dict:
 
 
 def write_report(run: str | Path, out: str | Path | None = None, paper: bool = False, failures: bool = False,
-                 track: str = "auto", seed: int = 0, with_plots: bool = True) -> tuple[str, list[Path]]:
+                 track: str = "auto", seed: int = 0, with_plots: bool = True, reference: str = REFERENCE) -> tuple[str, list[Path]]:
     """Build the report and write ``report.md``, ``report.csv``, ``report.json`` and plots (each atomically)."""
-    rep = build_report(run, track, seed, failures)
+    rep = build_report(run, track, seed, failures, reference)
     out = Path(out) if out is not None else Path(run)
     out.mkdir(parents=True, exist_ok=True)
     md = markdown(rep, paper, failures)

@@ -70,5 +70,9 @@ def test_report_splits_tracks_and_pairs_ours(tmp_path):
     md2, pngs = write_report(tmp_path / "run", paper=True)
     assert (tmp_path / "run" / "report.md").read_text() == md2 and len(pngs) == 15
     assert build_report(tmp_path / "run", track="hard")["scenarios"]["desk"].keys() == {"hard"}
+    vs = build_report(tmp_path / "run", reference="oracle")["scenarios"]["desk"]["standard"]["summary"]["paired"]
+    assert set(vs) == {"ours", "wo-dp"} and vs["ours"]["success_rate"].diff.mean > 0
+    with pytest.raises(ValueError, match="reference method 'nope' has no episodes"):
+        build_report(tmp_path / "run", reference="nope")
     with pytest.raises(ValueError, match="holds no episode records"):
         build_report(tmp_path / "run" / "desk" / "episodes" / "ours")
