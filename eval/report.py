@@ -150,7 +150,7 @@ def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
     lines = [f"# Report: {report['run']}", "",
              "Every cell: mean [95% bootstrap CI] over the episodes (n in the episodes column; steps over the episodes "
              f"every compared method solved). Paired: {report['reference']} − method on the same episodes, [95% paired bootstrap CI], "
-             "McNemar's exact p for success; * marks a CI that excludes zero.", ""]
+             "McNemar's exact p for success; * marks a CI that excludes zero (for success, with p < 0.05 too).", ""]
     for scenario, tracks in report["scenarios"].items():
         for track, s in tracks.items():
             methods = list(s["summary"]["methods"])

@@ -37,7 +37,9 @@ class Interval:
 @dataclasses.dataclass(frozen=True)
 class Paired:
     """Mean of a - b over the episodes both have, its bootstrap CI, and (for 0/1 outcomes)
-    McNemar's exact two-sided p-value. ``significant``: the CI excludes zero."""
+    McNemar's exact two-sided p-value. ``significant``: the CI excludes zero, and for 0/1 outcomes
+    McNemar's p < 0.05 too (with few discordant episodes the percentile bootstrap is too narrow: at
+    0 won / 3 lost of 10 it excludes zero while p = 0.25)."""
 
     diff: Interval
     p_value: float | None
@@ -46,7 +48,8 @@ class Paired:
 
     @property
     def significant(self) -> bool:
-        return bool(self.diff.n) and (self.diff.low > 0 or self.diff.high < 0)
+        ci = bool(self.diff.n) and (self.diff.low > 0 or self.diff.high < 0)
+        return ci and (self.p_value is None or self.p_value < 0.05)
 
     def fmt(self, digits: int = 2) -> str:
         if not self.diff.n:

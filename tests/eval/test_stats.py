@@ -35,6 +35,8 @@ def test_paired_difference_uses_shared_episodes_only():
     assert p.significant and p.p_value < 1e-6 and p.fmt().endswith("*")
     same = paired(a, dict(a), binary=True)
     assert not same.significant and same.p_value == 1.0
+    few = paired({f"e{k}": 1.0 for k in range(10)}, {f"e{k}": float(k >= 3) for k in range(10)}, binary=True)
+    assert few.diff.low > 0 and few.p_value == 0.25 and not few.significant, "3 discordant of 10: McNemar says no"
 
 
 def _record(ep, method, success, steps=3, disp=0.0, track=None, plan=None):
