@@ -33,7 +33,7 @@ import numpy as np
 
 from .clutter import ClutterSpec
 from .episode import Action, EpisodeConfig, RetrievalEnv
-from .probe import direction_rank, probe
+from .probe import direction_rank, probe, transitive_closure
 from .sim import Thresholds
 
 TRACKS = ("standard", "hard")
@@ -53,10 +53,7 @@ def mutual_support_cycles(support: np.ndarray, among: np.ndarray | None = None) 
     the objects ``among``): sets of objects that, directly or through others, support each other."""
     n = len(support)
     keep = np.ones(n, bool) if among is None else np.asarray(among, bool)
-    adj = np.asarray(support, bool) & keep[:, None] & keep[None, :]
-    reach = adj.copy()
-    for k in range(n):  # transitive closure
-        reach |= reach[:, [k]] & reach[[k], :]
+    reach = transitive_closure(np.asarray(support, bool) & keep[:, None] & keep[None, :])
     both = reach & reach.T
     seen, out = set(), []
     for i in range(n):
@@ -68,14 +65,6 @@ def mutual_support_cycles(support: np.ndarray, among: np.ndarray | None = None) 
     return out
 
 
-def _closure(support: np.ndarray) -> np.ndarray:
-    reach = np.asarray(support, bool).copy()
-    for k in range(len(reach)):
-        reach |= reach[:, [k]] & reach[[k], :]
-    np.fill_diagonal(reach, False)
-    return reach
-
-
 class _Search:
     def __init__(self, spec: ClutterSpec, target: int, support: np.ndarray, translation: np.ndarray, rotation: np.ndarray,
                  directions: np.ndarray, episode: EpisodeConfig, cfg: CertifyConfig, seed: int):
@@ -84,7 +73,7 @@ class _Search:
         self.dirs = np.asarray(directions, np.float64)
         self.th: Thresholds = episode.thresholds
         self.n = len(self.support)
-        self.needed = _closure(self.support)[self.target]  # objects that must go before the target
+        self.needed = transitive_closure(self.support)[self.target]  # objects that must go before the target
         # each object's probe directions in the sweep's order (fewest moved, then least disturbance)
         count, dist = direction_rank(translation, rotation, self.th)
         self.order = [np.lexsort((dist[i], count[i])).tolist() for i in range(self.n)]
@@ -93,7 +82,7 @@ class _Search:
         self.dead: set[frozenset] = set()
         self.banned: set[tuple] = set()
         self.disagreements: list[dict] = []
-        self.stuck: list[dict] = []
+        self.stuck: list[np.ndarray] = []  # the present-masks of the states the search got stuck in
 
     def fresh_env(self, plan: list[tuple[int, int]]) -> RetrievalEnv:
         env = RetrievalEnv(self.spec, self.target, self.episode, self.seed)

@@ -10,6 +10,7 @@ import numpy as np
 from .clutter import ClutterSpec
 from .gripper import GraspConfig, execute_grasp, pregrasp_in_collision
 from .observe import BACKENDS, Camera, Observation, adjacency, observe
+from .probe import ProbeResult, probe
 from .sim import FALLEN_Z, PullConfig, Sim, Thresholds
 from .step import retrieve, settle_after
 
@@ -21,8 +22,8 @@ class EpisodeConfig:
     """``max_steps``: actions allowed before the episode fails; ``settle_steps``: steps the rebuilt
     scene runs before the first observation; ``execution``: how an action is carried out:
 
-    - ``kinematic``: the object is moved ``pull.distance`` along the direction (as the probes that
-      made the training data), held, then taken away;
+    - ``kinematic``: the retrieval step of the probes that make the labels (``pull``: pulled along
+      the direction until clear of its neighbours, held, taken away, settled);
     - ``gripper``: the floating parallel-jaw gripper approaches along the grasp pose to the grasp
       point, closes and retrieves along the direction (``grasp``); a held object is taken away,
       a failed grasp leaves it in the scene (the step counts, the episode goes on).
@@ -80,7 +81,8 @@ class StepResult:
 
 
 class RetrievalEnv:
-    """Holds one live SAPIEN scene for a whole episode (physics carries over between steps)."""
+    """One episode's SAPIEN scene: the poses (and which objects are present) carry over from step to
+    step; with ``EpisodeConfig.fresh_steps`` each step runs in a scene rebuilt from them."""
 
     def __init__(self, spec: ClutterSpec, target: int, cfg: EpisodeConfig = EpisodeConfig(), seed: int = 0):
         if cfg.execution not in EXECUTIONS:
@@ -101,7 +103,7 @@ class RetrievalEnv:
         self.timing = {"observe": 0.0, "act": 0.0}
         self._obs: Observation | None = None
         self._adj: np.ndarray | None = None
-        self._probes: dict[tuple, object] = {}
+        self._probes: dict[tuple, ProbeResult] = {}
         self.probe_rollouts = 0  # fresh-scene probes made through :meth:`probe`
 
     @property
@@ -196,19 +198,21 @@ class RetrievalEnv:
         self.timing["act"] += time.perf_counter() - t
         return res
 
-    def probe(self, i: int, direction: np.ndarray):
+    def probe(self, i: int, direction: np.ndarray) -> ProbeResult:
         """The retrieval step of object i along ``direction`` in a fresh scene rebuilt from the current
         state (what the oracle asks); cached per state, so the direction and dynamics questions of one
-        observation share their rollouts. Returns :class:`~clutterbench.datagen.probe.ProbeResult`."""
-        from .probe import probe
-
-        key = (self.state_key(), int(i), np.asarray(direction, np.float64).round(9).tobytes())
+        observation share their rollouts."""
+        key = self.probe_key(i, direction)
         if key not in self._probes:
             if len(self._probes) > 4096:
                 self._probes.clear()
             self._probes[key] = probe(self.geoms, self.poses(), int(i), np.asarray(direction, float), self.present, self.cfg.pull)
             self.probe_rollouts += 1
         return self._probes[key]
+
+    def probe_key(self, i: int, direction: np.ndarray) -> tuple:
+        """Identifies a probe: the current state, the object and the direction."""
+        return self.state_key(), int(i), np.asarray(direction, np.float64).round(9).tobytes()
 
     def state_key(self) -> bytes:
         """Bytes that identify the current physical state (poses and which objects are present)."""

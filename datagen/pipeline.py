@@ -142,6 +142,19 @@ class GenConfig:
         return GenConfig(**{k: v for k, v in fields.items() if k in known})
 
 
+def _reads_sweep(stage: str) -> bool:
+    """Stages whose work units pair each clutter with its directions records (dynamics, certificates)."""
+    return "directions" in PARENTS[stage]
+
+
+def _by_object(key: str, directions: list[dict], n: int) -> dict[int, dict]:
+    """A clutter's directions records by object id; every object 0..n-1 must have one."""
+    by_obj = {d["json"]["object"]: d for d in directions}
+    if sorted(by_obj) != list(range(n)):
+        raise DatasetError(f"clutter {key}: directions records cover objects {sorted(by_obj)}, expected 0..{n - 1}")
+    return by_obj
+
+
 def clutter_seed(seed: int, split: str, index: int) -> int:
     """Seed of candidate clutter ``index`` of a split: disjoint ranges per split (1e6 per base seed)."""
     return seed * 1_000_000 + SPLIT_OFFSET[split] + index
@@ -245,9 +258,7 @@ def dynamics_unit(cfg: GenConfig, clutter: dict, directions: list[dict]) -> dict
     obs = Observation(clutter["points.npy"], clutter["labels.npy"])
     adj = clutter["adjacency.npy"].astype(bool)
     hops = graph_hops(adj)
-    by_obj = {d["json"]["object"]: d for d in directions}
-    if sorted(by_obj) != list(range(meta["n"])):
-        raise DatasetError(f"clutter {key}: directions records cover objects {sorted(by_obj)}, expected 0..{meta['n'] - 1}")
+    by_obj = _by_object(key, directions, meta["n"])
     dirs = by_obj[0]["directions.npy"]
     particles = {int(k): farthest_point_sample(obs.object_points(k), cfg.particles).astype(np.float32) for k in meta["visible"]}
     up = 0  # hemisphere_directions puts straight up first
@@ -316,9 +327,7 @@ def certificates_unit(cfg: GenConfig, clutter: dict, directions: list[dict], gra
     meta = clutter["json"]
     key, seed, n = clutter["__key__"], meta["seed"], meta["n"]
     spec = ClutterSpec.from_json(meta["clutter"])
-    by_obj = {d["json"]["object"]: d for d in directions}
-    if sorted(by_obj) != list(range(n)):
-        raise DatasetError(f"clutter {key}: directions records cover objects {sorted(by_obj)}, expected 0..{n - 1}")
+    by_obj = _by_object(key, directions, n)
     tr = np.stack([by_obj[i]["translation.npy"] for i in range(n)]).astype(np.float64)
     ro = np.stack([by_obj[i]["rotation.npy"] for i in range(n)]).astype(np.float64)
     target = int(graph["json"]["target"])
@@ -526,7 +535,7 @@ def _parent_jobs(stage: str, parents: dict[str, Dataset], split: str, first: int
     clutters = read_samples(parents["clutters"].shards("clutters", split))
     if first:
         clutters = itertools.islice(clutters, first)
-    if stage in ("dynamics", "certificates"):
+    if _reads_sweep(stage):
         groups = _group_by_clutter(read_samples(parents["directions"].shards("directions", split)))
         graphs = read_samples(parents["directions"].shards("graphs", split)) if stage == "certificates" else None
         for c in clutters:
@@ -588,7 +597,7 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
         if stage == "certificates" and cfg.labels < 2:
             raise ValueError(f"certificates need label rule 2 parents (1.0.0 releases and later); {parents['clutters'].ref} "
                              f"was made with label rule {cfg.labels}: {LABEL_RULES[cfg.labels]}")
-        if stage in ("dynamics", "certificates"):
+        if _reads_sweep(stage):
             lin = {(p["name"], p["version"], p["manifest_sha256"]) for p in parents["directions"].manifest["lineage"]}
             c = parents["clutters"]
             if (c.name, c.version, c.manifest_sha256) not in lin:
@@ -643,10 +652,10 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
             else:
                 if split not in parents["clutters"].manifest["splits"] or (cfg.split and split != cfg.split):
                     continue
-                if stage in ("dynamics", "certificates") and split not in parents["directions"].manifest["splits"]:
+                if _reads_sweep(stage) and split not in parents["directions"].manifest["splits"]:
                     continue  # the directions dataset covers one split only
                 jobs = _parent_jobs(stage, parents, split, cfg.first)
-                src = parents["directions"] if stage in ("dynamics", "certificates") else parents["clutters"]
+                src = parents["directions"] if _reads_sweep(stage) else parents["clutters"]
                 total = src.manifest["splits"][split]["clutters"]
                 needed, total = None, min(total, cfg.first) if cfg.first else total
             units = _Units(work, split)

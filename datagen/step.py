@@ -60,17 +60,15 @@ def retrieve(sim: Sim, k: int, direction: np.ndarray, pull: PullConfig = PullCon
     """Object k pulled kinematically along ``direction`` (until clear), held, taken away, settled."""
     before = sim.poses()
     distance = sim.pull(k, direction, pull)
-    held = sim.poses()
     if pull.measured_held:
+        held = sim.poses()
         return Retrieval(before, held, held, distance)
-    sim.remove(k)
-    sim.step_awake(pull.settle)
-    return Retrieval(before, held, sim.poses(), distance)
+    return dataclasses.replace(settle_after(sim, before, k, True, pull), distance=distance)
 
 
 def settle_after(sim: Sim, before: np.ndarray, k: int, taken: bool, pull: PullConfig = PullConfig()) -> Retrieval:
-    """The end of a step whose motion was not a kinematic pull (the gripper's): object k taken away
-    when ``taken``, then the scene settles as after a pull."""
+    """The end of every step (after a kinematic pull, or the gripper's motion): object k taken away
+    when ``taken``, then the scene settles."""
     held = sim.poses()
     if taken:
         sim.remove(k)

@@ -213,12 +213,11 @@ class SolverPolicy(Policy):
         movers, then the least summed P(moved)."""
         th = self.cfg.threshold
         own = [(k, int(j), d) for j in neighbours(k)]
-        if own:
-            p = np.asarray(dynamics(own), float).reshape(-1)
-            self._queries += len(own)
-            if not (p > th).any():
-                return k, d
-        else:
+        if not own:
+            return k, d
+        p = np.asarray(dynamics(own), float).reshape(-1)
+        self._queries += len(own)
+        if not (p > th).any():
             return k, d
         movers = [q[1] for q, pk in zip(own, p) if pk > th]
         options = []

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..datagen.certify import TRACKS
 from ..datasets.manifest import write_json_atomic
 from .failures import KINDS, failure_cell, failure_counts
 from .paper import paper_cell
@@ -33,7 +34,6 @@ METRICS = [
     ("time_s", "time/episode (s)", 2, lambda r: r["time_s"]["total"]),
 ]
 PAIRED = [("success_rate", True), ("displacement_cm", False)]
-TRACKS = ("all", "standard", "hard")
 REFERENCE = "ours"
 
 
@@ -142,10 +142,6 @@ def plan_lengths(per: dict[str, dict[str, dict]], seed: int = 0) -> dict[str, di
     return out
 
 
-def _cell(iv: Interval, digits: int) -> str:
-    return iv.fmt(digits) if iv.n else "–"
-
-
 def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
     lines = [f"# Report: {report['run']}", "",
              "Every cell: mean [95% bootstrap CI] over the episodes (n in the episodes column; steps over the episodes "
@@ -165,7 +161,7 @@ def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
                 row = s["summary"]["methods"][m]
                 cells = [m, str(row["episodes"])]
                 for key, _, digits, _ in METRICS:
-                    cells.append(_cell(row[key], digits))
+                    cells.append(row[key].fmt(digits))
                     if paper and key in ("success_rate", "displacement_cm", "steps_common"):
                         cells.append(paper_cell(key, m, scenario))
                 lines.append("| " + " | ".join(cells) + " |")
@@ -223,19 +219,19 @@ def plots(report: dict, out: Path) -> list[Path]:
     paths = []
     scenarios = list(report["scenarios"])
     tracks = list(dict.fromkeys(t for s in report["scenarios"].values() for t in s))
+    empty = Interval(float("nan"), float("nan"), float("nan"), 0)
     for track in tracks:
-        methods = list(dict.fromkeys(m for s in scenarios for m in report["scenarios"][s].get(track, {}).get("summary", {}).get("methods", {})))
+        rows = {s: report["scenarios"][s][track]["summary"]["methods"] for s in scenarios if track in report["scenarios"][s]}
+        methods = list(dict.fromkeys(m for r in rows.values() for m in r))
         for key, title, _, _ in METRICS[:5]:
-            fig, ax = plt.subplots(figsize=(1.6 + 0.45 * len(methods) * len(scenarios), 3.4), dpi=100)
+            fig, ax = plt.subplots(figsize=(max(4.8, 1.6 + 0.45 * len(methods) * len(scenarios)), 3.4), dpi=100)
             w = 0.8 / max(1, len(methods))
             for k, m in enumerate(methods):
-                ivs = [report["scenarios"][s].get(track, {}).get("summary", {}).get("methods", {}).get(m, {}).get(key)
-                       for s in scenarios]
-                mean = np.array([iv.mean if iv is not None and iv.n else np.nan for iv in ivs])
-                lo = np.array([iv.mean - iv.low if iv is not None and iv.n else 0 for iv in ivs])
-                hi = np.array([iv.high - iv.mean if iv is not None and iv.n else 0 for iv in ivs])
+                ivs = [rows.get(s, {}).get(m, {}).get(key, empty) for s in scenarios]
+                mean = np.array([iv.mean if iv.n else 0.0 for iv in ivs])
+                err = [[iv.mean - iv.low if iv.n else 0 for iv in ivs], [iv.high - iv.mean if iv.n else 0 for iv in ivs]]
                 x = np.arange(len(scenarios)) + (k - (len(methods) - 1) / 2) * w
-                ax.bar(x, np.nan_to_num(mean), w, yerr=[lo, hi], capsize=2, label=m)
+                ax.bar(x, mean, w, yerr=err, capsize=2, label=m)
             ax.set_xticks(np.arange(len(scenarios)), scenarios)
             ax.set_ylabel(title)
             ax.set_title(f"{title}, {track} track, 95% CI" if track != "all" else f"{title}, 95% CI", fontsize=9)
@@ -259,8 +255,8 @@ def finish_chart(fig, ax, n_methods: int, path: Path) -> Path:
 def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: bool = False, reference: str = REFERENCE) -> dict:
     """The report's figures. ``track``: ``all``, ``standard``, ``hard``, or ``auto`` (all, plus each
     track the records carry a certificate for)."""
-    if track not in TRACKS + ("auto",):
-        raise ValueError(f"track {track!r} must be one of auto, {', '.join(TRACKS)}")
+    if track not in ("auto", "all", *TRACKS):
+        raise ValueError(f"track {track!r} must be one of auto, all, {', '.join(TRACKS)}")
     data = load_run(run)
     methods = sorted({m for per in data.values() for m in per})
     if reference not in methods:
@@ -268,7 +264,7 @@ def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: 
     rep = {"run": str(run), "reference": reference, "scenarios": {}}
     for scenario, per in data.items():
         seen = {_track_of(r) for recs in per.values() for r in recs.values()}
-        have = [t for t in ("standard", "hard") if t in seen]
+        have = [t for t in TRACKS if t in seen]
         if track != "auto":
             tracks = [track]
         elif len(seen) == 1 and have:  # every episode is on one track: one section, named by it

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..datagen.certify import TRACKS
 from ..datagen.clutter import ClutterSpec
 from ..datagen.probe import direction_rank, hemisphere_directions, probe
 from ..datasets.loaders import load_episodes
@@ -59,7 +60,7 @@ class ProbeCache:
         self.rollouts = 0
 
     def __call__(self, env: RetrievalEnv, i: int, d: np.ndarray):
-        key = (env.state_key(), int(i), np.asarray(d, np.float64).round(9).tobytes())
+        key = env.probe_key(i, d)
         if key not in self.data:
             self.data[key] = probe(env.geoms, env.poses(), int(i), np.asarray(d, float), env.present, env.cfg.pull)
             self.rollouts += 1
@@ -472,7 +473,7 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
                               checks, workers, executor, solver)
 
 
-TRACK_CHOICES = ("all", "standard", "hard")
+TRACK_CHOICES = ("all", *TRACKS)
 
 
 def load_certificates(ds, split: str, store=None, required: bool = False) -> tuple[dict[str, dict], str | None]:
@@ -504,13 +505,11 @@ def visibility_warnings(spec: ClutterSpec, target: int, cfg: EpisodeConfig = Epi
     """Sentences about what the episode's first observation cannot show: the target without a visible
     point, or a hidden object touching it (resting on it or under it), which a view-based method
     cannot ask about."""
-    from ..datagen.observe import observe, visible_points
+    from ..datagen.observe import visible_points
     from ..datagen.sim import Sim
 
     env = RetrievalEnv(spec, target, cfg, seed)
-    obs = observe(cfg.observation, env.geoms, env.poses(), env.present, cfg.camera, cfg.num_points, seed * 1000,
-                  cfg.depth_noise, cfg.views)
-    points = visible_points(obs.labels, env.n)
+    points = visible_points(env.observe().labels, env.n)  # the episode's own first observation
     out = []
     if points[target] == 0:
         out.append(f"the target, object {target}, has no visible point in the first observation: view-based methods cannot see it")
