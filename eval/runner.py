@@ -379,6 +379,7 @@ def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
             if rec is not None:
                 rrd = (Path(tmp) / "e.rrd").read_bytes()
         r["checkpoints"] = {a: job["checkpoints"][a] for a in METHODS[m].needs}
+        r["max_steps"] = cfg.max_steps
         out.append((r, rrd))
     return out
 
@@ -444,7 +445,9 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
     ``track``: ``standard`` or ``hard`` keeps the clutters of that track of the release's
     certificates (``<scenario>-certificates`` at the dataset's version); ``all`` keeps every clutter.
     Whenever the certificates exist, every episode record carries its clutter's ``certificate``
-    (track, plan length), so a report can split any run by track.
+    (track, plan length), so a report can split any run by track, and an episode whose certified
+    plan is longer than ``cfg.max_steps`` runs with the plan's length as its step limit (each record
+    carries its ``max_steps``).
     """
     ds = data if not isinstance(data, (str, Path)) else open_dataset(data, store=store)
     if episodes is not None and (not isinstance(episodes, int) or episodes < 1):
@@ -573,7 +576,11 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
             else:
                 todo.append(m)
         if todo:
-            jobs.append({"episode": ep, "methods": todo, "clutter": clutter, "target": target, "cfg": cfg, "checks": checks,
+            # a certified plan longer than the step limit gets the steps it needs: a certified episode
+            # never fails for the limit alone
+            plan = source.get("certificate_of", {}).get(ep, {}).get("plan_length") or 0
+            ep_cfg = dataclasses.replace(cfg, max_steps=plan) if plan > cfg.max_steps else cfg
+            jobs.append({"episode": ep, "methods": todo, "clutter": clutter, "target": target, "cfg": ep_cfg, "checks": checks,
                          "checkpoints": checkpoints, "rerun": rerun, "threads": 1 if workers > 1 else None,
                          "solver": solver})
     bar = tqdm(total=len(eps) * len(methods), initial=len(records), desc=f"eval {source['dataset']}", unit="episode",

@@ -56,3 +56,26 @@ def test_steps_are_averaged_over_episodes_every_compared_method_solved():
     assert a["naive"]["common_episodes"] == 0 and a["oracle"]["common_episodes"] == 1
     only_bounds = aggregate([r for r in records if r["method"] in ("oracle", "naive")], ["oracle", "naive"])
     assert only_bounds["oracle"]["common_episodes"] == 0
+
+
+def test_a_certified_plan_longer_than_the_step_limit_gets_its_steps(tiny, tiny_store, tmp_path):
+    """An episode of a release with certificates never fails for the step limit alone: its limit is
+    at least the certified plan's length, and each record says which limit it ran under."""
+    import shutil
+
+    from clutterbench.datagen.episode import EpisodeConfig
+    from clutterbench.datagen.pipeline import GenConfig, generate_stage
+    from clutterbench.datasets.shards import read_samples
+
+    store = tmp_path / "store"
+    shutil.copytree(tiny_store, store)  # the session's store stays without certificates
+    d = tiny["directions"]
+    parents = {"clutters": tiny["clutters"], "directions": d}
+    certs = generate_stage("certificates", GenConfig(certify_rollouts=60, split="test"), d.version, store, parents, progress=False)
+    (cert,) = [r["json"] for r in read_samples(certs.shards("certificates", "test"))]
+    assert cert["certified"] and cert["plan_length"] >= 2, cert
+    r = evaluate(f"{d.name}@{d.version}", ["oracle"], tmp_path / "run", cfg=EpisodeConfig(max_steps=1), store=store,
+                 progress=False, rerun=False)
+    (rec,) = r["records"]
+    assert rec["certificate"]["plan_length"] == cert["plan_length"] and rec["max_steps"] == cert["plan_length"]
+    assert rec["success"], "the oracle replays a safe plan within the certificate's length"
