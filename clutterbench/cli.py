@@ -658,7 +658,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quiet", action="store_true", help="no progress bars")
     e.set_defaults(fn=cmd_eval)
 
-    r = sub.add_parser("report", help="tables with 95% CIs and paired tests from an eval run (finished or partial)",
+    r = sub.add_parser("report", help="tables with 95%% CIs and paired tests from an eval run (finished or partial)",
                        description="Read the episode records of an eval run folder and write report.md, report.csv, "
                                    "report.json and report-plots/: every metric with its 95% bootstrap CI over episodes, "
                                    "and ours against every other method on the same episodes (paired bootstrap, McNemar's "

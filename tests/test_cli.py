@@ -5,18 +5,33 @@ import sys
 
 import pytest
 
-from clutterbench.cli import main
+from clutterbench.cli import build_parser, main
 
-SUBCOMMANDS = ["datagen", "datagen clutters", "datagen directions", "datagen dynamics", "datagen grasps", "datagen all",
-               "datagen regenerate", "data", "train", "eval", "view", "zoo", "demo"]
+def _commands(parser, prefix=()):
+    """Every command path of the parser: (), ("datagen",), ("datagen", "clutters"), ..."""
+    import argparse
+
+    yield prefix
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _commands(sub, (*prefix, name))
+
+
+SUBCOMMANDS = [" ".join(c) for c in _commands(build_parser())]
+
+
+def test_every_command_is_covered():
+    assert {"", "datagen certify", "report", "data", "zoo", "scene"} <= set(SUBCOMMANDS)
 
 
 @pytest.mark.parametrize("cmd", SUBCOMMANDS)
 def test_help(cmd, capsys):
+    """`--help` works on the top level and on every subcommand (a stray % once broke the top level)."""
     with pytest.raises(SystemExit) as e:
         main([*cmd.split(), "--help"])
     assert e.value.code == 0
-    assert "usage: clutterbench " + cmd in capsys.readouterr().out
+    assert ("usage: clutterbench " + cmd).strip() in capsys.readouterr().out
 
 
 def test_console_script_runs():
