@@ -377,6 +377,10 @@ def cmd_eval(a) -> int:
         print(f"results: {Path(a.out) / 'results.md'}, {Path(a.out) / 'results.csv'}")
     if not a.no_rerun:
         print(f"recordings: {Path(a.out)}/**/recordings/<method>/<episode>.rrd (open one with `clutterbench view FILE`)")
+    if r["errors"]:
+        print(f"clutterbench eval: {len(r['errors'])} episode(s) raised and were counted as failed (tracebacks in their "
+              "episode records):\n" + "\n".join(f"  {e}" for e in r["errors"]), file=sys.stderr)
+        return 1
     return 0
 
 
@@ -724,8 +728,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"clutterbench {a.command}: error: {msg}", file=sys.stderr)
         return 2
     except Exception as e:  # dataset/checkpoint errors carry their own fix
+        from .datagen.pipeline import WorkerDied
         from .datasets.manifest import DatasetError
         from .zoo.checkpoint import CheckpointError
+
+        if isinstance(e, WorkerDied):
+            print(f"clutterbench {a.command}: error: {e}", file=sys.stderr)
+            return 1
 
         if isinstance(e, (DatasetError, CheckpointError)):
             print(f"clutterbench {a.command}: error: {e}", file=sys.stderr)

@@ -367,19 +367,55 @@ class SerialExecutor:
         """Nothing to release: jobs run in this process (serial) or belong to the Ray cluster."""
 
 
-class PoolExecutor:
-    """A local process pool (the default for ``workers > 1``)."""
+class WorkerDied(RuntimeError):
+    """The local pool's worker processes kept dying; the message says how to resume."""
 
-    def __init__(self, workers: int):
+
+class PoolExecutor:
+    """A local process pool (the default for ``workers > 1``). A worker process that dies (killed, out
+    of memory) breaks the whole pool; the pool is then started again and every job not yet finished
+    is resubmitted, at most ``restarts`` times. Jobs must be safe to run twice (every unit and episode
+    job is: deterministic, written atomically)."""
+
+    def __init__(self, workers: int, restarts: int = 3):
+        self.workers, self.restarts_left = workers, restarts
+        self.pool = self._start()
+        self.pending: list[list] = []  # [fn, args, future] of every job whose result was not read yet
+
+    def _start(self):
         from concurrent.futures import ProcessPoolExecutor
 
-        self.pool = ProcessPoolExecutor(workers)
+        return ProcessPoolExecutor(self.workers)
 
     def submit(self, fn, *args):
-        return self.pool.submit(fn, *args)
+        handle = [fn, args, self.pool.submit(fn, *args)]
+        self.pending.append(handle)
+        return handle
 
     def result(self, handle):
-        return handle.result()
+        from concurrent.futures.process import BrokenProcessPool
+
+        while True:
+            try:
+                out = handle[2].result()
+            except BrokenProcessPool:
+                if self.restarts_left <= 0:
+                    raise WorkerDied("worker processes died repeatedly (killed, or out of memory?); the finished work is "
+                                       "kept: rerun the same command to resume, perhaps with fewer --workers") from None
+                self._restart()
+                continue
+            self.pending.remove(handle)
+            return out
+
+    def _restart(self):
+        print("clutterbench: a worker process died; restarting the pool and resubmitting the unfinished jobs",
+              file=sys.stderr)
+        self.restarts_left -= 1
+        redo = [h for h in self.pending if not (h[2].done() and not h[2].cancelled() and h[2].exception() is None)]
+        self.pool.shutdown(wait=False, cancel_futures=True)  # the jobs finished before the breakage keep their results
+        self.pool = self._start()
+        for h in redo:
+            h[2] = self.pool.submit(h[0], *h[1])
 
     def shutdown(self):
         self.pool.shutdown(cancel_futures=True)

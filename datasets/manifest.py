@@ -8,6 +8,7 @@ so a directory with a manifest is a complete dataset.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -21,11 +22,24 @@ class DatasetError(RuntimeError):
     """A dataset is missing, incomplete, corrupt or of the wrong format; the message names the fix."""
 
 
+def _strict(obj):
+    """NaN and infinities become null, so that every strict JSON reader (Node, jq, Go) parses the file."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    return obj
+
+
 def write_json_atomic(path: str | os.PathLike, obj) -> None:
+    """Strict JSON (NaN written as null), under a temporary name renamed into place: a reader sees the
+    old file or the whole new one, also with several writers."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".partial")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.partial")
     with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, sort_keys=True)
+        json.dump(_strict(obj), f, indent=2, sort_keys=True, allow_nan=False)
         f.write("\n")
         f.flush()
         os.fsync(f.fileno())

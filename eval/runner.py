@@ -23,6 +23,7 @@ import csv
 import dataclasses
 import io
 import json
+import os
 import sys
 import tempfile
 import time
@@ -175,10 +176,25 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
         "step_records": steps, "episode_config": _cfg_json(cfg), "checks": dataclasses.asdict(checks),
         "grasp_planner": getattr(grasps, "name", None),
     }
+    record["failure"] = failure_reason(record)
     if recorder is not None:
         recorder.close(f"{policy.name}: success={record['success']} steps={record['steps']} "
                        f"displacement={record['displacement_cm']:.2f} cm")
     return record
+
+
+def failure_reason(record: dict) -> str | None:
+    """Why an episode failed, in one sentence (None when it succeeded): the first step that moved
+    another object, a grasp that did not hold, or the step limit."""
+    if record["success"]:
+        return None
+    for k, s in enumerate(record["step_records"]):
+        if s["moved"]:
+            return (f"step {k + 1} (object {s['obj']} along {np.round(s['direction'], 2).tolist()}) moved object(s) "
+                    f"{', '.join(map(str, s['moved']))}")
+        if not s.get("retrieved", True):
+            return f"step {k + 1}: object {s['obj']} was not retrieved ({(s.get('grasp') or {}).get('reason', 'no grasp')})"
+    return f"the target was still in the pile after {record['steps']} steps (the step limit)"
 
 
 def _error_record(method: str, job: dict, spec: ClutterSpec, error: str) -> dict:
@@ -189,7 +205,7 @@ def _error_record(method: str, job: dict, spec: ClutterSpec, error: str) -> dict
             "direction_success": None, "grasp_failures": None, "probe_rollouts": 0,
             "time_s": {"total": 0.0, "setup": 0.0, "observe": 0.0, "plan": 0.0, "act": 0.0, "checks": 0.0},
             "step_records": [], "episode_config": _cfg_json(job["cfg"]), "checks": dataclasses.asdict(job["checks"]),
-            "grasp_planner": None, "error": error}
+            "grasp_planner": None, "error": error, "failure": f"the method raised {error.strip().splitlines()[-1]}"}
 
 
 def _failed_step(env: RetrievalEnv, action):
@@ -360,6 +376,10 @@ def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
     cache = ProbeCache()
     out = []
     for m in job["methods"]:
+        done = _finished(job, m)
+        if done is not None:  # a resubmitted job (its worker died): this method's episode was written before
+            out.append(done)
+            continue
         policy = create_method(m, models, job["solver"])
         rrd = None
         with tempfile.TemporaryDirectory(prefix="clutterbench-rrd-") as tmp:
@@ -378,10 +398,111 @@ def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
                 r, rec = _error_record(m, job, spec, traceback.format_exc()), None
             if rec is not None:
                 rrd = (Path(tmp) / "e.rrd").read_bytes()
-        r["checkpoints"] = {a: job["checkpoints"][a] for a in METHODS[m].needs}
         r["max_steps"] = cfg.max_steps
+        if job.get("certificate"):
+            r["certificate"] = job["certificate"]
+        r["inputs"], r["inputs_sha256"] = job["inputs"][m], _sha256_json(job["inputs"][m])
+        r["checkpoints"] = {a: v["name"] for a, v in r["inputs"]["checkpoints"].items()}
+        if job.get("out") and Path(job["out"]).is_dir():  # at once: a kill later in the job keeps this method's episode
+            _write_episode(Path(job["out"]), r, rrd)
         out.append((r, rrd))
     return out
+
+
+def _finished(job: dict, m: str) -> tuple[dict, bytes | None] | None:
+    """The episode of method ``m`` that an earlier try of this job wrote, when its inputs match."""
+    if not job.get("out"):
+        return None
+    path = Path(job["out"]) / "episodes" / m / f"{job['episode']}.json"
+    if not path.is_file():
+        return None
+    rec = json.loads(path.read_text())
+    if rec.get("inputs_sha256") != _sha256_json(job["inputs"][m]):
+        return None
+    rrd = path.parent.parent.parent / "recordings" / m / f"{job['episode']}.rrd"
+    return rec, (rrd.read_bytes() if rrd.is_file() else None)
+
+
+def _write_episode(out: Path, r: dict, rrd: bytes | None) -> None:
+    """The recording first, then the record: an episode counts as done only with both in place."""
+    m, ep = r["method"], r["episode"]
+    if rrd is not None:
+        p = out / "recordings" / m / f"{ep}.rrd"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(p.name + f".{os.getpid()}.partial")
+        tmp.write_bytes(rrd)
+        tmp.replace(p)
+    path = out / "episodes" / m / f"{ep}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(path, r)
+
+
+def _sha256_json(obj) -> str:
+    import hashlib
+
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _method_archs(method: str, checkpoints: dict[str, str]) -> list[str]:
+    """The checkpoints a method's episode depends on: its own, plus the grasp planner's."""
+    return [a for a in checkpoints if a in METHODS[method].needs or a == "affordance"]
+
+
+def episode_inputs(method: str, episode: str, clutter: dict, target: int, cfg: EpisodeConfig, checks: "ChecksConfig",
+                   solver: SolverConfig, checkpoints: dict[str, dict], grasp_planner: str | None) -> dict:
+    """Everything a finished episode was made from; its sha256 keys the episode for resume."""
+    from .. import __version__
+
+    return {"method": method, "episode": episode, "clutter_sha256": _sha256_json(clutter), "target": int(target),
+            "episode_config": _cfg_json(cfg), "checks": dataclasses.asdict(checks), "solver": dataclasses.asdict(solver),
+            "checkpoints": checkpoints, "grasp_planner": grasp_planner, "code_version": __version__}
+
+
+def _check_resume(path: Path, rec: dict, inputs: dict) -> None:
+    """A finished episode is read back only when it was made from the same inputs; otherwise the
+    run is refused, naming the first input that differs."""
+    if rec.get("inputs_sha256") == _sha256_json(inputs):
+        return
+    old = rec.get("inputs")
+    if not isinstance(old, dict):
+        raise ValueError(f"{path} was written by a clutterbench that did not record its inputs, so it cannot be resumed; "
+                         "choose another --out")
+    key = next((k for k in inputs if old.get(k) != inputs[k]), None)
+    what = f"a different {key} ({_short(old.get(key))} there, {_short(inputs[key])} now)" if key else "different inputs"
+    raise ValueError(f"{path.parent.parent.parent} holds {rec.get('method')} on {rec.get('episode')} made from {what}; "
+                     "resume it with the same settings or choose another --out")
+
+
+def _short(v) -> str:
+    t = json.dumps(v, sort_keys=True)
+    return t if len(t) <= 80 else t[:77] + "..."
+
+
+def provenance() -> dict:
+    """Where a run came from: the command line, the time, the git commit of the code and the versions
+    of the packages that decide its numbers."""
+    import datetime
+    import importlib.metadata as md
+    import subprocess
+
+    def version(p):
+        try:
+            return md.version(p)
+        except md.PackageNotFoundError:
+            return None
+
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10).stdout.strip() or None
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here, capture_output=True,
+                                    text=True, timeout=10).stdout.strip()) if commit else None
+    except (OSError, subprocess.SubprocessError):
+        commit = dirty = None
+    return {"command": [Path(sys.argv[0]).name, *sys.argv[1:]],
+            "written_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "git_commit": commit, "git_dirty": dirty,
+            "packages": {p: version(p) for p in ("clutterbench", "sapien", "torch", "torch-geometric", "numpy", "trimesh",
+                                                 "webdataset", "rerun-sdk")}}
 
 
 def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: str | None = None,
@@ -547,20 +668,18 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     out.mkdir(parents=True, exist_ok=True)
+    for p in [*out.glob("episodes/*/*.partial"), *out.glob("recordings/*/*.partial"), *out.glob("*.partial")]:
+        p.unlink()  # left by a killed run; never read
+    from ..zoo.checkpoint import checkpoint_identity
+
+    ids = {a: checkpoint_identity(ref) for a, ref in checkpoints.items()}
+    planner = ("affordance" if "affordance" in checkpoints else "top") if cfg.execution == "gripper" else None
     resolved = {**{k: v for k, v in source.items() if k != "certificate_of"}, "methods": methods, "episodes": len(eps), "episode_config": _cfg_json(cfg),
-                "checks": dataclasses.asdict(checks), "solver": dataclasses.asdict(solver), "checkpoints": checkpoints,
+                "checks": dataclasses.asdict(checks), "solver": dataclasses.asdict(solver), "checkpoints": ids,
                 "checkpoint_data": {a: getattr(m, "checkpoint_config", {}).get("training", {}).get("data", "")
                                     for a, m in models.items()},
-                "grasp_planner": ("affordance" if "affordance" in checkpoints else "top") if cfg.execution == "gripper" else None}
-    old = out / "config.json"
-    if old.is_file():
-        prev = json.loads(old.read_text())
-        diff = [k for k in ("data", "episode_config", "checks", "solver", "checkpoints", "split", "track", "certificates")
-                if prev.get(k, "all" if k == "track" else None) != resolved.get(k, "all" if k == "track" else None)]
-        if diff:
-            raise ValueError(f"{out} holds a run with a different {diff[0]}; resume it with the same settings or choose another --out")
-    write_json_atomic(out / "config.json", resolved)
-
+                "grasp_planner": planner, "provenance": provenance()}
+    # no run-level check: every finished episode is checked against its own inputs below
     from tqdm import tqdm
 
     from ..datagen.pipeline import make_executor
@@ -568,21 +687,27 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
     records: dict[tuple[str, str], dict] = {}
     jobs = []
     for ep, clutter, target in eps:
-        todo = []
+        # a certified plan longer than the step limit gets the steps it needs: a certified episode
+        # never fails for the limit alone
+        cert = source.get("certificate_of", {}).get(ep)
+        plan = (cert or {}).get("plan_length") or 0
+        ep_cfg = dataclasses.replace(cfg, max_steps=plan) if plan > cfg.max_steps else cfg
+        todo, inputs = [], {}
         for m in methods:
+            inputs[m] = episode_inputs(m, ep, clutter, target, ep_cfg, checks, solver,
+                                       {a: ids[a] for a in _method_archs(m, checkpoints)}, planner)
             path = out / "episodes" / m / f"{ep}.json"
             if path.is_file():
-                records[(m, ep)] = json.loads(path.read_text())
+                rec = json.loads(path.read_text())
+                _check_resume(path, rec, inputs[m])
+                records[(m, ep)] = rec
             else:
                 todo.append(m)
         if todo:
-            # a certified plan longer than the step limit gets the steps it needs: a certified episode
-            # never fails for the limit alone
-            plan = source.get("certificate_of", {}).get(ep, {}).get("plan_length") or 0
-            ep_cfg = dataclasses.replace(cfg, max_steps=plan) if plan > cfg.max_steps else cfg
             jobs.append({"episode": ep, "methods": todo, "clutter": clutter, "target": target, "cfg": ep_cfg, "checks": checks,
                          "checkpoints": checkpoints, "rerun": rerun, "threads": 1 if workers > 1 else None,
-                         "solver": solver})
+                         "solver": solver, "inputs": inputs, "certificate": cert, "out": str(out.resolve())})
+    write_json_atomic(out / "config.json", resolved)  # after every finished episode passed its check
     bar = tqdm(total=len(eps) * len(methods), initial=len(records), desc=f"eval {source['dataset']}", unit="episode",
                disable=not progress, file=sys.stderr)
     ex = make_executor(executor, workers)
@@ -590,34 +715,23 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
         handles = [ex.submit(_episode_job, j) for j in jobs]
         for h in handles:
             for r, rrd in ex.result(h):
-                m, ep = r["method"], r["episode"]
-                if rrd is not None:
-                    p = out / "recordings" / m / f"{ep}.rrd"
-                    p.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = p.with_name(p.name + ".partial")
-                    tmp.write_bytes(rrd)
-                    tmp.replace(p)
-                path = out / "episodes" / m / f"{ep}.json"
-                path.parent.mkdir(parents=True, exist_ok=True)
-                if ep in source.get("certificate_of", {}):
-                    r["certificate"] = source["certificate_of"][ep]
-                write_json_atomic(path, r)  # last: an episode counts as done only with its recording in place
-                records[(m, ep)] = r
+                if not (out / "episodes" / r["method"] / f"{r['episode']}.json").is_file():  # a worker without our disk
+                    _write_episode(out, r, rrd)
+                records[(r["method"], r["episode"])] = r
                 bar.update(1)
     finally:
         ex.shutdown()
         bar.close()
     ordered = [records[(m, ep)] for ep, _, _ in eps for m in methods]
-    for r in ordered:
-        if r.get("error"):
-            print(f"clutterbench eval: warning: {r['method']} on {r['episode']} raised, counted as failed: "
-                  f"{r['error'].strip().splitlines()[-1]}", file=sys.stderr)
+    errors = [f"{r['method']} on {r['episode']}: {r['error'].strip().splitlines()[-1]}" for r in ordered if r.get("error")]
+    for e in errors:
+        print(f"clutterbench eval: warning: {e} (counted as failed; traceback in its episode record)", file=sys.stderr)
     agg = aggregate(ordered, methods)
     table = markdown_table(agg)
     write_json_atomic(out / "results.json", {"config": resolved, "metrics": agg})
     (out / "results.md").write_text(table + "\n")
     write_csv(out / "results.csv", csv_rows(agg, scenario))
-    return {"metrics": agg, "table": table, "records": ordered, "config": resolved}
+    return {"metrics": agg, "table": table, "records": ordered, "config": resolved, "errors": errors}
 
 
 def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path, version: str = "0.1.0",
@@ -630,11 +744,12 @@ def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path
     if not scenarios:
         raise ValueError("--scenarios must name at least one scenario")
     archs = needed_archs(methods, kw.get("cfg", EpisodeConfig()).execution, kw.get("with_affordance", True))
-    per, rows, sections = {}, [], []
+    per, rows, sections, errors = {}, [], [], []
     for s in scenarios:
         ck = resolve_checkpoints(archs, s, zoo_tag, checkpoint_overrides)
         r = evaluate(f"{s}-directions@{version}", methods, out / s, checkpoints=ck, **kw)
         per[s] = r["metrics"]
+        errors += [f"{s}: {e}" for e in r["errors"]]
         rows += csv_rows(r["metrics"], s)
         sections.append(f"### {s} ({r['config']['data']}, {r['config']['episodes']} {r['config']['split']} clutters)\n\n"
                         f"{r['table']}\n\ncheckpoints: " + ", ".join(f"{a}={v}" for a, v in ck.items()) + "\n")
@@ -644,7 +759,7 @@ def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path
     write_csv(out / "results.csv", rows)
     write_json_atomic(out / "results.json", {"scenarios": scenarios, "methods": methods, "metrics": per})
     pngs = bar_charts(per, out / "plots") if plots else []
-    return {"metrics": per, "markdown": md, "plots": [str(p) for p in pngs]}
+    return {"metrics": per, "markdown": md, "plots": [str(p) for p in pngs], "errors": errors}
 
 
 __all__ = ["ChecksConfig", "ProbeCache", "needed_archs", "pairs_possible", "aggregate", "evaluate", "evaluate_scenarios", "evaluate_spec", "markdown_table",

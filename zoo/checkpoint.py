@@ -81,3 +81,21 @@ def load_checkpoint(directory: str | os.PathLike) -> torch.nn.Module:
     model.eval()
     model.checkpoint_config = config
     return model
+
+
+def checkpoint_identity(ref: str | os.PathLike) -> dict:
+    """How a run names a checkpoint, independent of where the command ran: the zoo name as given, or
+    the folder's absolute path, with the sha256 of its weights (what decides its predictions)."""
+    import hashlib
+
+    ref = str(ref)
+    directory = Path(ref)
+    name = ref
+    if not directory.exists() and "/" not in ref and ref.count(".") == 1:
+        from .hub import resolve
+
+        directory = resolve(ref)
+    else:
+        name = str(directory.resolve())
+    digest = hashlib.sha256((directory / WEIGHTS).read_bytes()).hexdigest()
+    return {"name": name, "weights_sha256": digest}

@@ -45,3 +45,43 @@ def test_evaluator_runs_episodes_on_ray_like_locally(tiny, tmp_path):
         ray.shutdown()
     assert _outcome(remote["records"]) == _outcome(local["records"])
     assert len(list((tmp_path / "ray").glob("recordings/*/*.rrd"))) == 2
+
+
+def _dies_once(marker: str, value: int) -> int:
+    """A job whose first try kills its own worker process (as the OOM killer or a user would)."""
+    import os
+    import signal
+    from pathlib import Path
+
+    m = Path(marker)
+    if not m.exists():
+        m.write_text("died")
+        os.kill(os.getpid(), signal.SIGKILL)
+    return value * 10
+
+
+def test_a_killed_pool_worker_is_replaced_and_the_unfinished_jobs_resubmitted(tmp_path, capsys):
+    ex = make_executor("local", 2)
+    try:
+        handles = [ex.submit(_dies_once, str(tmp_path / "marker"), k) for k in range(6)]
+        assert [ex.result(h) for h in handles] == [0, 10, 20, 30, 40, 50]
+    finally:
+        ex.shutdown()
+    assert "a worker process died; restarting the pool" in capsys.readouterr().err
+
+
+def _always_dies() -> int:
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGKILL)
+    return 0
+
+
+def test_a_job_that_always_kills_its_worker_ends_with_one_sentence():
+    ex = make_executor("local", 2)
+    try:
+        with pytest.raises(RuntimeError, match="worker processes died repeatedly.*rerun the same command to resume"):
+            ex.result(ex.submit(_always_dies))
+    finally:
+        ex.shutdown()

@@ -137,12 +137,12 @@ def test_scenario_run_writes_tables_csv_charts_and_resumes(zoo_models, tiny_stor
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 2000
     assert len(list(out.glob("demo/recordings/*/*.rrd"))) == 3 and not list(out.glob("**/*.partial"))
     cfg = json.loads((out / "demo" / "config.json").read_text())
-    assert cfg["checkpoints"]["ldp-particle"] == refs["ldp-particle"]
+    assert cfg["checkpoints"]["ldp-particle"]["name"] == refs["ldp-particle"] and len(cfg["checkpoints"]["ldp-particle"]["weights_sha256"]) == 64
     # resume: finished episodes are read back, not rerun; other settings are refused
     mtimes = {p: p.stat().st_mtime_ns for p in out.glob("demo/episodes/*/*.json")}
     evaluate_scenarios(["demo"], methods, out, **kw)
     assert {p: p.stat().st_mtime_ns for p in out.glob("demo/episodes/*/*.json")} == mtimes
-    with pytest.raises(ValueError, match="holds a run with a different checks"):
+    with pytest.raises(ValueError, match="made from a different checks"):
         evaluate_scenarios(["demo"], methods, out, **{**kw, "checks": ChecksConfig(relation_sources=2, direction_q=3)})
     # the report reads the run folder: CIs, paired differences, the paper's tables, the failure attribution
     from clutterbench.cli import main
@@ -226,8 +226,22 @@ def test_an_unseen_target_and_a_raising_method_end_their_episode_only(zoo_models
     try:
         r = evaluate_spec(spec, 2, ["broken", "naive"], tmp_path / "run", progress=False, rerun=False,
                           checks=ChecksConfig(relation_sources=0, direction_q=0))
+        from clutterbench.cli import main
+
+        code = main(["eval", "--spec", "examples/cube-under-tray.json", "--target", "2", "--methods", "broken,naive",
+                     "--out", str(tmp_path / "cli"), "--quiet", "--no-rerun", "--zoo-tag", "demo"])
     finally:
         M.METHODS.pop("broken")
     by = {x["method"]: x for x in r["records"]}
     assert not by["broken"]["success"] and "this policy always fails" in by["broken"]["error"]
+    assert by["broken"]["failure"] == "the method raised RuntimeError: this policy always fails"
+    assert r["errors"] == ["broken on custom: RuntimeError: this policy always fails"]
     assert by["naive"]["success"] and "error" not in by["naive"]
+    assert code == 1, "the CLI finishes the other methods, then exits non-zero with a summary"
+    assert (tmp_path / "cli" / "episodes" / "naive" / "cube-under-tray.json").is_file()
+    # every registered method ends the unseen-target episode as a failure with a reason, none raises
+    every = [m for m in M.list_methods() if all(a in models for a in M.METHODS[m].needs)]
+    r = evaluate_spec(spec, 0, every, tmp_path / "all", progress=False, rerun=False, checkpoints=zoo_models[0],
+                      checks=ChecksConfig(relation_sources=0, direction_q=0))
+    assert len(every) >= 13 and r["errors"] == []
+    assert all(x["success"] or x["failure"] for x in r["records"])

@@ -1,0 +1,85 @@
+"""Runs cannot mix: every finished episode is keyed by the hash of all its inputs, a rerun with other
+inputs is refused naming what differs, and the outputs parse with strict JSON readers."""
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from clutterbench.cli import main
+
+SPEC = str(Path(__file__).resolve().parents[2] / "examples" / "cube-under-tray.json")
+
+
+def _eval(out, *extra):
+    return main(["eval", "--spec", SPEC, "--out", str(out), "--quiet", "--no-rerun", "--relation-sources", "0",
+                 "--direction-q", "0", *extra])
+
+
+def _strict(text):
+    def bad(c):
+        raise ValueError(f"non-standard JSON constant {c}")
+
+    return json.loads(text, parse_constant=bad)
+
+
+def test_a_rerun_with_another_target_is_refused_naming_the_target(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert _eval(out, "--target", "0", "--methods", "naive") == 0
+    rec_path = out / "episodes" / "naive" / "cube-under-tray.json"
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    capsys.readouterr()
+    assert _eval(out, "--target", "2", "--methods", "naive") == 2
+    err = capsys.readouterr().err
+    assert "naive on cube-under-tray made from a different target (0 there, 2 now)" in err, err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before, "a refused rerun writes nothing"
+    # the same inputs resume: naive is read back, a new method is added, a dropped one is no reason to refuse
+    assert _eval(out, "--target", "0", "--methods", "naive,oracle-up") == 0
+    assert rec_path.read_bytes() == before[rec_path]
+    assert _eval(out, "--target", "0", "--methods", "oracle-up") == 0
+    # another spec content under the same file name is another input too
+    spec = json.loads(Path(SPEC).read_text())
+    spec["poses"][2][0] = 0.3
+    moved = tmp_path / "cube-under-tray.json"
+    moved.write_text(json.dumps(spec))
+    assert main(["eval", "--spec", str(moved), "--out", str(out), "--quiet", "--no-rerun", "--target", "0",
+                 "--methods", "naive"]) == 2
+    assert "made from a different clutter_sha256" in capsys.readouterr().err
+
+
+def test_records_say_why_they_failed_and_every_output_is_strict_json(tmp_path):
+    out = tmp_path / "run"
+    assert _eval(out, "--target", "0", "--methods", "naive,oracle") == 0
+    naive = json.loads((out / "episodes" / "naive" / "cube-under-tray.json").read_text())
+    oracle = json.loads((out / "episodes" / "oracle" / "cube-under-tray.json").read_text())
+    assert not naive["success"] and naive["failure"].startswith("step 1 (object 0 along [0.0, 0.0, 1.0]) moved object(s) 1")
+    assert oracle["success"] and oracle["failure"] is None
+    assert len(naive["inputs_sha256"]) == 64 and naive["inputs"]["target"] == 0
+    for p in out.rglob("*.json"):
+        _strict(p.read_text())  # NaN (steps of a method that solved nothing) is written as null
+    res = _strict((out / "results.json").read_text())
+    assert res["metrics"]["naive"]["steps_common"] is None
+    prov = res["config"]["provenance"]
+    assert isinstance(prov["command"], list) and "git_commit" in prov and "git_dirty" in prov
+    assert prov["packages"]["sapien"] == "3.0.3" and prov["written_at"].endswith("+00:00")
+
+
+def test_write_json_atomic_writes_null_for_nan(tmp_path):
+    from clutterbench.datasets.manifest import write_json_atomic
+
+    write_json_atomic(tmp_path / "x.json", {"a": math.nan, "b": [1.0, math.inf], "c": {"d": -math.inf}})
+    assert _strict((tmp_path / "x.json").read_text()) == {"a": None, "b": [1.0, None], "c": {"d": None}}
+    assert not list(tmp_path.glob("*.partial"))
+
+
+def test_records_from_an_older_clutterbench_are_not_silently_resumed(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert _eval(out, "--target", "0", "--methods", "naive") == 0
+    p = out / "episodes" / "naive" / "cube-under-tray.json"
+    rec = json.loads(p.read_text())
+    del rec["inputs"], rec["inputs_sha256"]
+    p.write_text(json.dumps(rec))
+    capsys.readouterr()
+    assert _eval(out, "--target", "0", "--methods", "naive") == 2
+    assert "did not record its inputs" in capsys.readouterr().err
