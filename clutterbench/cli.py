@@ -331,22 +331,13 @@ def cmd_eval(a) -> int:
     kw = dict(solver=SolverConfig(threshold=a.threshold), episodes=a.episodes, cfg=cfg, rerun=not a.no_rerun, progress=not a.quiet, store=a.store, checks=checks,
               workers=a.workers, executor=a.executor, with_affordance=not a.no_affordance, track=a.track)
     if a.spec:
-        from .datagen.clutter import UnstableClutter, settle_spec, spec_from_user_json
         from .eval.runner import evaluate_spec, resolve_checkpoints
 
         if a.target is None:
             raise UsageError("--spec needs --target, the object id to retrieve")
         path = Path(a.spec)
-        try:
-            spec = spec_from_user_json(json.loads(path.read_text()), str(path))
-        except FileNotFoundError:
-            raise UsageError(f"clutter spec {path} does not exist") from None
-        except json.JSONDecodeError as e:
-            raise UsageError(f"clutter spec {path} is not valid JSON ({e.msg} at line {e.lineno})") from None
-        try:  # as `clutterbench scene` does: the episode starts from poses at which the rebuilt scene stays still
-            spec = settle_spec(spec, str(path))
-        except UnstableClutter as e:
-            raise UsageError(str(e)) from None
+        # as `clutterbench scene` does: the episode starts from poses at which the rebuilt scene stays still
+        _, spec, _, _ = load_user_spec(path, a.allow_move)
         if not a.target < len(spec.objects):
             raise UsageError(f"--target {a.target} is not an object id of {path}; expected 0..{len(spec.objects) - 1}")
         archs = needed_archs(methods, a.execution, not a.no_affordance)
@@ -415,11 +406,16 @@ def cmd_view(a) -> int:
     return subprocess.call(cmd)
 
 
-def cmd_scene(a) -> int:
+SETTLE_TOLERANCE = (0.01, 10.0)  # m, deg: how far settling may move a hand-written pose without --allow-move
+
+
+def load_user_spec(path: Path, allow_move: bool = False):
+    """A hand-written clutter spec, validated and settled: (written spec, settled spec, moves per
+    object in m and deg). A pose that settling moves beyond :data:`SETTLE_TOLERANCE` (an object
+    inside the table, floating, or overlapping another) is refused unless ``allow_move``."""
     from .datagen.clutter import UnstableClutter, settle_spec, spec_from_user_json
     from .datagen.sim import pose_change
 
-    path = Path(a.spec)
     try:
         raw = json.loads(path.read_text())
     except FileNotFoundError:
@@ -432,8 +428,21 @@ def cmd_scene(a) -> int:
     except UnstableClutter as e:
         raise UsageError(str(e)) from None
     dt, dr = pose_change(spec.poses, settled.poses)
+    dr = np.rad2deg(dr)
+    far = [k for k in range(len(dt)) if dt[k] > SETTLE_TOLERANCE[0] or dr[k] > SETTLE_TOLERANCE[1]]
+    if far and not allow_move:
+        k = far[0]
+        raise UsageError(f"{path}: settling moved object {k} ({spec.objects[k].category}) {dt[k] * 100:.1f} cm / {dr[k]:.1f} deg "
+                         f"from its written pose, more than {SETTLE_TOLERANCE[0] * 100:.0f} cm / {SETTLE_TOLERANCE[1]:.0f} deg "
+                         "(inside the table, floating, or overlapping another object?); fix the pose or pass --allow-move")
+    return spec, settled, dt, dr
+
+
+def cmd_scene(a) -> int:
+    path = Path(a.spec)
+    spec, settled, dt, dr = load_user_spec(path, a.allow_move)
     for k, o in enumerate(spec.objects):
-        print(f"  {k:2d} {o.category:8s} settled {dt[k] * 100:5.1f} cm / {np.rad2deg(dr[k]):5.1f} deg from the written pose")
+        print(f"  {k:2d} {o.category:8s} settled {dt[k] * 100:5.1f} cm / {dr[k]:5.1f} deg from the written pose")
     if a.out:
         from .datasets.manifest import write_json_atomic
 
@@ -629,6 +638,9 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--scenarios", help="comma-separated scenarios; episodes come from <scenario>-directions@--version")
     src.add_argument("--data", help="one directions dataset, NAME@VERSION or a directory")
     src.add_argument("--spec", help="a user-written clutter spec JSON (docs/clutter-spec.md); needs --target")
+    e.add_argument("--allow-move", action="store_true",
+                   help=f"with --spec: accept poses that settling moves more than {SETTLE_TOLERANCE[0] * 100:.0f} cm / "
+                        f"{SETTLE_TOLERANCE[1]:.0f} deg")
     e.add_argument("--target", type=_nonnegative("target"), help="with --spec: the object id to retrieve")
     e.add_argument("--version", default="0.1.0", help="dataset version for --scenarios (default: 0.1.0)")
     e.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
@@ -690,6 +702,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "which a rebuilt scene stays still, and print how far each object moved.")
     s.add_argument("spec", help="clutter spec JSON file")
     s.add_argument("--out", help="write the settled spec here")
+    s.add_argument("--allow-move", action="store_true",
+                   help=f"accept a spec that settling moves more than {SETTLE_TOLERANCE[0] * 100:.0f} cm / {SETTLE_TOLERANCE[1]:.0f} deg")
     s.set_defaults(fn=cmd_scene)
 
     z = sub.add_parser("zoo", help="list, inspect, pull and publish trained checkpoints",

@@ -11,7 +11,7 @@ import dataclasses
 
 import numpy as np
 
-from .objects import CATEGORIES, ObjectGeometry, ObjectSpec, build_geometry, sample_spec
+from .objects import CATEGORIES, ObjectGeometry, ObjectSpec, build_geometry, check_params, sample_spec
 from .sim import TABLE_HALF, Sim, pose_change, vec_to_pose
 
 
@@ -158,6 +158,10 @@ def spec_from_user_json(d, source: str = "clutter spec") -> ClutterSpec:
             raise ValueError(f"{source}: object {k} must be {{'category': ..., 'params': {{...}}}}, got {o!r}")
         spec = ObjectSpec(str(o["category"]), dict(o.get("params", {})))
         try:
+            check_params(spec.category, spec.params)
+        except ValueError as e:
+            raise ValueError(f"{source}: object {k} ({spec.category}): {e}") from None
+        try:
             build_geometry(spec)
         except KeyError as e:
             raise ValueError(f"{source}: object {k} ({spec.category}) is missing parameter {e}") from None
@@ -175,9 +179,9 @@ def spec_from_user_json(d, source: str = "clutter spec") -> ClutterSpec:
         if abs(qn - 1) > 1e-2:
             raise ValueError(f"{source}: pose {k} has a quaternion of norm {qn:.3f}; expected a unit quaternion (w, x, y, z)")
         v[3:] /= qn
-        if off_table(v[None])[0]:
+        if abs(v[0]) > TABLE_HALF[0] or abs(v[1]) > TABLE_HALF[1] or v[2] < 0:  # the object's centre over the table top
             raise ValueError(f"{source}: pose {k} at {v[:3].round(3).tolist()} is not above the table "
-                             f"(|x| <= {TABLE_HALF[0]}, |y| <= {TABLE_HALF[1]}, z >= 0)")
+                             f"(|x| <= {TABLE_HALF[0]}, |y| <= {TABLE_HALF[1]}, z >= 0 m for the object's centre)")
         specs.append(spec)
         out.append(v)
     return ClutterSpec(scenario=str(d.get("scenario", "custom")), seed=int(d.get("seed", 0)), objects=specs, poses=np.stack(out))

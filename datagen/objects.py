@@ -318,8 +318,67 @@ CATEGORIES: dict[str, Category] = {
 }
 
 
+# Every category takes these physical overrides besides its shape (``mesh`` too); unset, the category's own.
+MATERIAL_PARAMS = {"density": "kg/m^3, > 0", "friction": ">= 0"}
+MESH_PARAMS = ("path", "size", "density", "friction", "sha256", "category")
+_UNIT_RATIOS = ("base_ratio", "shoulder", "squash")  # fractions in (0, 1]
+
+
+def shape_params(category: str) -> dict[str, str]:
+    """The shape parameters of a procedural category and their form: ``"xyz"`` (three lengths in
+    metres) or ``"number"`` (one positive number; lengths in metres, angles in radians)."""
+    draw = CATEGORIES[category].sample(np.random.default_rng(0))
+    return {k: "xyz" if isinstance(v, list) else "number" for k, v in draw.items()}
+
+
+def _positive_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v)) and v > 0
+
+
+def check_params(category: str, params: dict) -> None:
+    """Refuse what a hand-written object's parameters cannot mean: unknown names, missing ones, values
+    that are not positive finite numbers (or three of them for a size), ratios outside (0, 1], a wall
+    thicker than its radius. The message names the parameter, its value and what was expected."""
+    if category == "mesh":
+        unknown = sorted(set(params) - set(MESH_PARAMS))
+        if unknown:
+            raise ValueError(f"unknown parameter {unknown[0]!r}; a mesh takes {', '.join(MESH_PARAMS)}")
+        if "path" not in params:
+            raise ValueError("missing parameter 'path' (the mesh file)")
+        if not _positive_number(params.get("size")):
+            raise ValueError(f"parameter 'size' must be one positive number (the longest extent in metres), got {params.get('size')!r}")
+        shape = {}
+    elif category not in CATEGORIES:
+        raise ValueError(f"unknown object category {category!r}; expected one of {sorted(CATEGORIES)} or 'mesh'")
+    else:
+        shape = shape_params(category)
+        unknown = sorted(set(params) - set(shape) - set(MATERIAL_PARAMS))
+        if unknown:
+            raise ValueError(f"unknown parameter {unknown[0]!r}; a {category} takes {', '.join([*shape, *MATERIAL_PARAMS])}")
+        missing = [k for k in shape if k not in params]
+        if missing:
+            raise ValueError(f"missing parameter {missing[0]!r}; a {category} takes {', '.join(shape)}")
+    for k, form in shape.items():
+        v = params[k]
+        if form == "xyz":
+            if not (isinstance(v, list) and len(v) == 3 and all(_positive_number(x) for x in v)):
+                raise ValueError(f"parameter {k!r} must be a list of three positive numbers (x, y, z in metres), got {v!r}")
+        elif not _positive_number(v):
+            raise ValueError(f"parameter {k!r} must be a positive number, got {v!r}")
+        elif k in _UNIT_RATIOS and v > 1:
+            raise ValueError(f"parameter {k!r} must be a fraction in (0, 1], got {v!r}")
+    if "thickness" in shape and "radius" in shape and params["thickness"] >= params["radius"]:
+        raise ValueError(f"parameter 'thickness' ({params['thickness']!r}) must be less than 'radius' ({params['radius']!r})")
+    if "density" in params and not _positive_number(params["density"]):
+        raise ValueError(f"parameter 'density' must be a positive number in kg/m^3, got {params['density']!r}")
+    f = params.get("friction", 0.5)
+    if not (isinstance(f, (int, float)) and not isinstance(f, bool) and np.isfinite(f) and f >= 0):
+        raise ValueError(f"parameter 'friction' must be a number >= 0, got {f!r}")
+
+
 def build_geometry(spec: ObjectSpec) -> ObjectGeometry:
-    """Turn a spec into geometry; unknown categories fail with the list of known ones.
+    """Turn a spec into geometry; unknown categories fail with the list of known ones. ``density`` and
+    ``friction`` in the params override the category's (generated objects never set them).
 
     Category ``mesh`` is a user mesh file (see :mod:`clutterbench.datagen.meshes`)."""
     if spec.category == "mesh":
@@ -333,7 +392,8 @@ def build_geometry(spec: ObjectSpec) -> ObjectGeometry:
     for part in parts:
         if not np.all(np.isfinite(part)) or len(part) < 4:
             raise ValueError(f"object {json.dumps(spec.to_json())} has a degenerate convex part")
-    geom = ObjectGeometry(category=cat.name, parts=parts, density=cat.density, friction=cat.friction)
+    geom = ObjectGeometry(category=cat.name, parts=parts, density=float(spec.params.get("density", cat.density)),
+                          friction=float(spec.params.get("friction", cat.friction)))
     if any(h.volume < 1e-9 for h in geom.hulls):
         raise ValueError(f"object {json.dumps(spec.to_json())} has a convex part of zero volume")
     return geom
