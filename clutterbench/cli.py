@@ -330,7 +330,7 @@ def cmd_eval(a) -> int:
 
     kw = dict(solver=SolverConfig(threshold=a.threshold), episodes=a.episodes, cfg=cfg, rerun=not a.no_rerun, progress=not a.quiet, store=a.store, checks=checks,
               workers=a.workers, executor=a.executor, with_affordance=not a.no_affordance, track=a.track)
-    if a.spec:
+    if a.spec is not None:
         from .eval.runner import evaluate_spec, resolve_checkpoints
 
         if a.target is None:
@@ -352,7 +352,7 @@ def cmd_eval(a) -> int:
         r = evaluate_spec(spec, a.target, methods, a.out, name=path.stem, checkpoints=ck, **kw)
         print(r["table"])
         print(f"results: {Path(a.out) / 'results.md'}, {Path(a.out) / 'results.csv'}")
-    elif a.scenarios:
+    elif a.scenarios is not None:
         scen = [s.strip() for s in a.scenarios.split(",") if s.strip()]
         r = evaluate_scenarios(scen, methods, a.out, version=a.version, checkpoint_overrides=overrides, zoo_tag=a.zoo_tag, **kw)
         print(r["markdown"])
@@ -416,12 +416,13 @@ def load_user_spec(path: Path, allow_move: bool = False):
     from .datagen.clutter import UnstableClutter, settle_spec, spec_from_user_json
     from .datagen.sim import pose_change
 
+    if not path.is_file():
+        raise UsageError(f"clutter spec {str(path)!r} " + ("is a directory; expected a JSON file" if path.is_dir() else "does not exist"))
     try:
         raw = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise UsageError(f"clutter spec {path} does not exist") from None
-    except json.JSONDecodeError as e:
-        raise UsageError(f"clutter spec {path} is not valid JSON ({e.msg} at line {e.lineno})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        where = f"{e.msg} at line {e.lineno}" if isinstance(e, json.JSONDecodeError) else "not UTF-8 text"
+        raise UsageError(f"clutter spec {path} is not valid JSON ({where})") from None
     spec = spec_from_user_json(raw, str(path))
     try:
         settled = settle_spec(spec, str(path))

@@ -67,7 +67,10 @@ def parse_ref(ref: str) -> tuple[str, str]:
     if not isinstance(ref, str) or ref.count("@") != 1:
         raise ValueError(f"dataset reference {ref!r} must look like NAME@VERSION, e.g. kitchen-clutters@0.1.0")
     name, version = ref.split("@")
-    return check_name(name), check_version(version)
+    try:
+        return check_name(name), check_version(version)
+    except ValueError as e:
+        raise ValueError(f"dataset reference {ref!r}: {e}") from None
 
 
 def is_ref(s: str) -> bool:
