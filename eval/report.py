@@ -28,6 +28,7 @@ METRICS = [
     ("success_rate", "success", 2, lambda r: float(r["success"])),
     ("displacement_cm", "displacement (cm)", 2, lambda r: r["displacement_cm"]),
     ("steps_common", "steps (common)", 2, lambda r: r["steps"]),
+    ("steps_solved", "steps (own successes)", 2, lambda r: r["steps"]),
     ("relation_success", "relation success", 2, lambda r: r.get("relation_success")),
     ("direction_success", "direction success", 2, lambda r: r.get("direction_success")),
     ("queries", "queries", 1, lambda r: r["queries"]),
@@ -112,6 +113,8 @@ def summarise(per: dict[str, dict[str, dict]], seed: int = 0, reference: str = R
             if key == "steps_common":
                 mine = [e for e in common if e in recs and (m in compared or recs[e]["success"])]
                 vals = [value(recs[e]) for e in mine]
+            elif key == "steps_solved":
+                vals = [value(r) for r in recs.values() if r["success"]]
             else:
                 vals = [value(r) for r in recs.values()]
             row[key] = bootstrap_mean(vals, seed=seed * 1000 + k)
@@ -145,7 +148,7 @@ def plan_lengths(per: dict[str, dict[str, dict]], seed: int = 0) -> dict[str, di
 def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
     lines = [f"# Report: {report['run']}", "",
              "Every cell: mean [95% bootstrap CI] over the episodes (n in the episodes column; steps over the episodes "
-             f"every compared method solved). Paired: {report['reference']} − method on the same episodes, [95% paired bootstrap CI], "
+             f"every compared method solved; steps (own successes) over the method's own). Paired: {report['reference']} − method on the same episodes, [95% paired bootstrap CI], "
              "McNemar's exact p for success; * marks a CI that excludes zero (for success, with p < 0.05 too).", ""]
     for scenario, tracks in report["scenarios"].items():
         for track, s in tracks.items():
@@ -223,7 +226,7 @@ def plots(report: dict, out: Path) -> list[Path]:
     for track in tracks:
         rows = {s: report["scenarios"][s][track]["summary"]["methods"] for s in scenarios if track in report["scenarios"][s]}
         methods = list(dict.fromkeys(m for r in rows.values() for m in r))
-        for key, title, _, _ in METRICS[:5]:
+        for key, title, _, _ in METRICS[:6]:
             fig, ax = plt.subplots(figsize=(max(4.8, 1.6 + 0.45 * len(methods) * len(scenarios)), 3.4), dpi=100)
             w = 0.8 / max(1, len(methods))
             for k, m in enumerate(methods):

@@ -163,7 +163,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
     dirs = [s["direction_check"]["ok"] for s in steps if s["direction_check"] is not None]
     record = {
         "episode": episode, "method": policy.name, "seed": seed, "clutter_seed": spec.seed, "target": target,
-        "n_objects": env.n, "success": bool(env.success), "target_retrieved": bool(env.target_retrieved),
+        "n_objects": env.n, "categories": [o.category for o in spec.objects], "success": bool(env.success), "target_retrieved": bool(env.target_retrieved),
         "steps": len(steps), "displacement_cm": float(sum(s["displacement_cm"] for s in steps)),
         "moved_objects": sorted({m for s in steps for m in s["moved"]}),
         "fell_objects": sorted({m for s in steps for m in s.get("fell", [])}), "queries": int(policy.queries),
@@ -200,7 +200,7 @@ def failure_reason(record: dict) -> str | None:
 def _error_record(method: str, job: dict, spec: ClutterSpec, error: str) -> dict:
     """A failed episode whose method raised: the same fields as :func:`run_episode`'s, plus the traceback."""
     return {"episode": job["episode"], "method": method, "seed": spec.seed, "clutter_seed": spec.seed, "target": job["target"],
-            "n_objects": len(spec.objects), "success": False, "target_retrieved": False, "steps": 0, "displacement_cm": 0.0,
+            "n_objects": len(spec.objects), "categories": [o.category for o in spec.objects], "success": False, "target_retrieved": False, "steps": 0, "displacement_cm": 0.0,
             "moved_objects": [], "fell_objects": [], "queries": 0, "relation_success": None, "relations_checked": 0,
             "direction_success": None, "grasp_failures": None, "probe_rollouts": 0,
             "time_s": {"total": 0.0, "setup": 0.0, "observe": 0.0, "plan": 0.0, "act": 0.0, "checks": 0.0},
@@ -225,7 +225,7 @@ def _cfg_json(cfg) -> dict:
 
 METRICS = [  # key in aggregate(), column title, digits
     ("success_rate", "success rate", 2), ("displacement_cm", "displacement (cm)", 2),
-    ("steps_common", "steps (common)", 2), ("relation_success", "relation success", 2),
+    ("steps_common", "steps (common)", 2), ("steps_solved", "steps (own successes)", 2), ("relation_success", "relation success", 2),
     ("direction_success", "direction success", 2), ("grasp_failures", "grasp failures", 2),
     ("queries", "queries", 1), ("time_s", "time/episode (s)", 2),
 ]
@@ -251,10 +251,12 @@ def aggregate(records: list[dict], methods: list[str]) -> dict:
         rs = [by[m][e] for e in episodes if e in by[m]]
         # a reference (bound) counts only the common episodes it solved too
         mine = [e for e in common if m in compared or (e in by[m] and by[m][e]["success"])]
-        a = {"episodes": len(rs), "common_episodes": len(mine)}
+        solved = [r for r in rs if r["success"]]
+        a = {"episodes": len(rs), "common_episodes": len(mine), "solved_episodes": len(solved)}
         for key, values in (("success_rate", [float(r["success"]) for r in rs]),
                             ("displacement_cm", [r["displacement_cm"] for r in rs]),
                             ("steps_common", [by[m][e]["steps"] for e in mine]),
+                            ("steps_solved", [r["steps"] for r in solved]),
                             ("relation_success", [r.get("relation_success") for r in rs]),
                             ("direction_success", [r.get("direction_success") for r in rs]),
                             ("grasp_failures", [r.get("grasp_failures") for r in rs]),
@@ -291,18 +293,52 @@ def markdown_table(agg: dict) -> str:
         for key, _, dig in METRICS:
             mean, std = a[key], a[_std_key(key)]
             cell = "–" if not np.isfinite(mean) else f"{mean:.{dig}f} ± {std:.{dig}f}"
-            if key == "steps_common" and np.isfinite(mean):
-                cell += f" (n={a['common_episodes']})"
+            if key in ("steps_common", "steps_solved") and np.isfinite(mean):
+                cell += f" (n={a['common_episodes' if key == 'steps_common' else 'solved_episodes']})"
             cells.append(cell)
         rows.append(f"| {m} | {a['episodes']} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
+# results.csv: one column per quantity, the unit in the name (cm, s; rates are fractions in [0, 1],
+# steps and queries counts), each mean followed by its standard deviation over episodes as <name>_std
+CSV_NAMES = {"time_s": "time_total_s"}
+
+
 def csv_rows(agg: dict, scenario: str) -> list[dict]:
-    return [{"scenario": scenario, "method": m, "episodes": a["episodes"],
-             **{k: a[k] for k, _, _ in METRICS}, **{_std_key(k): a[_std_key(k)] for k, _, _ in METRICS},
-             "common_episodes": a["common_episodes"], "time_observe_s": a["time_observe_s"], "time_plan_s": a["time_plan_s"],
-             "time_act_s": a["time_act_s"], "pairs_possible": a["pairs_possible"]} for m, a in agg.items()]
+    rows = []
+    for m, a in agg.items():
+        row = {"scenario": scenario, "method": m, "episodes": a["episodes"]}
+        for k, _, _ in METRICS:
+            name = CSV_NAMES.get(k, k)
+            row[name], row[name + "_std"] = a[k], a[_std_key(k)]
+        row.update(common_episodes=a["common_episodes"], solved_episodes=a["solved_episodes"],
+                   time_observe_s=a["time_observe_s"], time_plan_s=a["time_plan_s"], time_act_s=a["time_act_s"],
+                   time_checks_s=a["time_checks_s"], pairs_possible=a["pairs_possible"])
+        rows.append(row)
+    return rows
+
+
+def results_header(config: dict, scenario: str) -> str:
+    """What a results table is about and how to read it (the head of results.md)."""
+    ck = config.get("checkpoints", {})
+    prov = config.get("provenance", {})
+    return "\n".join([
+        f"# {scenario}: {config.get('data')} ({config.get('split')} split, {config.get('episodes')} episodes"
+        + (f", {config['track']} track" if config.get("track", "all") != "all" else "") + ")",
+        "",
+        f"- data: `{config.get('data')}`" + (f", manifest sha256 `{config['manifest_sha256']}`" if config.get("manifest_sha256") else "")
+        + (f"; target {config['target']}" if "target" in config else ""),
+        "- checkpoints: " + (", ".join(f"{a} = `{v['name']}` (weights sha256 `{v['weights_sha256'][:12]}`)" for a, v in ck.items()) or "none"),
+        f"- written {prov.get('written_at', '?')} by clutterbench {prov.get('packages', {}).get('clutterbench', '?')}"
+        + (f", git `{prov['git_commit'][:10]}`" + (" (uncommitted changes)" if prov.get("git_dirty") else "") if prov.get("git_commit") else ""),
+        "- each cell is the mean ± the standard deviation over episodes (`clutterbench report` gives 95% CIs); "
+        "\"–\": no episode to average over",
+        "- steps (common): mean steps over the episodes every compared method solved (the paper's \"same successful "
+        "cases\"; the bounds and diagnostics are not compared), (n=…) episodes; steps (own successes): over the "
+        "method's own successes, (n=…) episodes",
+        "- displacement in cm summed over the other objects per episode; time per episode in s (the checks' probes apart)",
+        ""])
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
@@ -329,7 +365,7 @@ def bar_charts(per_scenario: dict[str, dict], out: Path) -> list[Path]:
     scenarios = list(per_scenario)
     methods = list(dict.fromkeys(m for agg in per_scenario.values() for m in agg))
     paths = []
-    for key, title, _ in METRICS[:5]:
+    for key, title, _ in METRICS[:6]:
         fig, ax = plt.subplots(figsize=(1.2 + 0.5 * len(methods) * len(scenarios), 3.2), dpi=100)
         w = 0.8 / max(1, len(methods))
         for k, m in enumerate(methods):
@@ -401,6 +437,8 @@ def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
         r["max_steps"] = cfg.max_steps
         if job.get("certificate"):
             r["certificate"] = job["certificate"]
+        if job.get("ground_truth"):
+            r["ground_truth"] = job["ground_truth"]
         r["inputs"], r["inputs_sha256"] = job["inputs"][m], _sha256_json(job["inputs"][m])
         r["checkpoints"] = {a: v["name"] for a, v in r["inputs"]["checkpoints"].items()}
         if job.get("out") and Path(job["out"]).is_dir():  # at once: a kill later in the job keeps this method's episode
@@ -553,7 +591,8 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
              checkpoints: dict[str, str] | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
              progress: bool = True, split: str = "test", store: str | Path | None = None,
              checks: ChecksConfig = ChecksConfig(), workers: int = 1, executor: str = "local",
-             with_affordance: bool = True, solver: SolverConfig = SolverConfig(), track: str = "all") -> dict:
+             with_affordance: bool = True, solver: SolverConfig = SolverConfig(), track: str = "all",
+             plots: bool = True) -> dict:
     """Run every method on the first ``episodes`` clutters of ``split`` of a directions dataset
     (``NAME@VERSION``, a directory, or an opened Dataset; targets come from its graphs); writes ``out``:
 
@@ -593,8 +632,15 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
               "certificates": cert_ref}
     source["certificate_of"] = {k: {"track": certs[k]["track"], "plan_length": certs[k]["plan_length"]}
                                 for k, _, _ in eps if k in certs}
+    source["ground_truth_of"] = {c["__key__"]: ground_truth(c["graph"]["support.npy"], f"{ds.ref} graphs") for c in clutters}
     return _evaluate_episodes(eps, source, scenario, methods, Path(out), checkpoints, models, cfg, rerun, progress,
-                              checks, workers, executor, solver)
+                              checks, workers, executor, solver, plots)
+
+
+def ground_truth(support: np.ndarray, source: str) -> dict:
+    """The ground-truth support edges of an episode's first state, in the form of the methods' graphs
+    (``[i, j]``: retrieving i along its best direction moves j), for records and failure reading."""
+    return {"support_edges": np.argwhere(np.asarray(support, bool)).tolist(), "source": source}
 
 
 TRACK_CHOICES = ("all", *TRACKS)
@@ -650,21 +696,30 @@ def visibility_warnings(spec: ClutterSpec, target: int, cfg: EpisodeConfig = Epi
 def evaluate_spec(spec, target: int, methods: list[str], out: str | Path, name: str = "custom",
                   checkpoints: dict[str, str] | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
                   progress: bool = True, checks: ChecksConfig = ChecksConfig(), workers: int = 1,
-                  executor: str = "local", with_affordance: bool = True, solver: SolverConfig = SolverConfig()) -> dict:
+                  executor: str = "local", with_affordance: bool = True, solver: SolverConfig = SolverConfig(),
+                  plots: bool = True, truth_directions: int = 17) -> dict:
     """One episode per method on a user-written clutter spec (a :class:`ClutterSpec`, docs/clutter-spec.md)
-    with the given target; the same outputs as :func:`evaluate`."""
+    with the given target; the same outputs as :func:`evaluate`. The records' ground-truth support
+    edges come from a sweep of ``truth_directions`` hemisphere directions per object (as the
+    generator's; 0: none)."""
     n = len(spec.objects)
     if not isinstance(target, int) or not 0 <= target < n:
         raise ValueError(f"target {target!r} is not an object id of the spec; expected 0..{n - 1}")
     checkpoints, models = _prepare_checkpoints(methods, cfg, with_affordance, checkpoints, spec.scenario)
     source = {"data": f"spec:{name}", "manifest_sha256": None, "dataset": name, "split": "spec", "target": target}
+    if truth_directions:
+        from ..datagen.probe import sweep
+
+        sw = sweep(spec.geometries(), spec.poses, hemisphere_directions(truth_directions), th=cfg.thresholds, pull=cfg.pull)
+        source["ground_truth_of"] = {name: ground_truth(sw.support_graph(),
+                                                        f"sweep of {truth_directions} directions per object")}
     return _evaluate_episodes([(name, spec.to_json(), int(target))], source, spec.scenario, methods, Path(out), checkpoints,
-                              models, cfg, rerun, progress, checks, workers, executor, solver)
+                              models, cfg, rerun, progress, checks, workers, executor, solver, plots)
 
 
 def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario: str, methods: list[str], out: Path,
                        checkpoints: dict[str, str], models: dict, cfg: EpisodeConfig, rerun: bool, progress: bool,
-                       checks: ChecksConfig, workers: int, executor: str, solver: SolverConfig) -> dict:
+                       checks: ChecksConfig, workers: int, executor: str, solver: SolverConfig, plots: bool = True) -> dict:
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     out.mkdir(parents=True, exist_ok=True)
@@ -674,7 +729,7 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
 
     ids = {a: checkpoint_identity(ref) for a, ref in checkpoints.items()}
     planner = ("affordance" if "affordance" in checkpoints else "top") if cfg.execution == "gripper" else None
-    resolved = {**{k: v for k, v in source.items() if k != "certificate_of"}, "methods": methods, "episodes": len(eps), "episode_config": _cfg_json(cfg),
+    resolved = {**{k: v for k, v in source.items() if not k.endswith("_of")}, "methods": methods, "episodes": len(eps), "episode_config": _cfg_json(cfg),
                 "checks": dataclasses.asdict(checks), "solver": dataclasses.asdict(solver), "checkpoints": ids,
                 "checkpoint_data": {a: getattr(m, "checkpoint_config", {}).get("training", {}).get("data", "")
                                     for a, m in models.items()},
@@ -706,7 +761,8 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
         if todo:
             jobs.append({"episode": ep, "methods": todo, "clutter": clutter, "target": target, "cfg": ep_cfg, "checks": checks,
                          "checkpoints": checkpoints, "rerun": rerun, "threads": 1 if workers > 1 else None,
-                         "solver": solver, "inputs": inputs, "certificate": cert, "out": str(out.resolve())})
+                         "solver": solver, "inputs": inputs, "certificate": cert, "out": str(out.resolve()),
+                         "ground_truth": source.get("ground_truth_of", {}).get(ep)})
     write_json_atomic(out / "config.json", resolved)  # after every finished episode passed its check
     bar = tqdm(total=len(eps) * len(methods), initial=len(records), desc=f"eval {source['dataset']}", unit="episode",
                disable=not progress, file=sys.stderr)
@@ -729,9 +785,17 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
     agg = aggregate(ordered, methods)
     table = markdown_table(agg)
     write_json_atomic(out / "results.json", {"config": resolved, "metrics": agg})
-    (out / "results.md").write_text(table + "\n")
+    _write_text(out / "results.md", results_header(resolved, scenario) + "\n" + table + "\n")
     write_csv(out / "results.csv", csv_rows(agg, scenario))
-    return {"metrics": agg, "table": table, "records": ordered, "config": resolved, "errors": errors}
+    pngs = bar_charts({scenario: agg}, out / "plots") if plots else []
+    return {"metrics": agg, "table": table, "records": ordered, "config": resolved, "errors": errors,
+            "plots": [str(p) for p in pngs]}
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.partial")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path, version: str = "0.1.0",
@@ -747,7 +811,7 @@ def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path
     per, rows, sections, errors = {}, [], [], []
     for s in scenarios:
         ck = resolve_checkpoints(archs, s, zoo_tag, checkpoint_overrides)
-        r = evaluate(f"{s}-directions@{version}", methods, out / s, checkpoints=ck, **kw)
+        r = evaluate(f"{s}-directions@{version}", methods, out / s, checkpoints=ck, plots=plots, **kw)
         per[s] = r["metrics"]
         errors += [f"{s}: {e}" for e in r["errors"]]
         rows += csv_rows(r["metrics"], s)

@@ -82,3 +82,25 @@ def test_records_from_an_older_clutterbench_are_not_silently_resumed(tmp_path, c
     capsys.readouterr()
     assert _eval(out, "--target", "0", "--methods", "naive") == 2
     assert "did not record its inputs" in capsys.readouterr().err
+
+
+def test_a_spec_run_explains_its_table_and_records_hold_the_ground_truth(tmp_path):
+    import csv
+
+    out = tmp_path / "run"
+    assert _eval(out, "--target", "2", "--methods", "naive,oracle") == 0
+    md = (out / "results.md").read_text()
+    assert md.startswith("# custom: spec:cube-under-tray (spec split, 1 episodes)") and "target 2" in md
+    assert "steps (own successes)" in md and "mean ± the standard deviation over episodes" in md and "written 20" in md
+    # naive fails on nothing here (the lone cube): both methods solved it, so both steps columns are filled
+    row = next(line for line in md.splitlines() if line.startswith("| oracle |"))
+    assert row.count("(n=1)") == 2, row
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert {"success_rate", "success_rate_std", "displacement_cm", "displacement_cm_std", "steps_solved", "solved_episodes",
+            "time_total_s", "time_total_s_std"} <= set(rows[0])
+    assert all(not k.endswith("_std") or k[:-4] in rows[0] for k in rows[0]), "every _std column follows its mean"
+    assert (out / "plots" / "success_rate.png").read_bytes()[:4] == b"\x89PNG"
+    rec = json.loads((out / "episodes" / "oracle" / "cube-under-tray.json").read_text())
+    assert rec["categories"] == ["box", "box", "box"]
+    gt = rec["ground_truth"]
+    assert gt["support_edges"] == [[0, 1]] and gt["source"].startswith("sweep of 17 directions"), gt  # pulling the cube moves the tray

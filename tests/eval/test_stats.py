@@ -70,7 +70,7 @@ def test_report_splits_tracks_and_pairs_ours(tmp_path):
     md = markdown(rep, paper=True, failures=True)
     assert "## desk — standard track" in md and "| oracle | 20 |" in md and "0.84 ± 0.03" in md  # the paper's desk success for ours
     md2, pngs = write_report(tmp_path / "run", paper=True)
-    assert (tmp_path / "run" / "report.md").read_text() == md2 and len(pngs) == 15
+    assert (tmp_path / "run" / "report.md").read_text() == md2 and len(pngs) == 18
     assert build_report(tmp_path / "run", track="hard")["scenarios"]["desk"].keys() == {"hard"}
     vs = build_report(tmp_path / "run", reference="oracle")["scenarios"]["desk"]["standard"]["summary"]["paired"]
     assert set(vs) == {"ours", "wo-dp"} and vs["ours"]["success_rate"].diff.mean > 0
