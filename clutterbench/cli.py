@@ -37,6 +37,18 @@ def _positive(name):
     return _int_arg(name, 1)
 
 
+def _port(name):
+    base = _int_arg(name, 1)
+
+    def conv(s: str) -> int:
+        v = base(s)
+        if v > 65535:
+            raise argparse.ArgumentTypeError(f"{name} must be a TCP port 1..65535, got {v}")
+        return v
+
+    return conv
+
+
 def _nonnegative(name):
     return _int_arg(name, 0)
 
@@ -390,20 +402,50 @@ def cmd_report(a) -> int:
     return 0
 
 
+def viewer_url(web_port: int, data_port: int, host: str = "127.0.0.1") -> str:
+    """The address that opens the served recording itself (the bare web port shows rerun's welcome page)."""
+    from urllib.parse import quote
+
+    return f"http://{host}:{web_port}/?url=" + quote(f"rerun+http://{host}:{data_port}/proxy", safe="")
+
+
 def cmd_view(a) -> int:
     path = Path(a.recording)
     if not path.is_file() or path.suffix != ".rrd":
-        raise UsageError(f"recording {path} must be an existing .rrd file")
+        raise UsageError(f"recording {str(path)!r} must be an existing .rrd file")
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     if a.web:
-        cmd = [exe, "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(a.port), str(path)]
-        print(f"serving the web viewer on http://127.0.0.1:{a.port} (Ctrl-C stops it)")
+        if a.port == a.data_port:
+            raise UsageError(f"--port {a.port} and --data-port {a.data_port} must differ (web page and recording stream)")
+        cmd = [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(a.port), "--port", str(a.data_port), str(path)]
     else:
         cmd = [exe, str(path)]
     if a.print_command:
         print(" ".join(cmd))
         return 0
-    return subprocess.call(cmd)
+    import signal
+
+    child = subprocess.Popen(cmd, start_new_session=True)  # its own process group: stopped with everything it started
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, stop)
+    try:
+        if a.web:
+            print(f"serving {path} on {viewer_url(a.port, a.data_port)} (Ctrl-C stops it)", flush=True)
+        return child.wait()
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGTERM)
+            try:
+                child.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(child.pid, signal.SIGKILL)
+                child.wait()
 
 
 SETTLE_TOLERANCE = (0.01, 10.0)  # m, deg: how far settling may move a hand-written pose without --allow-move
@@ -693,8 +735,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("view", help="open an episode recording (.rrd) in the rerun viewer")
     v.add_argument("recording", help="path to a .rrd file written by `clutterbench eval`")
-    v.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 instead of a native window")
-    v.add_argument("--port", type=_positive("port"), default=9090, help="web viewer port (default: 9090)")
+    v.add_argument("--web", action="store_true",
+                   help="serve the web viewer on 127.0.0.1 instead of a native window; prints the address that opens the recording")
+    v.add_argument("--port", type=_port("port"), default=9090, help="web viewer (HTTP) port (default: 9090)")
+    v.add_argument("--data-port", type=_port("data port"), default=9876,
+                   help="port of the recording stream the page connects to (default: 9876)")
     v.add_argument("--print-command", action="store_true", help="print the viewer command instead of running it")
     v.set_defaults(fn=cmd_view)
 

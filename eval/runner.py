@@ -178,8 +178,9 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
     }
     record["failure"] = failure_reason(record)
     if recorder is not None:
+        recorder.final(env.observe())  # after the record: the extra observation is not timed
         recorder.close(f"{policy.name}: success={record['success']} steps={record['steps']} "
-                       f"displacement={record['displacement_cm']:.2f} cm")
+                       f"displacement={record['displacement_cm']:.2f} cm" + (f"; {record['failure']}" if record["failure"] else ""))
     return record
 
 
@@ -423,8 +424,10 @@ def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
             if job["rerun"]:
                 from .rerun_log import EpisodeRecorder
 
+                truth = (job.get("ground_truth") or {}).get("support_edges")
                 rec = EpisodeRecorder(Path(tmp) / "e.rrd", f"{m}-{job['episode']}", len(spec.objects), job["target"],
-                                      [o.category for o in spec.objects])
+                                      [o.category for o in spec.objects], truth_edges=truth,
+                                      moved_cm=cfg.thresholds.translation * 100.0)
             try:
                 r = run_episode(policy, spec, job["target"], cfg, seed=spec.seed, recorder=rec, episode=job["episode"],
                                 grasps=grasps, checks=job["checks"], cache=cache)

@@ -20,6 +20,13 @@ def test_evaluate_two_methods_with_recordings_and_resume(tiny, tmp_path):
     for e in ("/world/points", "/world/support", "/world/action", "/graph", "/log"):
         assert e in ents, f"{e} missing from the recording ({sorted(ents)})"
     assert any(e.startswith("/displacement/obj_") for e in ents)
+    from clutterbench.eval.rerun_log import recording_rows
+
+    rec_json = json.loads(next(out.glob("episodes/oracle-up/*.json")).read_text())
+    rows = recording_rows(next(out.glob("recordings/oracle-up/*.rrd")))
+    assert rows["/log"]["static"] == 0 and rows["/log"]["timed"] >= 3, "the decisions log is timed, so the viewer shows it"
+    assert rows["/world/points"]["timed"] == rec_json["steps"] + 1, "a cloud per step and one after the last action"
+    assert rows["/world/truth"]["timed"] >= 1 and rows["blueprints"]["static"] == 1
     assert not list(out.glob("**/*.partial"))
     rec = json.loads(next(out.glob("episodes/oracle-up/*.json")).read_text())
     assert rec["seed"] == rec["clutter_seed"] and rec["step_records"]
