@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup vulkan demo test test-slow clean
+.PHONY: setup vulkan chromium demo test test-slow clean
 
 # Virtual environment with the pinned lock (torch 2.13.0 is the CPU build on this machine's disk),
 # then the package itself in editable mode without re-resolving its dependencies.
@@ -22,13 +22,17 @@ setup: $(STAMP) vulkan
 vulkan:
 	bash scripts/install-vulkan.sh
 
+# Headless Chromium for the slow tier's browser test of the rerun web viewer; a Debian package, needs root.
+chromium:
+	bash scripts/install-chromium.sh
+
 demo: $(STAMP)
 	$(BIN)/clutterbench demo --out runs/demo
 
 test: $(STAMP) vulkan
 	$(BIN)/python -m pytest -q
 
-test-slow: $(STAMP) vulkan
+test-slow: $(STAMP) vulkan chromium
 	$(BIN)/python -m pytest -q -m slow
 
 clean:
