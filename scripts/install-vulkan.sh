@@ -12,12 +12,8 @@ if have_mesa; then
   echo "vulkan: Mesa $(dpkg-query -W -f='${Version}' mesa-vulkan-drivers) lavapipe already installed"
   exit 0
 fi
-SUDO=""
-if [ "$(id -u)" != 0 ]; then
-  if command -v sudo >/dev/null; then SUDO=sudo; else
-    echo "vulkan: need root to install mesa-vulkan-drivers >= 23 (lavapipe); run this script as root" >&2; exit 1
-  fi
-fi
+. "$(dirname "$0")/need-root.sh"
+need_root "vulkan: need root to install mesa-vulkan-drivers >= 23 (lavapipe)"
 debian=$(cut -d. -f1 /etc/debian_version 2>/dev/null || echo "")
 export DEBIAN_FRONTEND=noninteractive
 case "$debian" in
