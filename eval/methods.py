@@ -242,10 +242,14 @@ class SolverPolicy(Policy):
                    f"{np.round(dd, 3).tolist()} ({count} predicted to move, summed P {total:.2f}, {len(queries)} queries)")
         return c, dd
 
-    def _recheck(self, k: int, rechecked: set[int], dynamics, log: list) -> bool:
+    def _recheck(self, k: int, rechecked: set[int], dynamics, log: list, seen=lambda k: True) -> bool:
         """Ask k's parents again (directions on the current observation) whether they still move k;
-        drop the edges that no longer hold. True when k left the graph."""
-        parents = sorted(self.graph.parents(k))
+        drop the edges that no longer hold. True when k left the graph. A pair the observation does
+        not show (``seen`` false for either object, e.g. hidden since an earlier step) keeps its
+        edge: there is nothing to ask the predictors about."""
+        if not seen(k):
+            return False
+        parents = [p for p in sorted(self.graph.parents(k)) if seen(p)]
         for p in parents:
             if p not in rechecked:  # once per observation: the direction on this observation
                 self.graph.directions[p] = np.asarray(self.direction(p), float)
@@ -290,17 +294,19 @@ class SolverPolicy(Policy):
         for k in [k for k in self.graph.nodes if not present[k]]:
             self.graph.remove_node(k)
         rechecked: set[int] = set()
+        visible = set(int(v) for v in obs.visible())
+        seen = (lambda k: True) if self.neighbours == "all" else (lambda k: k in visible)
         if self.ga and self.cfg.recheck:
             # the target first: after earlier removals its direction on this observation may leave
             # alone objects its first direction moved
             for c in sorted(self.graph.children[env.target]):
                 if c in self.graph.nodes:
-                    self._recheck(c, rechecked, dynamics, log)
+                    self._recheck(c, rechecked, dynamics, log, seen)
         for _ in range(2 * env.n + 2):
             k = next_to_retrieve(self.graph, lambda k: heights.get(k, -np.inf))
             if not self.ga:
                 break
-            if self.cfg.recheck and k != env.target and self._recheck(k, rechecked, dynamics, log):
+            if self.cfg.recheck and k != env.target and self._recheck(k, rechecked, dynamics, log, seen):
                 continue  # k is no longer needed: choose again
             before = self.graph.edges()
             self.graph.directions.pop(k, None)  # re-ask the direction on the new observation

@@ -124,3 +124,33 @@ def test_recheck_drops_edges_that_no_longer_hold():
     g.add_edge(0, 1), g.add_edge(1, 2), g.add_edge(0, 3)
     g.remove_edge(0, 1)
     assert g.prune() == [1, 2] and g.edges() == [(0, 3)]
+
+
+def test_graph_adjustment_keeps_edges_it_cannot_see_instead_of_raising():
+    """A supporter hidden in the current view (here the cube under the tray) cannot be asked about:
+    the recheck keeps its edge rather than feeding the LDP an object with no points (which raised
+    "cannot sample particles" in 5 sundries episodes)."""
+    import json
+
+    from clutterbench.datagen.clutter import settle_spec, spec_from_user_json
+    from clutterbench.datagen.episode import RetrievalEnv
+    from clutterbench.eval.methods import LDPDynamics, SolverPolicy, UpDirection
+    from clutterbench.eval.runner import _load_model, resolve_checkpoints
+
+    spec = settle_spec(spec_from_user_json(json.loads(open("examples/cube-under-tray.json").read()), "cube-under-tray"))
+    env = RetrievalEnv(spec, 2)
+    obs = env.observe()
+    assert 0 not in set(int(v) for v in obs.visible()), "the cube is hidden under the tray"
+    ldp = LDPDynamics(_load_model(resolve_checkpoints(["ldp-particle"], "demo")["ldp-particle"]))
+    policy = SolverPolicy("ours", UpDirection(), ldp)
+    policy.reset(env)
+    policy.graph = SupportGraph(2)
+    policy.graph.add_edge(2, 1)
+    policy.graph.add_edge(1, 0)  # the tray (1) "moves" the hidden cube (0): a stale edge from an earlier view
+    policy.graph.directions.update({1: UP, 2: UP})
+    ldp.bind(env, obs)
+    visible = set(int(v) for v in obs.visible())
+    with pytest.raises(ValueError, match="no observed points"):
+        ldp([(1, 0, UP)])  # what the recheck used to ask
+    assert policy._recheck(0, set(), lambda q: ldp(q), [], seen=lambda k: k in visible) is False
+    assert (1, 0) in policy.graph.edges()
