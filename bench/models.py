@@ -3,15 +3,22 @@ architecture (default configs), and the PointNet++ sampling/grouping ops against
 reference implementations (outputs checked equal).
 
     .venv/bin/python bench/models.py [--archs ldp-particle,rd-gnn] [--steps 5] [--threads 2]
+                                     [--data demo-dynamics@0.1.0,demo-directions@0.1.0 --store runs/demo/store --train-steps 30]
 
 Inputs are synthetic scenes at the datasets' sizes (256 particles per object, 4096 scene points,
 15 objects, 17 directions); every figure comes from the same run (best of --repeats).
+
+With ``--data``, every listed architecture that trains on one of those datasets is also trained
+through the real trainer (``clutterbench.zoo.train.train``: shards read by the project's reader into
+memory, batches gathered per step) for ``--train-steps`` steps: training samples/s, the time to load
+the split, and the share of the steps' time spent assembling batches (the project's aim: <= 10%).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -126,12 +133,33 @@ def ball_reference(radius: float, k: int, xyz: np.ndarray, centers: np.ndarray) 
     return out
 
 
+def bench_trainer(arch: str, data: str, store: str | None, steps: int, batch: int) -> tuple[float, float, float] | None:
+    """(samples/s, load seconds, data-wait share) of ``steps`` real training steps of ``arch`` on ``data``,
+    or None when the architecture does not train on that dataset's kind."""
+    import tempfile
+
+    from clutterbench.datasets.registry import open_dataset
+    from clutterbench.zoo.train import TrainConfig, train
+
+    ds = open_dataset(data, store=store)
+    if task_for(create_model(arch)).kind != ds.kind:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        m = train(arch, ds, Path(tmp) / "ckpt", TrainConfig(epochs=1000, batch_size=batch, max_steps=steps, val_fraction=0.0),
+                  progress=False)
+    return m["samples_per_s"], m["load_s"], m["data_wait_share"]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--archs", default=",".join(list_models()))
     p.add_argument("--steps", type=int, default=3)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=torch.get_num_threads())
+    p.add_argument("--data", help="comma-separated datasets (NAME@VERSION) to train on through the real trainer")
+    p.add_argument("--store", help="dataset store of --data (default: the configured one)")
+    p.add_argument("--train-steps", type=int, default=30)
+    p.add_argument("--batch-size", type=int, default=32)
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     print(f"torch {torch.__version__}, {a.threads} threads\n")
@@ -140,6 +168,14 @@ def main() -> None:
     for arch in a.archs.split(","):
         name, params, b, sps, ms = bench_arch(arch, a.steps, a.repeats)
         print(f"| {name} | {params:,} | {b} | {sps:.1f} | {ms:.2f} |")
+    if a.data:
+        print("\n| architecture | data | batch | training samples/s (real trainer) | load split (s) | data wait share |")
+        print("|---|---|---|---|---|---|")
+        for data in a.data.split(","):
+            for arch in a.archs.split(","):
+                r = bench_trainer(arch, data, a.store, a.train_steps, a.batch_size)
+                if r is not None:
+                    print(f"| {arch} | {data} | {a.batch_size} | {r[0]:.1f} | {r[1]:.1f} | {r[2]:.1%} |")
 
     print("\n| op | size | batched torch (ms) | reference (ms) | speed-up | same output |")
     print("|---|---|---|---|---|---|")

@@ -76,7 +76,7 @@ def _gen_config(a, **extra):
                        ("seed", "seed"), ("directions", "directions"), ("num_points", "points"), ("particles", "particles"),
                        ("shard_size", "shard_size"), ("observation", "observation"), ("grasps", "grasps"),
                        ("depth_noise", "depth_noise"), ("views", "views"), ("first", "first"),
-                       ("split", "split"), ("certify_rollouts", "max_rollouts")):
+                       ("split", "split"), ("certify_rollouts", "max_rollouts"), ("dynamics_format", "dynamics_format")):
         if getattr(a, attr, None) is not None:
             fields[name] = getattr(a, attr)
     fields.update(extra)
@@ -583,6 +583,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     def dyn_opts(x):
         x.add_argument("--particles", type=_positive("particles"), default=256, help="particles per object (default: 256)")
+        x.add_argument("--dynamics-format", type=int, choices=(1, 2), default=2,
+                       help="record layout: 2 stores each object's particles once per clutter (default), "
+                            "1 puts them in every pair record (the 0.x datasets)")
 
     def grasp_opts(x, zero_ok=False):
         x.add_argument("--grasps", type=(_nonnegative if zero_ok else _positive)("grasps"), default=4,

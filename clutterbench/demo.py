@@ -17,9 +17,10 @@ from .eval.runner import ChecksConfig, evaluate, resolve_checkpoints
 from .zoo.checkpoint import CONFIG, load_checkpoint
 from .zoo.train import TrainConfig, train
 
-# labels=1: the committed demo release 0.1.0, which the zoo's *.demo checkpoints were trained on, was
-# made with label rule 1 (datagen/step.py); the demo rebuilds it byte for byte
-DEMO_DATA = GenConfig(scenario="demo", train_clutters=40, test_clutters=10, seed=0, directions=9, labels=1)
+# labels=1, dynamics_format=1: the committed demo release 0.1.0, which the zoo's *.demo checkpoints
+# were trained on, was made with label rule 1 (datagen/step.py) and the first dynamics layout; the
+# demo rebuilds it byte for byte
+DEMO_DATA = GenConfig(scenario="demo", train_clutters=40, test_clutters=10, seed=0, directions=9, labels=1, dynamics_format=1)
 DEMO_VERSION = "0.1.0"
 DEMO_STAGES = ("clutters", "directions", "dynamics")  # the demo does not train the affordance model
 DEMO_TRAIN = TrainConfig(epochs=7, batch_size=32, lr=3e-3, seed=0)

@@ -14,10 +14,13 @@ Stages and their parents (lineage):
   ``json``: target, its transitive ``support_set`` and ``support_depth`` (longest support chain).
 - ``dynamics``   (parents clutters, directions) one record per (i, j, d), key
   ``c<seed>_o<i>_o<j>_d<k>``: every direction for j adjacent to i in the observation, i's best
-  direction and "up" for every other visible pair. ``pts_i.npy``, ``pts_j.npy`` (r,3) f32
-  farthest-point-sampled particles; ``direction.npy`` (3,) f32; ``json``: moved, translation (m),
-  rotation (rad), adjacent, hops (observed-adjacency graph distance, -1 if unreachable),
-  best_direction. No physics: labels come from the directions records.
+  direction and "up" for every other visible pair. ``json``: i, j, direction (3 floats, f32
+  values), moved, translation (m), rotation (rad), adjacent, hops (observed-adjacency graph
+  distance, -1 if unreachable), best_direction. Format 2 (``dynamics_format``, the default) stores
+  each visible object's particles once per clutter, in stream ``particles`` (key ``c<seed>_o<i>``,
+  ``particles.npy`` (r,3) f32 farthest-point-sampled, ``json``: object, seed); a pair refers to
+  them by its clutter and i, j. Format 1 (the 0.x datasets) put ``pts_i.npy``, ``pts_j.npy`` and
+  ``direction.npy`` in every pair record. No physics: labels come from the directions records.
 - ``grasps``     (parent clutters) one record per candidate grasp of a visible object with the
   floating gripper, key ``c<seed>_o<i>_g<g:02d>``: ``point.npy`` (3,), ``rotation.npy`` (3,3) (z =
   approach, y = opening); ``json``: success (held through a 20 cm lift), moved (others that moved), opening (m, fingers before closing),
@@ -47,9 +50,11 @@ from typing import Callable, Iterator
 import numpy as np
 
 from .. import __version__
-from ..datasets.manifest import FORMAT_VERSION, MANIFEST, DatasetError, load_manifest, write_json_atomic
+from ..datasets.manifest import (DYNAMICS_FORMAT_VERSION, FORMAT_VERSION, MANIFEST, DatasetError, load_manifest,
+                                 write_bytes_atomic, write_json_atomic)
 from ..datasets.registry import Dataset, check_version, dataset_name, lineage_entry, open_dataset, store_dir
-from ..datasets.shards import ShardSetWriter, encode_tar, iter_raw, read_samples
+from ..datasets.reader import iter_raw, read_samples
+from ..datasets.shards import ShardSetWriter, encode_tar
 from .clutter import ClutterSpec, UnstableClutter, generate_clutter, get_scenario
 from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe, visible_points
 from .probe import choose_target, graph_hops, hemisphere_directions, longest_chain, null_probe, sweep, transitive_closure
@@ -68,12 +73,20 @@ STAGE_FIELDS = {
     "clutters": ("scenario", "train_clutters", "test_clutters", "seed", "num_points", "adjacency_eps", "observation",
                  "depth_noise", "views", "shard_size", "labels"),
     "directions": ("directions", "first", "split", "shard_size", "labels"),
-    "dynamics": ("particles", "first", "split", "shard_size", "labels"),
+    "dynamics": ("particles", "first", "split", "shard_size", "labels", "dynamics_format"),
     "grasps": ("grasps", "first", "split", "shard_size", "labels"),
     "certificates": ("certify_rollouts", "first", "split", "shard_size", "labels"),
 }
 # kept for readers of older code: the record kinds are the stage names
 KINDS = STAGES
+DYNAMICS_FORMATS = {1: "particles inside every pair record (0.x datasets)",
+                    2: "particles once per object per clutter (stream `particles`), pairs refer to them"}
+DYNAMICS_FORMAT = 2
+
+
+def stage_streams(stage: str, cfg: "GenConfig") -> tuple[str, ...]:
+    """The shard streams a stage writes with ``cfg`` (format 2 dynamics adds ``particles``)."""
+    return ("particles", "dynamics") if stage == "dynamics" and cfg.dynamics_format >= 2 else STREAMS[stage]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,6 +110,7 @@ class GenConfig:
     split: str = ""  # derived stages: only this parent split ("": every split), e.g. an evaluation release
     labels: int = LABEL_RULE  # label rule (datagen/step.py LABEL_RULES); derived stages take their clutters'
     certify_rollouts: int = 400  # certificates: fresh-scene probes the plan search may spend per clutter
+    dynamics_format: int = DYNAMICS_FORMAT  # dynamics record layout (DYNAMICS_FORMATS)
 
     def validate(self) -> None:
         get_scenario(self.scenario)
@@ -119,14 +133,16 @@ class GenConfig:
         hemisphere_directions(self.directions)
         if self.labels not in LABEL_RULES:
             raise ValueError(f"labels must be a label rule, one of {', '.join(map(str, LABEL_RULES))}, got {self.labels!r}")
+        if self.dynamics_format not in DYNAMICS_FORMATS:
+            raise ValueError(f"dynamics-format must be one of {', '.join(map(str, DYNAMICS_FORMATS))}, got {self.dynamics_format!r}")
         if self.observation not in BACKENDS:
             raise ValueError(f"unknown observation backend {self.observation!r}; expected one of {sorted(BACKENDS)}")
 
     def stage_config(self, stage: str) -> dict:
         # ``first`` and ``split`` are recorded only when set, so full derived datasets keep the same config;
-        # label rule 1 is not recorded (it is what manifests without the field were made with)
+        # label rule 1 and dynamics format 1 are not recorded (what manifests without the fields were made with)
         return {f: getattr(self, f) for f in STAGE_FIELDS[stage]
-                if not (f in ("first", "split") and not getattr(self, f)) and not (f == "labels" and self.labels == 1)}
+                if not (f in ("first", "split") and not getattr(self, f)) and not (f in ("labels", "dynamics_format") and getattr(self, f) == 1)}
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -138,6 +154,7 @@ class GenConfig:
         for m in manifests:
             fields.update(m["generator"])
         fields.setdefault("labels", 1)  # manifests from before label rule 2 do not name their rule
+        fields.setdefault("dynamics_format", 1)  # nor those from before dynamics format 2 their layout
         known = {f.name for f in dataclasses.fields(GenConfig)}
         return GenConfig(**{k: v for k, v in fields.items() if k in known})
 
@@ -263,6 +280,7 @@ def dynamics_unit(cfg: GenConfig, clutter: dict, directions: list[dict]) -> dict
     particles = {int(k): farthest_point_sample(obs.object_points(k), cfg.particles).astype(np.float32) for k in meta["visible"]}
     up = 0  # hemisphere_directions puts straight up first
     points = meta.get("visible_points") if cfg.labels >= 2 else None
+    shared = cfg.dynamics_format >= 2
     recs = []
     for i in particles:
         d = by_obj[i]
@@ -273,14 +291,21 @@ def dynamics_unit(cfg: GenConfig, clutter: dict, directions: list[dict]) -> dict
             # Adjacent pairs under every probed direction (the local dynamics predictor's data);
             # all other visible pairs under i's best direction and up (for all-pairs models).
             for k in (range(len(dirs)) if adj[i, j] else sorted({best, up})):
-                recs.append((f"{key}_o{i:02d}_o{j:02d}_d{k:02d}", {
-                    "json": {"i": i, "j": j, "direction_index": k, "seed": seed, "adjacent": bool(adj[i, j]),
-                             "hops": int(hops[i, j]), "best_direction": k == best, "moved": bool(d["moved.npy"][k, j]),
-                             "translation": float(d["translation.npy"][k, j]), "rotation": float(d["rotation.npy"][k, j]),
-                             **({"visible_points_i": points[i], "visible_points_j": points[j]} if points else {})},
-                    "pts_i.npy": particles[i], "pts_j.npy": particles[j], "direction.npy": dirs[k].astype(np.float32)}))
+                direction = dirs[k].astype(np.float32)
+                rec = {"json": {"i": i, "j": j, "direction_index": k, "seed": seed, "adjacent": bool(adj[i, j]),
+                                "hops": int(hops[i, j]), "best_direction": k == best, "moved": bool(d["moved.npy"][k, j]),
+                                "translation": float(d["translation.npy"][k, j]), "rotation": float(d["rotation.npy"][k, j]),
+                                **({"visible_points_i": points[i], "visible_points_j": points[j]} if points else {}),
+                                **({"direction": direction.tolist()} if shared else {})}}
+                if not shared:
+                    rec.update({"pts_i.npy": particles[i], "pts_j.npy": particles[j], "direction.npy": direction})
+                recs.append((f"{key}_o{i:02d}_o{j:02d}_d{k:02d}", rec))
     adjacent = sum(r[1]["json"]["adjacent"] for r in recs)
-    return {"status": "accepted", "tars": {"dynamics": encode_tar(recs)},
+    tars = {"dynamics": encode_tar(recs)}
+    if shared:
+        tars["particles"] = encode_tar([(f"{key}_o{i:02d}", {"particles.npy": p, "json": {"object": i, "seed": seed}})
+                                        for i, p in particles.items()])
+    return {"status": "accepted", "tars": tars,
             "stats": {"clutters": 1, "pairs": len(recs), "adjacent_pairs": adjacent,
                       "positives": sum(r[1]["json"]["moved"] for r in recs),
                       "adjacent_positives": sum(r[1]["json"]["moved"] for r in recs if r[1]["json"]["adjacent"])}}
@@ -467,15 +492,6 @@ def make_executor(name: str, workers: int):
 
 # ----------------------------------------------------------------------------- the resumable stage driver
 
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 class _Units:
     """The finished work units of an interrupted or running stage, on disk."""
 
@@ -489,7 +505,7 @@ class _Units:
 
     def save(self, key: str, res: dict) -> dict:
         for stream, data in res.get("tars", {}).items():
-            _atomic_bytes(self.dir / f"{key}.{stream}.tar", data)
+            write_bytes_atomic(self.dir / f"{key}.{stream}.tar", data)
         marker = {k: v for k, v in res.items() if k != "tars"}
         marker["streams"] = sorted(res.get("tars", {}))
         write_json_atomic(self.dir / f"{key}.json", marker)  # last: the unit is done
@@ -595,7 +611,7 @@ def _parent_jobs(stage: str, parents: dict[str, Dataset], split: str, first: int
 
 
 def _is_shard_name(name: str) -> bool:
-    return name.endswith(".tar") and name.split("-")[0] in {s for v in STREAMS.values() for s in v}
+    return name.endswith(".tar") and name.split("-")[0] in {s for v in STREAMS.values() for s in v} | {"particles"}
 
 
 def _sapien_version() -> str:
@@ -720,7 +736,7 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
     shard_dir.mkdir()
     shards = []
     for split, (units, keys) in accepted_keys.items():
-        for stream in STREAMS[stage]:
+        for stream in stage_streams(stage, cfg):
             w = ShardSetWriter(shard_dir, stream, split, cfg.shard_size)
             for key in keys:
                 for k, fields in iter_raw(units.tar(key, stream)):
@@ -729,7 +745,7 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
     out.mkdir(parents=True, exist_ok=True)
     for s in shards:
         os.replace(shard_dir / s.file, out / s.file)
-    manifest = {"format_version": FORMAT_VERSION, "name": name, "version": version, "kind": stage, "scenario": cfg.scenario,
+    manifest = {"format_version": dataset_format(stage, cfg), "name": name, "version": version, "kind": stage, "scenario": cfg.scenario,
                 "generator": generator, "lineage": lineage, "code_version": __version__, "sapien_version": _sapien_version(),
                 "thresholds": dataclasses.asdict(Thresholds()), "pull": pull_config(cfg.labels).to_json(),
                 "splits": splits, "shards": [s.to_json() for s in shards]}
@@ -740,6 +756,11 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
     write_json_atomic(out / MANIFEST, manifest)
     shutil.rmtree(work, ignore_errors=True)
     return open_dataset(out, check_lineage=False)
+
+
+def dataset_format(stage: str, cfg: GenConfig) -> str:
+    """The manifest's format version: 2.0.0 for format 2 dynamics datasets, else the 1.x of every kind."""
+    return DYNAMICS_FORMAT_VERSION if stage == "dynamics" and cfg.dynamics_format >= 2 else FORMAT_VERSION
 
 
 def generate_all(cfg: GenConfig, version: str, store: str | os.PathLike | None = None, workers: int = 1,

@@ -5,21 +5,18 @@ from __future__ import annotations
 import collections
 import json
 import os
-import tarfile
 from pathlib import Path
 
 import numpy as np
 
 from .manifest import load_manifest, shard_paths
+from .reader import read_samples
 
 
 def _json_members(paths: list[Path]):
     """The ``.json`` member of every sample, without decoding the arrays (cheap on large shards)."""
-    for p in paths:
-        with tarfile.open(p) as tar:
-            for m in tar:
-                if m.name.endswith(".json"):
-                    yield json.load(tar.extractfile(m))
+    for s in read_samples(paths, fields=["json"]):
+        yield s["json"]
 
 
 def _hist(values, bins=None) -> str:

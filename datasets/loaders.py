@@ -1,5 +1,5 @@
-"""In-memory training views read from a dataset's shards (the streaming torch views are in
-:mod:`clutterbench.datasets.torchdata`)."""
+"""A dataset's splits as what training and evaluation use: arrays of dynamics pairs, clutter
+records, retrieval episodes. Shards are read by :mod:`clutterbench.datasets.reader`."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 
 from .manifest import DatasetError
 from .registry import Dataset, open_dataset
-from .shards import read_samples
+from .reader import read_samples
 
 
 def _open(data, store, kind: str) -> Dataset:
@@ -22,7 +22,7 @@ def _open(data, store, kind: str) -> Dataset:
 def load_pairs(data: str | os.PathLike | Dataset, split: str = "train", check: bool = True, adjacent_only: bool = True,
                store: str | os.PathLike | None = None) -> dict[str, np.ndarray]:
     """The dynamics samples of a split as arrays (only pairs adjacent in the observation, the local
-    dynamics predictor's view, unless ``adjacent_only`` is False).
+    dynamics predictor's view, unless ``adjacent_only`` is False), from either dynamics format.
 
     Returns ``pts_i``, ``pts_j`` (M,r,3) f32 m, ``direction`` (M,3) f32, ``moved`` (M,) f32 in {0,1},
     and ``keys`` (M,) str. ``check`` verifies every shard's sha256 first.
@@ -32,14 +32,31 @@ def load_pairs(data: str | os.PathLike | Dataset, split: str = "train", check: b
         problems = ds.verify()
         if problems:
             raise DatasetError(f"dataset {ds.ref} failed verification: {problems[0]}")
+    shared = ds.manifest["generator"].get("dynamics_format", 1) >= 2
+    if shared:  # format 2: each object's particles once per clutter, pairs name their clutter and objects
+        particles = {s["__key__"]: s["particles.npy"] for s in read_samples(ds.shards("particles", split))}
+        pairs = read_samples(ds.shards("dynamics", split), fields=["json"])
+    else:
+        pairs = read_samples(ds.shards("dynamics", split))
     cols: dict[str, list] = {"pts_i": [], "pts_j": [], "direction": [], "moved": [], "keys": []}
-    for s in read_samples(ds.shards("dynamics", split)):
-        if adjacent_only and not s["json"].get("adjacent", True):
+    for s in pairs:
+        meta = s["json"]
+        if adjacent_only and not meta.get("adjacent", True):
             continue
-        cols["pts_i"].append(s["pts_i.npy"])
-        cols["pts_j"].append(s["pts_j.npy"])
-        cols["direction"].append(s["direction.npy"])
-        cols["moved"].append(float(s["json"]["moved"]))
+        if shared:
+            clutter = s["__key__"].split("_", 1)[0]
+            try:
+                cols["pts_i"].append(particles[f"{clutter}_o{meta['i']:02d}"])
+                cols["pts_j"].append(particles[f"{clutter}_o{meta['j']:02d}"])
+            except KeyError as e:
+                raise DatasetError(f"dataset {ds.ref}: pair {s['__key__']} refers to particles {e.args[0]} that its "
+                                   f"{split} particles stream does not hold; regenerate the dataset") from None
+            cols["direction"].append(meta["direction"])
+        else:
+            cols["pts_i"].append(s["pts_i.npy"])
+            cols["pts_j"].append(s["pts_j.npy"])
+            cols["direction"].append(s["direction.npy"])
+        cols["moved"].append(float(meta["moved"]))
         cols["keys"].append(s["__key__"])
     if not cols["keys"]:
         raise DatasetError(f"dataset {ds.ref} has no dynamics samples in split {split!r}")

@@ -12,9 +12,12 @@ import math
 import os
 from pathlib import Path
 
-from .shards import ShardInfo, sha256_file
+from .shards import sha256_file
 
 FORMAT_VERSION = "1.0.0"
+DYNAMICS_FORMAT_VERSION = "2.0.0"  # dynamics records with particles stored once per object (datagen/pipeline.py)
+# major format -> the record kinds this clutterbench reads in it
+READABLE = {"1": None, "2": {"dynamics"}}  # None: every kind
 MANIFEST = "manifest.json"
 
 
@@ -33,27 +36,26 @@ def _strict(obj):
     return obj
 
 
-def write_json_atomic(path: str | os.PathLike, obj) -> None:
-    """Strict JSON (NaN written as null), under a temporary name renamed into place: a reader sees the
-    old file or the whole new one, also with several writers."""
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """``data`` under a temporary name (this process's) renamed into place, after an fsync: a reader
+    sees the old file or the whole new one, also with several writers and after a kill."""
     path = Path(path)
     tmp = path.with_name(f"{path.name}.{os.getpid()}.partial")
-    with open(tmp, "w") as f:
-        json.dump(_strict(obj), f, indent=2, sort_keys=True, allow_nan=False)
-        f.write("\n")
+    with open(tmp, "wb") as f:
+        f.write(data)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
-def make_manifest(name: str, generator: dict, shards: list[ShardInfo], extra: dict | None = None) -> dict:
-    return {
-        "format_version": FORMAT_VERSION,
-        "name": name,
-        "generator": generator,
-        **(extra or {}),
-        "shards": [s.to_json() for s in shards],
-    }
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """UTF-8 ``text``, written as :func:`write_bytes_atomic` writes."""
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json_atomic(path: str | os.PathLike, obj) -> None:
+    """Strict JSON (NaN written as null), sorted keys, written as :func:`write_bytes_atomic` writes."""
+    write_text_atomic(path, json.dumps(_strict(obj), indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
 def load_manifest(directory: str | os.PathLike) -> dict:
@@ -64,10 +66,10 @@ def load_manifest(directory: str | os.PathLike) -> dict:
     with open(path) as f:
         m = json.load(f)
     major = str(m.get("format_version", "?")).split(".")[0]
-    if major != FORMAT_VERSION.split(".")[0]:
+    if major not in READABLE or (READABLE[major] is not None and m.get("kind") not in READABLE[major]):
         raise DatasetError(
-            f"{path} has format version {m.get('format_version')!r} but this clutterbench reads {FORMAT_VERSION}; "
-            "regenerate the dataset with this version"
+            f"{path} has format version {m.get('format_version')!r} for a {m.get('kind', '?')} dataset, but this clutterbench "
+            f"reads {FORMAT_VERSION} (every kind) and {DYNAMICS_FORMAT_VERSION} (dynamics); regenerate the dataset with this version"
         )
     return m
 

@@ -4,7 +4,7 @@ A sample is a dict ``{"__key__": key, "<field>.npy": array, "<field>.json": dict
 dots (webdataset splits file names at the first dot). Arrays are written with ``np.save`` and JSON
 with sorted keys, tar members with a fixed mtime/owner/mode, so the same samples give the same
 bytes on every run. A shard is written under a temporary name and renamed when closed: a shard file
-with its final name is always complete.
+with its final name is always complete. Shards are read back by :mod:`clutterbench.datasets.reader`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import io
 import json
 import os
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import webdataset as wds
@@ -77,26 +76,6 @@ def encode_tar(samples: list[tuple[str, dict]]) -> bytes:
     return buf.getvalue()
 
 
-def iter_raw(path_or_bytes) -> "Iterator[tuple[str, dict[str, bytes]]]":
-    """``(key, {field: bytes})`` of a tar file (path or bytes), members grouped by key in order."""
-    import tarfile
-
-    src = io.BytesIO(path_or_bytes) if isinstance(path_or_bytes, (bytes, bytearray)) else open(path_or_bytes, "rb")
-    with src, tarfile.open(fileobj=src, mode="r|") as tar:
-        key, fields = None, {}
-        for m in tar:
-            if not m.isfile():
-                continue
-            k, field = m.name.split(".", 1)
-            if k != key and key is not None:
-                yield key, fields
-                fields = {}
-            key = k
-            fields[field] = tar.extractfile(m).read()
-        if key is not None:
-            yield key, fields
-
-
 class ShardSetWriter:
     """Writes ``<stream>-<split>-%06d.tar`` shards of at most ``maxcount`` samples into ``directory``."""
 
@@ -144,17 +123,3 @@ class ShardSetWriter:
         if self._tar is not None:
             self._finish()
         return self.shards
-
-
-def _all_shards(urls):
-    return urls
-
-
-def read_samples(paths: list[str | os.PathLike]):
-    """Iterate decoded samples (arrays as numpy, JSON as dicts) from shard files, in order."""
-    urls = [str(p) for p in paths]
-    if not urls:
-        return iter(())
-    # every caller (each DDP rank too) reads the whole list; the streaming torch views split it
-    ds = wds.WebDataset(urls, shardshuffle=False, empty_check=False, nodesplitter=_all_shards).decode()
-    return iter(ds)

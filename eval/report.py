@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..datagen.certify import TRACKS
-from ..datasets.manifest import write_json_atomic
+from ..datasets.manifest import write_json_atomic, write_text_atomic
 from .failures import KINDS, failure_cell, failure_counts
 from .paper import paper_cell
 from .stats import Interval, bootstrap_mean, paired
@@ -303,9 +303,7 @@ def write_report(run: str | Path, out: str | Path | None = None, paper: bool = F
     out.mkdir(parents=True, exist_ok=True)
     md = markdown(rep, paper, failures)
     for name, text in (("report.md", md), ("report.csv", csv_text(rep))):
-        tmp = out / (name + ".partial")
-        tmp.write_text(text)
-        tmp.replace(out / name)
+        write_text_atomic(out / name, text)
     write_json_atomic(out / "report.json", report_json(rep))
     pngs = plots(rep, out / "report-plots") if with_plots else []
     return md, pngs

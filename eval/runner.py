@@ -23,7 +23,6 @@ import csv
 import dataclasses
 import io
 import json
-import os
 import sys
 import tempfile
 import time
@@ -35,7 +34,7 @@ from ..datagen.certify import TRACKS
 from ..datagen.clutter import ClutterSpec
 from ..datagen.probe import direction_rank, hemisphere_directions, probe
 from ..datasets.loaders import load_episodes
-from ..datasets.manifest import write_json_atomic
+from ..datasets.manifest import write_bytes_atomic, write_json_atomic, write_text_atomic
 from ..datasets.registry import open_dataset
 from ..datagen.episode import EpisodeConfig, RetrievalEnv
 from .methods import METHODS, Policy, create_method, method_needs
@@ -348,9 +347,7 @@ def write_csv(path: Path, rows: list[dict]) -> None:
         w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
         w.writeheader()
         w.writerows(rows)
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(buf.getvalue())
-    tmp.replace(path)
+    write_text_atomic(path, buf.getvalue())
 
 
 def bar_charts(per_scenario: dict[str, dict], out: Path) -> list[Path]:
@@ -470,9 +467,7 @@ def _write_episode(out: Path, r: dict, rrd: bytes | None) -> None:
     if rrd is not None:
         p = out / "recordings" / m / f"{ep}.rrd"
         p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(p.name + f".{os.getpid()}.partial")
-        tmp.write_bytes(rrd)
-        tmp.replace(p)
+        write_bytes_atomic(p, rrd)
     path = out / "episodes" / m / f"{ep}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(path, r)
@@ -654,7 +649,7 @@ def load_certificates(ds, split: str, store=None, required: bool = False) -> tup
     beside it in the store): clutter key -> certificate record, and the dataset's ref (None when
     there are none and ``required`` is False)."""
     from ..datasets.manifest import DatasetError
-    from ..datasets.shards import read_samples
+    from ..datasets.reader import read_samples
 
     name = ds.name.rsplit("-", 1)[0] + "-certificates"
     try:
@@ -788,17 +783,11 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
     agg = aggregate(ordered, methods)
     table = markdown_table(agg)
     write_json_atomic(out / "results.json", {"config": resolved, "metrics": agg})
-    _write_text(out / "results.md", results_header(resolved, scenario) + "\n" + table + "\n")
+    write_text_atomic(out / "results.md", results_header(resolved, scenario) + "\n" + table + "\n")
     write_csv(out / "results.csv", csv_rows(agg, scenario))
     pngs = bar_charts({scenario: agg}, out / "plots") if plots else []
     return {"metrics": agg, "table": table, "records": ordered, "config": resolved, "errors": errors,
             "plots": [str(p) for p in pngs]}
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.partial")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path, version: str = "0.1.0",

@@ -15,8 +15,8 @@ ROOT = Path(__file__).resolve().parents[1]
      ["| demo | directions |", "| demo | certificates |", "certification (demo):", "paper scale"]),
     ("models.py", ["--archs", "ldp-object", "--steps", "1", "--repeats", "1"],
      ["| ldp-object |", "| farthest point sampling |", "| ball query |"]),
-    ("loader.py", ["--num-shards", "2", "--per-shard", "20", "--repeats", "1", "--no-cold", "--workers", "0"],
-     ["raw"]),
+    ("loader.py", ["--num-shards", "2", "--per-shard", "20", "--repeats", "1"],
+     ["raw read", "| reader.read_samples |", "reader samples equal webdataset's: True"]),
 ])
 def test_bench_script_runs(script, args, expect):
     r = subprocess.run([sys.executable, str(ROOT / "bench" / script), *args], capture_output=True, text=True, timeout=600)
@@ -31,3 +31,13 @@ def test_eval_bench_runs(tiny_store):
     assert r.returncode == 0, r.stderr[-2000:]
     for e in ("| ours |", "| wo-rb |", "recursive broadcasting / all-pairs prediction"):
         assert e in r.stdout, f"{e!r} missing from bench/eval.py output:\n{r.stdout}"
+
+
+def test_models_bench_trains_through_the_real_trainer(tiny_store):
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "models.py"), "--archs", "ldp-object,rd-gnn", "--steps", "1", "--repeats", "1",
+                        "--data", "demo-dynamics@0.1.0", "--store", str(tiny_store), "--train-steps", "3", "--batch-size", "4"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = [x for x in r.stdout.splitlines() if x.startswith("| ldp-object | demo-dynamics@0.1.0 |")]
+    assert len(rows) == 1 and rows[0].rstrip().endswith("% |"), r.stdout
+    assert "| rd-gnn | demo-dynamics" not in r.stdout  # rd-gnn trains on directions datasets, not dynamics

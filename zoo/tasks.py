@@ -228,7 +228,7 @@ class DirectionTask(_SceneTask):
         self.objects = objects  # "all" visible objects, or "leaves" (DirectionCVAEConfig.train_objects)
 
     def load(self, ds: Dataset, split: str) -> dict:
-        from ..datasets.shards import read_samples
+        from ..datasets.reader import read_samples
 
         index, points, labels, clutters = self._scenes(ds, split)
         keep = {c["__key__"]: set(c["json"]["visible"]) for c in clutters}  # hidden objects have no points to condition on
@@ -282,7 +282,7 @@ class AffordanceTask(_SceneTask):
     primary = ("safe_f1", "max")
 
     def load(self, ds: Dataset, split: str) -> dict:
-        from ..datasets.shards import read_samples
+        from ..datasets.reader import read_samples
 
         index, points, labels, _ = self._scenes(ds, split)
         rows = list(read_samples(ds.shards("grasps", split)))
@@ -329,7 +329,7 @@ class PolicyTask(_SceneTask):
 
     def load(self, ds: Dataset, split: str) -> dict:
         from ..datasets.loaders import load_episodes
-        from ..datasets.shards import read_samples
+        from ..datasets.reader import read_samples
 
         eps = load_episodes(ds, split)
         nmax = max((e["json"]["n"] for e in eps), default=1)

@@ -165,7 +165,9 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
         overrides.setdefault(k, v)
     torch.manual_seed(cfg.seed)
     model = create_model(arch, **overrides)
+    t_load = time.perf_counter()
     train_all = task.load(ds, "train")
+    load_s = time.perf_counter() - t_load
     train_set, val_set = task.split_validation(train_all, cfg.val_fraction)
     has_test = any(s["split"] == "test" for s in ds.manifest["shards"])
     n = task.size(train_set)
@@ -209,7 +211,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
 
     bar = tqdm(total=total, initial=step, desc=f"train {arch}", unit="step", disable=not progress or rank != 0, file=sys.stderr)
     t0 = time.perf_counter()
-    samples_seen = 0
+    samples_seen, data_s, step_s = 0, 0.0, 0.0
     metric, mode = task.primary
     for epoch in range(start_epoch, cfg.epochs):
         if step >= total:
@@ -224,10 +226,14 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
             idx = perm[s * batch:(s + 1) * batch][rank::world]
             for g in opt.param_groups:
                 g["lr"] = _lr(cfg, step, total)
-            loss = net(task.batch(train_set, idx))
+            t_step = time.perf_counter()
+            inputs = task.batch(train_set, idx)
+            data_s += time.perf_counter() - t_step
+            loss = net(inputs)
             opt.zero_grad()
             loss.backward()
             opt.step()
+            step_s += time.perf_counter() - t_step
             step += 1
             samples_seen += batch
             epoch_losses.append(loss.item())
@@ -265,7 +271,9 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
     metrics = {"best_epoch": best_epoch, "epochs_run": len(history), "steps": step,
                "train_loss_first10": float(np.mean(losses[:10])), "train_loss_last10": float(np.mean(losses[-10:])),
                "train": task.evaluate(best_model, train_set), "history": history, "loss_curve": losses,
-               "samples_per_s": samples_seen / wall if wall > 0 else 0.0, "wall_s": wall}
+               "samples_per_s": samples_seen / wall if wall > 0 else 0.0, "wall_s": wall, "load_s": load_s,
+               # the share of the training steps' time spent assembling batches (the rest: forward, backward, update)
+               "data_wait_share": data_s / step_s if step_s > 0 else 0.0}
     if val_set is not None:
         metrics["val"] = task.evaluate(best_model, val_set)
     if has_test:

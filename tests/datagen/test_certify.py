@@ -9,7 +9,7 @@ from clutterbench.datagen.certify import CertifyConfig, certify, mutual_support_
 from clutterbench.datagen.episode import Action, RetrievalEnv
 from clutterbench.datagen.pipeline import GenConfig, generate_stage
 from clutterbench.datagen.probe import hemisphere_directions, sweep
-from clutterbench.datasets.shards import read_samples
+from clutterbench.datasets.reader import read_samples
 
 from scenes import book_tent, settled_spec, stack_of_boxes
 

@@ -5,7 +5,7 @@ import numpy as np
 from clutterbench.datagen.probe import best_index, choose_target, direction_rank, graph_hops, longest_chain, transitive_closure
 from clutterbench.datagen.sim import Thresholds
 from clutterbench.datasets.loaders import load_clutters, load_pairs
-from clutterbench.datasets.shards import read_samples
+from clutterbench.datasets.reader import read_samples
 
 
 def test_longest_chain_and_cycles():

@@ -10,9 +10,10 @@ from clutterbench.datagen.pipeline import generate_all, generate_stage
 from clutterbench.datasets.loaders import load_pairs
 from clutterbench.datasets.manifest import DatasetError, load_manifest, verify
 from clutterbench.datasets.registry import open_dataset
-from clutterbench.datasets.shards import ShardSetWriter, encode_tar, iter_raw, read_samples
+from clutterbench.datasets.reader import iter_raw, read_samples
+from clutterbench.datasets.shards import ShardSetWriter, encode_tar
 
-STREAMS = {"clutters": {"clutters"}, "directions": {"directions", "graphs"}, "dynamics": {"dynamics"}, "grasps": {"grasps"}}
+STREAMS = {"clutters": {"clutters"}, "directions": {"directions", "graphs"}, "dynamics": {"particles", "dynamics"}, "grasps": {"grasps"}}
 
 
 @pytest.mark.parametrize("kind", sorted(STREAMS))

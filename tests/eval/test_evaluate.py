@@ -72,7 +72,7 @@ def test_a_certified_plan_longer_than_the_step_limit_gets_its_steps(tiny, tiny_s
 
     from clutterbench.datagen.episode import EpisodeConfig
     from clutterbench.datagen.pipeline import GenConfig, generate_stage
-    from clutterbench.datasets.shards import read_samples
+    from clutterbench.datasets.reader import read_samples
 
     store = tmp_path / "store"
     shutil.copytree(tiny_store, store)  # the session's store stays without certificates

@@ -43,7 +43,7 @@ def test_trains_and_round_trips(arch, tiny, tmp_path, one_thread):
 def test_direction_task_on_leaves_keeps_the_objects_that_support_nothing(tiny):
     """train_objects="leaves": the direction task fits only objects whose best probed direction
     moves no other object (what the solver retrieves), a subset of the visible ones."""
-    from clutterbench.datasets.shards import read_samples
+    from clutterbench.datasets.reader import read_samples
 
     ds = tiny["directions"]
     every = task_for(create_model("direction-cvae")).load(ds, "train")
