@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .ldp import DynamicsPredictor, mlp_head
-from .pointnet2 import NORMS, PointNet2Seg
+from .pointnet2 import GROUPINGS, NORMS, PointNet2Seg
 from .registry import register_model
 
 __all__ = ["IN_CHANNELS", "AllPairs", "AllPairsConfig", "allpairs"]
@@ -69,6 +69,10 @@ class AllPairsConfig:
         length_scale: metres; divides the point-in-own-frame channels (object scale).
         dropout: dropout probability in the head (0 disables it).
         norm: ``"layer"`` (LayerNorm) or ``"none"`` in the PointNet++ MLPs.
+        grouping: how a ball of the PointNet++ levels picks its points: ``"nearest"``
+            (the default) or ``"index"`` (first by index, which on the concatenated pair starves
+            the second object near the contact; checkpoints from before issue 14 were trained so,
+            and load so).
         normalize_direction: re-normalise ``direction`` to unit length in ``forward``.
     """
 
@@ -85,6 +89,7 @@ class AllPairsConfig:
     dropout: float = 0.0
     norm: str = "layer"
     normalize_direction: bool = True
+    grouping: str = "nearest"
 
     def __post_init__(self) -> None:
         for name, depth in [
@@ -108,6 +113,8 @@ class AllPairsConfig:
             raise ValueError(f"offset_scale and length_scale must be positive (metres), got {self.offset_scale}, {self.length_scale}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.grouping not in GROUPINGS:
+            raise ValueError(f"grouping must be one of {', '.join(GROUPINGS)}, got {self.grouping!r}")
         if self.norm not in NORMS:
             raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
 
@@ -140,6 +147,7 @@ class AllPairs(DynamicsPredictor):
             global_mlp=config.global_mlp,
             fp_mlps=config.fp_mlps,
             norm=config.norm,
+            grouping=config.grouping,
         )
         self.head = mlp_head(self.backbone.out_channels, config.head_hidden, config.dropout)
 

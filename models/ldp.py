@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .pointnet2 import NORMS, PointNet2Seg, farthest_point_sample, index_points
+from .pointnet2 import GROUPINGS, NORMS, PointNet2Seg, farthest_point_sample, index_points
 from .registry import register_model
 
 __all__ = ["DynamicsPredictor", "mlp_head", "LDPParticle", "LDPParticleConfig", "ldp_loss", "ldp_particle"]
@@ -53,6 +53,10 @@ class LDPParticleConfig:
         head_hidden: hidden widths of the MLP mapping the mean feature to the logit.
         dropout: dropout probability in the head (0 disables it).
         norm: ``"layer"`` (LayerNorm) or ``"none"`` in the PointNet++ MLPs.
+        grouping: how a ball of the PointNet++ levels picks its points: ``"nearest"``
+            (the default) or ``"index"`` (first by index, which on the concatenated pair starves
+            the second object near the contact; checkpoints from before issue 14 were trained so,
+            and load so).
         normalize_direction: re-normalise ``direction`` to unit length in
             ``forward`` (guards against slightly non-unit inputs).
     """
@@ -68,6 +72,7 @@ class LDPParticleConfig:
     dropout: float = 0.0
     norm: str = "layer"
     normalize_direction: bool = True
+    grouping: str = "nearest"
 
     def __post_init__(self) -> None:
         # frozen=True forbids normal assignment; coercion happens once, here.
@@ -90,6 +95,8 @@ class LDPParticleConfig:
             raise ValueError(f"num_particles must be positive, got {self.num_particles}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.grouping not in GROUPINGS:
+            raise ValueError(f"grouping must be one of {', '.join(GROUPINGS)}, got {self.grouping!r}")
         if self.norm not in NORMS:
             raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
 
@@ -188,6 +195,7 @@ class LDPParticle(DynamicsPredictor):
             global_mlp=config.global_mlp,
             fp_mlps=config.fp_mlps,
             norm=config.norm,
+            grouping=config.grouping,
         )
         self.head = mlp_head(self.backbone.out_channels, config.head_hidden, config.dropout)
 

@@ -29,6 +29,7 @@ import torch
 from torch import Tensor, nn
 
 __all__ = [
+    "GROUPINGS",
     "FeaturePropagation",
     "GlobalSetAbstraction",
     "PointNet2Cls",
@@ -111,14 +112,21 @@ def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
     return idx
 
 
+GROUPINGS = ("nearest", "index")
+
+
 @torch.no_grad()
-def ball_query(radius: float, k: int, xyz: Tensor, centers: Tensor) -> Tensor:
+def ball_query(radius: float, k: int, xyz: Tensor, centers: Tensor, grouping: str = "index") -> Tensor:
     """Up to ``k`` neighbours of each center within ``radius``.
 
-    Neighbours are the first ``k`` points by index order among those with
-    ``|p - c| <= radius``. Balls with fewer than ``k`` points are padded by
-    repeating the first neighbour found, which leaves a subsequent max-pool
-    unchanged. A ball with no point at all (impossible when ``centers`` is a
+    ``grouping="nearest"``: the ``k`` in-ball points closest to the center, nearest first.
+    ``grouping="index"`` (the original PointNet++ CUDA op, and this project's checkpoints before
+    issue 14): the first ``k`` in-ball points by index order. On a cloud that is two objects
+    concatenated (the LDP's input), "index" fills a ball that straddles the contact with the first
+    object's points and drops the second's, right where the contact is.
+
+    Balls with fewer than ``k`` points are padded by repeating the first neighbour, which leaves a
+    subsequent max-pool unchanged. A ball with no point at all (impossible when ``centers`` is a
     subset of ``xyz``) falls back to the nearest point.
 
     Args:
@@ -126,21 +134,32 @@ def ball_query(radius: float, k: int, xyz: Tensor, centers: Tensor) -> Tensor:
         k: neighbours per center.
         xyz: ``(B, N, 3)`` candidate points.
         centers: ``(B, M, 3)`` query centers.
+        grouping: ``"nearest"`` or ``"index"``.
 
     Returns:
         ``(B, M, k)`` long indices into ``N``.
     """
+    if grouping not in GROUPINGS:
+        raise ValueError(f"grouping must be one of {', '.join(GROUPINGS)}, got {grouping!r}")
     n = xyz.shape[1]
     d2 = square_distance(centers, xyz)  # (B, M, N)
-    order = torch.arange(n, device=xyz.device).expand_as(d2)
-    # Out-of-ball points get key N, which sorts after every valid index.
-    key = torch.where(d2 <= radius * radius, order, torch.full_like(order, n))
-    if k > n:
-        key = torch.nn.functional.pad(key, (0, k - n), value=n)
-    idx = key.topk(k, dim=-1, largest=False, sorted=True).values
-    first = idx[..., :1]
-    first = torch.where(first == n, d2.argmin(-1, keepdim=True), first)
-    return torch.where(idx == n, first.expand_as(idx), idx)
+    inside = d2 <= radius * radius
+    if grouping == "nearest":
+        key = torch.where(inside, d2, torch.full_like(d2, float("inf")))
+        if k > n:
+            key = torch.nn.functional.pad(key, (0, k - n), value=float("inf"))
+        vals, idx = key.topk(k, dim=-1, largest=False, sorted=True)
+        valid = torch.isfinite(vals)
+    else:
+        order = torch.arange(n, device=xyz.device).expand_as(d2)
+        # Out-of-ball points get key N, which sorts after every valid index.
+        key = torch.where(inside, order, torch.full_like(order, n))
+        if k > n:
+            key = torch.nn.functional.pad(key, (0, k - n), value=n)
+        idx = key.topk(k, dim=-1, largest=False, sorted=True).values
+        valid = idx < n
+    first = torch.where(valid[..., :1], idx[..., :1], d2.argmin(-1, keepdim=True))
+    return torch.where(valid, idx, first.expand_as(idx))
 
 
 # ------------------------------------------------------------------------ layers
@@ -184,6 +203,7 @@ class SetAbstraction(nn.Module):
             (0 if the points carry no features).
         mlp_channels: output sizes of the shared MLP layers.
         norm: ``"layer"`` or ``"none"``.
+        grouping: how a ball picks its ``k`` points (:func:`ball_query`): ``"index"`` or ``"nearest"``.
 
     Shapes:
         ``forward(xyz (B, N, 3), feats (B, N, in_ch) | None)
@@ -199,8 +219,12 @@ class SetAbstraction(nn.Module):
         in_ch: int,
         mlp_channels: Sequence[int],
         norm: str = "layer",
+        grouping: str = "index",
     ) -> None:
         super().__init__()
+        if grouping not in GROUPINGS:
+            raise ValueError(f"grouping must be one of {', '.join(GROUPINGS)}, got {grouping!r}")
+        self.grouping = grouping
         if num_centers < 1 or k < 1 or radius <= 0:
             raise ValueError(f"SetAbstraction: bad num_centers={num_centers}, k={k}, radius={radius}")
         self.num_centers = int(num_centers)
@@ -213,14 +237,14 @@ class SetAbstraction(nn.Module):
     def forward(self, xyz: Tensor, feats: Tensor | None = None) -> tuple[Tensor, Tensor]:
         m = min(self.num_centers, xyz.shape[1])
         new_xyz = index_points(xyz, farthest_point_sample(xyz, m))  # (B, M, 3)
-        nbr = ball_query(self.radius, self.k, xyz, new_xyz)  # (B, M, k)
+        nbr = ball_query(self.radius, self.k, xyz, new_xyz, self.grouping)  # (B, M, k)
         h = (index_points(xyz, nbr) - new_xyz.unsqueeze(2)) / self.radius  # (B, M, k, 3)
         if feats is not None:
             h = torch.cat([h, index_points(feats, nbr)], dim=-1)
         return new_xyz, self.mlp(h).amax(dim=2)
 
     def extra_repr(self) -> str:
-        return f"num_centers={self.num_centers}, radius={self.radius}, k={self.k}, in_ch={self.in_ch}"
+        return f"num_centers={self.num_centers}, radius={self.radius}, k={self.k}, in_ch={self.in_ch}, grouping={self.grouping}"
 
 
 class GlobalSetAbstraction(nn.Module):
@@ -330,6 +354,7 @@ class PointNet2Encoder(nn.Module):
         sa_mlps: Sequence[Sequence[int]] = ((32, 32, 64), (64, 64, 128)),
         global_mlp: Sequence[int] = (128, 256),
         norm: str = "layer",
+        grouping: str = "index",
     ) -> None:
         super().__init__()
         lengths = {len(sa_centers), len(sa_radii), len(sa_neighbors), len(sa_mlps)}
@@ -342,7 +367,7 @@ class PointNet2Encoder(nn.Module):
         self.level_channels = [self.in_channels]
         self.sa = nn.ModuleList()
         for centers, radius, k, mlp in zip(sa_centers, sa_radii, sa_neighbors, sa_mlps):
-            self.sa.append(SetAbstraction(centers, radius, k, self.level_channels[-1], mlp, norm))
+            self.sa.append(SetAbstraction(centers, radius, k, self.level_channels[-1], mlp, norm, grouping))
             self.level_channels.append(self.sa[-1].out_channels)
         # Scale global coordinates like the widest ball so they stay O(1).
         self.global_sa = GlobalSetAbstraction(self.level_channels[-1], global_mlp, scale=max(sa_radii), norm=norm)
@@ -386,9 +411,10 @@ class PointNet2Seg(nn.Module):
         global_mlp: Sequence[int] = (128, 256),
         fp_mlps: Sequence[Sequence[int]] = ((128, 128), (128, 128), (128, 128)),
         norm: str = "layer",
+        grouping: str = "index",
     ) -> None:
         super().__init__()
-        self.encoder = PointNet2Encoder(in_channels, sa_centers, sa_radii, sa_neighbors, sa_mlps, global_mlp, norm)
+        self.encoder = PointNet2Encoder(in_channels, sa_centers, sa_radii, sa_neighbors, sa_mlps, global_mlp, norm, grouping)
         if len(fp_mlps) != len(sa_centers) + 1:
             raise ValueError(f"need len(fp_mlps) == len(sa_centers) + 1 = {len(sa_centers) + 1}, got {len(fp_mlps)}")
         self.fp = nn.ModuleList()
@@ -426,9 +452,10 @@ class PointNet2Cls(nn.Module):
         sa_mlps: Sequence[Sequence[int]] = ((32, 32, 64), (64, 64, 128)),
         global_mlp: Sequence[int] = (128, 256),
         norm: str = "layer",
+        grouping: str = "index",
     ) -> None:
         super().__init__()
-        self.encoder = PointNet2Encoder(in_channels, sa_centers, sa_radii, sa_neighbors, sa_mlps, global_mlp, norm)
+        self.encoder = PointNet2Encoder(in_channels, sa_centers, sa_radii, sa_neighbors, sa_mlps, global_mlp, norm, grouping)
         self.in_channels = self.encoder.in_channels
         self.out_channels = self.encoder.out_channels
 

@@ -20,6 +20,9 @@ from ..models import create_model
 
 CONFIG, WEIGHTS, METRICS, CARD = "config.json", "model.safetensors", "metrics.json", "card.md"
 CHECKPOINT_FORMAT = "0.1.0"
+# Model-config fields added after checkpoints were released, with the value that rebuilds those
+# checkpoints as they were trained (a field's default is what new models get).
+LEGACY_FIELDS = {"grouping": "index"}
 
 
 class CheckpointError(RuntimeError):
@@ -47,6 +50,17 @@ def save_checkpoint(model: torch.nn.Module, directory: str | os.PathLike, traini
     return directory
 
 
+def legacy_fields(arch: str, model_config: dict) -> dict:
+    """``model_config`` with each :data:`LEGACY_FIELDS` entry the architecture has but the config lacks."""
+    import dataclasses
+
+    from ..models.registry import get_config_class
+
+    cls = get_config_class(arch)
+    known = {f.name for f in dataclasses.fields(cls)} if cls is not None and dataclasses.is_dataclass(cls) else set()
+    return {**{k: v for k, v in LEGACY_FIELDS.items() if k in known and k not in model_config}, **model_config}
+
+
 def load_checkpoint(directory: str | os.PathLike) -> torch.nn.Module:
     """Rebuild the model from ``config.json`` and load its weights (strict); eval mode.
 
@@ -68,7 +82,7 @@ def load_checkpoint(directory: str | os.PathLike) -> torch.nn.Module:
     from ..models import UnknownModelError
 
     try:
-        model = create_model(config["arch"], **config["model"])
+        model = create_model(config["arch"], **legacy_fields(config["arch"], config["model"]))
     except UnknownModelError as e:
         raise CheckpointError(f"{directory} holds architecture {config['arch']!r}, which this clutterbench does not have ({e})") from None
     except (TypeError, ValueError) as e:

@@ -32,9 +32,11 @@ ARCHS = (*DYNAMICS, "rd-gnn")
 # (golden_inputs). A change here means the architecture (or its init order) changed.
 GOLDEN = {
     "ldp-object": [0.1854424, 0.1564362, 0.1663495, 0.1445607],
-    "allpairs": [0.1048788, 0.06525779, 0.1279452, 0.06381342],
+    "allpairs": [0.1154701, 0.1088842, 0.1290552, 0.0899429],
     "rd-gnn": [0.04701249, 0.09659027, 0.06873684, 0.1671592],
 }
+# allpairs with the ball query of the checkpoints before issue 14 (first k by index): the old golden values
+GOLDEN_INDEX_GROUPING = [0.1048788, 0.06525779, 0.1279452, 0.06381342]
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -160,12 +162,13 @@ def test_eval_forward_is_deterministic(arch):
         assert torch.equal(out, run(b, inputs))
 
 
-@pytest.mark.parametrize("arch", ARCHS)
-def test_golden_outputs(arch):
-    model = tiny(arch).eval()
+@pytest.mark.parametrize("arch,extra", [(a, {}) for a in ARCHS] + [("allpairs", {"grouping": "index"})])
+def test_golden_outputs(arch, extra):
+    model = tiny(arch, **extra).eval()
     with torch.no_grad():
         got = first_values(arch, run(model, golden_inputs(arch)))
-    assert got == pytest.approx(GOLDEN[arch], abs=1e-5), got
+    want = GOLDEN_INDEX_GROUPING if extra else GOLDEN[arch]
+    assert got == pytest.approx(want, abs=1e-5), got
 
 
 @pytest.mark.parametrize("arch", ARCHS)

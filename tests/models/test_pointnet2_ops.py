@@ -100,12 +100,45 @@ def test_ball_query_only_returns_points_within_radius():
     assert (dist <= radius + 1e-6).all()
 
 
-def test_ball_query_pads_and_falls_back_to_nearest():
+@pytest.mark.parametrize("grouping", ["index", "nearest"])
+def test_ball_query_pads_and_falls_back_to_nearest(grouping):
     xyz = torch.tensor([[[0.0, 0, 0], [0.01, 0, 0], [1.0, 0, 0]]])
     centers = torch.tensor([[[0.0, 0, 0], [0.9, 0, 0]]])
-    idx = ball_query(0.05, 5, xyz, centers)  # k > N also exercised
+    idx = ball_query(0.05, 5, xyz, centers, grouping)  # k > N also exercised
     assert idx[0, 0].tolist() == [0, 1, 0, 0, 0]
     assert idx[0, 1].tolist() == [2] * 5  # empty ball -> nearest point
+
+
+def test_nearest_grouping_takes_the_closest_in_ball_points():
+    xyz = rand_cloud(2, 60, seed=5)
+    centers = index_points(xyz, farthest_point_sample(xyz, 10))
+    radius, k = 0.05, 6
+    idx = ball_query(radius, k, xyz, centers, "nearest")
+    for b in range(2):
+        for m in range(10):
+            d = (xyz[b] - centers[b, m]).norm(dim=-1)
+            inside = sorted(d[d <= radius].tolist())
+            got = idx[b, m].tolist()
+            found = min(k, len(inside))
+            assert d[got[:found]].tolist() == inside[:found]  # the closest in-ball points, nearest first
+            assert all(g == got[0] for g in got[found:])  # padding repeats the nearest
+
+
+def test_nearest_grouping_sees_both_objects_at_a_contact():
+    # two objects of 200 points each, touching at x = 0: object i first in the cloud, as the LDP builds it
+    g = torch.Generator().manual_seed(0)
+    obj_i = torch.rand(1, 200, 3, generator=g) * torch.tensor([0.05, 0.05, 0.05]) - torch.tensor([0.05, 0, 0])
+    obj_j = torch.rand(1, 200, 3, generator=g) * torch.tensor([0.05, 0.05, 0.05])
+    xyz = torch.cat([obj_i, obj_j], 1)
+    center = torch.tensor([[[0.0, 0.025, 0.025]]])  # on the contact plane
+    share_j = {gr: (ball_query(0.03, 32, xyz, center, gr) >= 200).float().mean().item() for gr in ("index", "nearest")}
+    assert share_j["index"] == 0.0  # the first 32 in-ball points by index are all object i's
+    assert 0.3 < share_j["nearest"] < 0.7
+
+
+def test_unknown_grouping_is_refused():
+    with pytest.raises(ValueError, match="grouping must be one of nearest, index, got 'random'"):
+        ball_query(0.1, 4, rand_cloud(1, 8, seed=0), rand_cloud(1, 2, seed=1), "random")
 
 
 # ---------------------------------------------------------------- helpers

@@ -89,3 +89,31 @@ def test_every_committed_zoo_model_verifies_and_loads():
         model = load_checkpoint(name)
         assert model.arch == e["arch"] and sum(p.numel() for p in model.parameters()) == e["params"]
         assert (d / "card.md").read_text().startswith(f"# {e['arch']}")
+
+
+def test_checkpoints_from_before_a_config_field_load_as_they_were_trained(tmp_path):
+    """Committed LDP checkpoints predate ``grouping``: they load with the ball query they were trained
+    with ("index"); a new model gets "nearest", and its saved config says so."""
+    import json
+
+    import torch
+
+    from clutterbench.models import create_model
+    from clutterbench.zoo.checkpoint import save_checkpoint
+
+    for name in ("ldp-particle.demo", "allpairs.demo"):
+        assert "grouping" not in json.loads((hub.resolve(name) / "config.json").read_text())["model"]
+        assert load_checkpoint(name).config.grouping == "index"
+    fresh = create_model("ldp-particle", sa_centers=[16, 4], sa_neighbors=[8, 8])
+    assert fresh.config.grouping == "nearest"
+    save_checkpoint(fresh, tmp_path / "ck", {}, {})
+    again = load_checkpoint(tmp_path / "ck")
+    assert again.config.grouping == "nearest"
+    # the legacy value changes what the model computes (the test would not notice a field that is ignored)
+    legacy = create_model("ldp-particle", sa_centers=[16, 4], sa_neighbors=[8, 8], grouping="index")
+    legacy.load_state_dict(fresh.state_dict())
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.rand(2, 64, 3, generator=g) * 0.05, torch.rand(2, 64, 3, generator=g) * 0.05 + torch.tensor([0.04, 0, 0])
+    d = torch.tensor([[1.0, 0, 0], [0, 0, 1.0]])
+    fresh.eval(), legacy.eval()
+    assert not torch.allclose(fresh(a, b, d), legacy(a, b, d))
