@@ -23,7 +23,7 @@ def _fmt(v) -> str:
 
 def _metrics_table(metrics: dict) -> list[str]:
     rows = []
-    for split in ("train", "val", "test"):
+    for split in ("train", "val", "test", "test_calibrated"):
         m = metrics.get(split)
         if isinstance(m, dict):
             keys = [k for k in m if isinstance(m[k], (int, float))]
@@ -55,6 +55,11 @@ def model_card(model, config: dict, metrics: dict) -> str:
     lines += ["", "## Metrics", "", "Held-out means the dataset's `test` split (clutters from a seed range never seen "
               "in training); `val` is a share of the training clutters used to pick the epoch.", ""]
     lines += _metrics_table(metrics)
+    cal = metrics.get("calibration")
+    if cal:
+        lines += ["", f"Decision threshold calibrated on the validation clutters: **{cal['threshold']:.2f}** (validation "
+                      f"accuracy {cal['accuracy']:.3f} there, {cal['accuracy_at_0.5']:.3f} at 0.5; n={cal['samples']}); "
+                      "`test_calibrated` is the held-out split at that threshold."]
     lines += ["", "## Intended use", "", card.get("intended_use", ROLE_USE.get(role, "")),
               "", "## Limits", "", card.get("limits", "Trained on simulated clutters of the scenario named above; "
                                             "other scenarios, real sensors and other object sets are out of distribution."), ""]

@@ -29,6 +29,19 @@ def classification_metrics(prob: np.ndarray, label: np.ndarray, threshold: float
             "positive_rate": float(np.mean(lab)) if len(lab) else 0.0}
 
 
+def calibrate_threshold(prob: np.ndarray, label: np.ndarray) -> dict:
+    """The decision threshold in [0.05, 0.95] (steps of 0.01) with the highest accuracy on these
+    validation predictions; ties go to the one nearest 0.5. Returns the threshold and the accuracy
+    at it and at 0.5, with the sample count."""
+    grid = np.round(np.arange(0.05, 0.951, 0.01), 2)
+    lab = label > 0.5
+    acc = np.array([np.mean((prob > t) == lab) for t in grid]) if len(lab) else np.zeros(len(grid))
+    best = np.flatnonzero(acc == acc.max())
+    t = float(grid[best[np.argmin(np.abs(grid[best] - 0.5))]])
+    return {"threshold": t, "accuracy": float(acc.max()), "accuracy_at_0.5": float(np.mean((prob > 0.5) == lab)) if len(lab) else 0.0,
+            "samples": int(len(lab))}
+
+
 def is_validation_clutter(clutter_key: str, fraction: float) -> bool:
     h = int(hashlib.sha256(clutter_key.encode()).hexdigest()[:8], 16)
     return h % 10_000 < round(fraction * 10_000)
@@ -93,6 +106,10 @@ class Task(abc.ABC):
     def evaluate(self, model, data: dict) -> dict:
         """Implemented by each role's task."""
 
+    def relation_probabilities(self, model, data: dict) -> tuple[np.ndarray, np.ndarray] | None:
+        """(P(relation), label) per sample for roles whose output a threshold turns into a relation, else None."""
+        return None
+
 
 class DynamicsTask(Task):
     """Pairs -> P(moved). The LDPs train on pairs adjacent in the observation (local dynamics);
@@ -125,8 +142,11 @@ class DynamicsTask(Task):
         return np.concatenate(out) if out else np.zeros(0, np.float32)
 
     @torch.no_grad()
-    def evaluate(self, model, data: dict) -> dict:
-        return classification_metrics(self.predict(model, data), data["moved"])
+    def evaluate(self, model, data: dict, threshold: float = 0.5) -> dict:
+        return classification_metrics(self.predict(model, data), data["moved"], threshold)
+
+    def relation_probabilities(self, model, data: dict) -> tuple[np.ndarray, np.ndarray]:
+        return self.predict(model, data), data["moved"]
 
 
 class _SceneTask(Task):
@@ -190,7 +210,7 @@ class GraphTask(_SceneTask):
         return model.loss(logits, batch["support"][:, :n, :n], batch["n_objects"], pos_weight=pos_weight)
 
     @torch.no_grad()
-    def evaluate(self, model, data: dict) -> dict:
+    def relation_probabilities(self, model, data: dict) -> tuple[np.ndarray, np.ndarray]:
         probs, labels = [], []
         for s in range(0, self.size(data), 8):
             idx = np.arange(s, min(s + 8, self.size(data)))
@@ -200,7 +220,11 @@ class GraphTask(_SceneTask):
                 off = ~np.eye(n, dtype=bool)
                 probs.append(p[k, :n, :n][off])
                 labels.append(b["support"].numpy()[k, :n, :n][off])
-        return classification_metrics(np.concatenate(probs), np.concatenate(labels))
+        return np.concatenate(probs), np.concatenate(labels)
+
+    @torch.no_grad()
+    def evaluate(self, model, data: dict, threshold: float = 0.5) -> dict:
+        return classification_metrics(*self.relation_probabilities(model, data), threshold)
 
 
 # Direction success (DESIGN.md section 5): the chosen direction's true disturbance is within a

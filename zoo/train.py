@@ -33,7 +33,7 @@ from ..datasets.manifest import write_json_atomic
 from ..datasets.registry import Dataset, open_dataset
 from ..models import create_model
 from .checkpoint import CONFIG, save_checkpoint
-from .tasks import TaskLoss, classification_metrics, task_for  # noqa: F401  (re-exported)
+from .tasks import TaskLoss, calibrate_threshold, classification_metrics, task_for  # noqa: F401  (re-exported)
 
 STATE_SUFFIX = ".train"
 
@@ -276,8 +276,14 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
                "data_wait_share": data_s / step_s if step_s > 0 else 0.0}
     if val_set is not None:
         metrics["val"] = task.evaluate(best_model, val_set)
+        rel = task.relation_probabilities(best_model, val_set)
+        if rel is not None:  # the decision threshold that fits the validation clutters best (tasks.calibrate_threshold)
+            metrics["calibration"] = calibrate_threshold(*rel)
     if has_test:
-        metrics["test"] = task.evaluate(best_model, task.load(ds, "test"))
+        test_set = task.load(ds, "test")
+        metrics["test"] = task.evaluate(best_model, test_set)
+        if "calibration" in metrics:
+            metrics["test_calibrated"] = task.evaluate(best_model, test_set, metrics["calibration"]["threshold"])
     training = {**{k: v for k, v in run.items() if k not in ("arch", "model")}}
     save_checkpoint(best_model, out, training, metrics)
     _barrier(world)

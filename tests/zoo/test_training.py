@@ -43,6 +43,10 @@ def test_train_writes_checkpoint_that_round_trips(tiny, tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["arch"] == "ldp-particle" and cfg["training"]["manifest_sha256"]
     assert "test" in m and 0.0 <= m["test"]["accuracy"] <= 1.0
+    cal = m["calibration"]  # the decision threshold chosen on the validation clutters, and the test split at it
+    assert 0.05 <= cal["threshold"] <= 0.95 and cal["accuracy"] >= cal["accuracy_at_0.5"] and cal["samples"] == m["val"]["samples"]
+    assert m["test_calibrated"]["samples"] == m["test"]["samples"] and "Decision threshold calibrated" in card
+    assert json.loads((out / "metrics.json").read_text())["calibration"] == cal
     model = load_checkpoint(out)
     pairs = load_pairs(tiny["dynamics"], "test")
     args = [torch.from_numpy(pairs[k][:5]) for k in ("pts_i", "pts_j", "direction")]
@@ -132,3 +136,15 @@ def test_ddp_two_processes_match_one(tiny, tmp_path):
     assert a.keys() == b.keys()
     for k in a:
         assert torch.allclose(a[k], b[k], atol=1e-4, rtol=1e-3), k
+
+
+def test_threshold_calibration_picks_the_most_accurate_cut():
+    from clutterbench.zoo.tasks import calibrate_threshold
+
+    prob = np.array([0.1, 0.2, 0.3, 0.35, 0.6, 0.7, 0.8, 0.9])
+    label = np.array([0, 0, 0, 1, 1, 1, 1, 1])
+    c = calibrate_threshold(prob, label)
+    assert c["accuracy"] == 1.0 and 0.3 <= c["threshold"] < 0.35 and c["accuracy_at_0.5"] == 7 / 8
+    # separable anywhere between 0.3 and 0.6: the tie goes to the cut nearest 0.5
+    assert calibrate_threshold(np.array([0.3, 0.6]), np.array([0, 1]))["threshold"] == 0.5
+    assert calibrate_threshold(np.array([0.1, 0.2]), np.array([0, 0]))["accuracy"] == 1.0
