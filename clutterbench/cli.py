@@ -300,7 +300,7 @@ def cmd_train(a) -> int:
     if out.exists() and a.force:
         shutil.rmtree(out)
     cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, val_fraction=a.val_fraction,
-                      max_steps=a.max_steps)
+                      max_steps=a.max_steps, train_clutters=a.train_clutters)
     m = train(a.arch, a.data, out, cfg, overrides, progress=not a.quiet, store=a.store, resume=a.resume)
     if not m:  # a DDP rank other than 0
         return 0
@@ -661,6 +661,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, help="checkpoint folder to write (config.json, model.safetensors, metrics.json)")
     t.add_argument("--epochs", type=_positive("epochs"), default=10, help="passes over the training split (default: 10)")
     t.add_argument("--max-steps", type=_positive("max-steps"), help="stop after this many optimiser steps (default: no cap)")
+    t.add_argument("--train-clutters", type=_positive("train-clutters"),
+                   help="train on the first N training clutters only, the validation clutters unchanged (learning curves; default: all)")
     t.add_argument("--batch-size", type=_positive("batch-size"), default=32, help="samples per step, over all DDP ranks (default: 32)")
     t.add_argument("--val-fraction", type=float, default=0.1, help="share of training clutters held out for validation (default: 0.1)")
     t.add_argument("--resume", action="store_true", help="continue the interrupted run in <out>.train/last")

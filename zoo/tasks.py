@@ -87,6 +87,15 @@ class Task(abc.ABC):
             return data, None
         return self.subset(data, ~val), self.subset(data, val)
 
+    def first_clutters(self, data: dict, n: int, ref: str = "the dataset") -> dict:
+        """The samples of the first ``n`` clutters (sorted by key) of ``data``."""
+        clutters = np.array([str(k).split("_", 1)[0] for k in data["keys"]])
+        have = sorted(set(clutters.tolist()))
+        if n > len(have):
+            raise ValueError(f"train-clutters {n} is more than the {len(have)} training clutters of {ref} "
+                             "(after the validation share)")
+        return self.subset(data, np.isin(clutters, have[:n]))
+
     def pos_weight(self, data: dict) -> torch.Tensor | None:
         return None
 

@@ -42,7 +42,9 @@ STATE_SUFFIX = ".train"
 class TrainConfig:
     """``epochs`` passes over the training pairs in batches of ``batch_size`` (global, over all DDP
     ranks), Adam at ``lr`` cosine-annealed to 0 over the run unless ``schedule='constant'``;
-    ``val_fraction`` of the training clutters validate; ``max_steps`` caps the run (quick checks)."""
+    ``val_fraction`` of the training clutters validate; ``max_steps`` caps the run (quick checks);
+    ``train_clutters`` keeps the first N of the remaining training clutters (the validation
+    clutters stay the same whatever N, so runs of a learning curve are scored alike)."""
 
     epochs: int = 10
     batch_size: int = 32
@@ -53,14 +55,17 @@ class TrainConfig:
     schedule: str = "cosine"  # or "constant"
     val_fraction: float = 0.1
     max_steps: int | None = None
+    train_clutters: int | None = None  # train on the first N training clutters (by key) only: learning curves
 
     def validate(self) -> None:
         for name in ("epochs", "batch_size"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
-        if self.max_steps is not None and (not isinstance(self.max_steps, int) or self.max_steps < 1):
-            raise ValueError(f"max-steps must be a positive integer, got {self.max_steps!r}")
+        for name in ("max_steps", "train_clutters"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or v < 1):
+                raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
         if not self.lr > 0:
             raise ValueError(f"lr must be positive, got {self.lr!r}")
         if not 0 <= self.val_fraction < 1:
@@ -169,6 +174,8 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
     train_all = task.load(ds, "train")
     load_s = time.perf_counter() - t_load
     train_set, val_set = task.split_validation(train_all, cfg.val_fraction)
+    if cfg.train_clutters is not None:
+        train_set = task.first_clutters(train_set, cfg.train_clutters, ds.ref)
     has_test = any(s["split"] == "test" for s in ds.manifest["shards"])
     n = task.size(train_set)
     batch = min(cfg.batch_size, n - n % world) if n < cfg.batch_size else cfg.batch_size
