@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # The 1.0 benchmark tables of README.md: every paper method on the standard track, the mutual-support
 # fallback on the hard track, then the reports. Resumable: rerun the same command after a kill.
-#   scripts/benchmark_1_0.sh SCENARIOS [STORE] [OUT]      e.g. scripts/benchmark_1_0.sh desk
+#   scripts/benchmark_1_0.sh SCENARIOS [STORE] [OUT] [EPISODES]
+#   e.g. scripts/benchmark_1_0.sh desk;  scripts/benchmark_1_0.sh food runs/store runs/bench-1.0/food 110
+# EPISODES: only the first N standard episodes (default: all); the hard track is always whole.
 set -euo pipefail
-scenarios=${1:?comma-separated scenarios}; store=${2:-runs/store}; out=${3:-runs/bench-1.0}
+scenarios=${1:?comma-separated scenarios}; store=${2:-runs/store}; out=${3:-runs/bench-1.0}; episodes=${4:-}
 cb=.venv/bin/clutterbench
 $cb eval --scenarios "$scenarios" --version 1.0.0 --store "$store" --track standard --relation-sources 2 --workers 2 \
-  --quiet --out "$out/standard"
+  ${episodes:+--episodes "$episodes"} --quiet --out "$out/standard"
+$cb report "$out/standard" --paper --failures > /dev/null
 $cb eval --scenarios "$scenarios" --version 1.0.0 --store "$store" --track hard --methods ours,ours-ms,oracle,oracle-ms \
   --relation-sources 2 --workers 2 --quiet --out "$out/hard"
-$cb report "$out/standard" --paper --failures > /dev/null
 $cb report "$out/hard" --failures > /dev/null
