@@ -76,7 +76,7 @@ def test_records_carry_labels(tiny):
         j = s["json"]
         d = by_key[s["__key__"].rsplit("_", 2)[0]]
         assert j["moved"] == bool(d["moved.npy"][j["direction_index"], j["j"]])
-        assert np.allclose(s["direction.npy"], d["directions.npy"][j["direction_index"]])
+        assert np.array_equal(np.float32(j["direction"]), d["directions.npy"][j["direction_index"]].astype(np.float32))
 
 
 def test_grasp_records(tiny, tiny_cfg):

@@ -59,7 +59,8 @@ def test_other_format_major_version_names_the_fix(store_copy):
     m = json.loads(pm.read_text())
     m["format_version"] = "2.0.0"
     write_json_atomic(pm, m)
-    with pytest.raises(DatasetError, match="format version '2.0.0' but this clutterbench reads 1.0.0; regenerate"):
+    with pytest.raises(DatasetError, match="format version '2.0.0' for a clutters dataset, but this clutterbench reads 1.0.0 "
+                                           r"\(every kind\) and 2.0.0 \(dynamics\); regenerate"):
         open_dataset("demo-clutters@0.1.0", store=store_copy)
 
 
