@@ -34,7 +34,13 @@ def _check_nothing_looks_complete_unless_it_is(store):
 
 
 def _markers(store):
-    return len(list(store.glob("*/*.partial/units/*/*.json")))
+    """Finished work units on disk now. The generator removes a stage's work folder when the stage is
+    done, possibly while this globs it: then look again."""
+    while True:
+        try:
+            return len(list(store.glob("*/*.partial/units/*/*.json")))
+        except FileNotFoundError:
+            continue
 
 
 def _kill_and_resume(store, t, kills, rng, max_delay):
@@ -50,7 +56,7 @@ def _kill_and_resume(store, t, kills, rng, max_delay):
             while proc.poll() is None and _markers(store) < goal and time.time() < deadline:
                 time.sleep(0.005)
         if proc.poll() is None:
-            mid_stage += any(store.glob("*/*.partial/units/*/*.json"))  # some units of a stage done, stage unfinished
+            mid_stage += _markers(store) > 0  # some units of a stage done, stage unfinished
             os.kill(proc.pid, signal.SIGKILL)
             interrupted += 1
         proc.wait()
