@@ -53,6 +53,7 @@ from .. import __version__
 from ..datasets.manifest import (DYNAMICS_FORMAT_VERSION, FORMAT_VERSION, MANIFEST, DatasetError, load_manifest,
                                  write_bytes_atomic, write_json_atomic)
 from ..datasets.registry import Dataset, check_version, dataset_name, lineage_entry, open_dataset, store_dir
+from ..datasets.loaders import particles_key
 from ..datasets.reader import iter_raw, read_samples
 from ..datasets.shards import ShardSetWriter, encode_tar
 from .clutter import ClutterSpec, UnstableClutter, generate_clutter, get_scenario
@@ -82,6 +83,7 @@ KINDS = STAGES
 DYNAMICS_FORMATS = {1: "particles inside every pair record (0.x datasets)",
                     2: "particles once per object per clutter (stream `particles`), pairs refer to them"}
 DYNAMICS_FORMAT = 2
+ALL_STREAMS = frozenset(s for v in STREAMS.values() for s in v) | {"particles"}  # every shard name prefix a stage writes
 
 
 def stage_streams(stage: str, cfg: "GenConfig") -> tuple[str, ...]:
@@ -303,7 +305,7 @@ def dynamics_unit(cfg: GenConfig, clutter: dict, directions: list[dict]) -> dict
     adjacent = sum(r[1]["json"]["adjacent"] for r in recs)
     tars = {"dynamics": encode_tar(recs)}
     if shared:
-        tars["particles"] = encode_tar([(f"{key}_o{i:02d}", {"particles.npy": p, "json": {"object": i, "seed": seed}})
+        tars["particles"] = encode_tar([(particles_key(key, i), {"particles.npy": p, "json": {"object": i, "seed": seed}})
                                         for i, p in particles.items()])
     return {"status": "accepted", "tars": tars,
             "stats": {"clutters": 1, "pairs": len(recs), "adjacent_pairs": adjacent,
@@ -611,7 +613,7 @@ def _parent_jobs(stage: str, parents: dict[str, Dataset], split: str, first: int
 
 
 def _is_shard_name(name: str) -> bool:
-    return name.endswith(".tar") and name.split("-")[0] in {s for v in STREAMS.values() for s in v} | {"particles"}
+    return name.endswith(".tar") and name.split("-")[0] in ALL_STREAMS
 
 
 def _sapien_version() -> str:

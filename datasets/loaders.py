@@ -12,6 +12,11 @@ from .registry import Dataset, open_dataset
 from .reader import read_samples
 
 
+def particles_key(clutter: str, obj: int) -> str:
+    """The key of an object's particles record in a format 2 dynamics dataset."""
+    return f"{clutter}_o{obj:02d}"
+
+
 def _open(data, store, kind: str) -> Dataset:
     ds = data if isinstance(data, Dataset) else open_dataset(data, store=store)
     if ds.kind != kind:
@@ -46,8 +51,8 @@ def load_pairs(data: str | os.PathLike | Dataset, split: str = "train", check: b
         if shared:
             clutter = s["__key__"].split("_", 1)[0]
             try:
-                cols["pts_i"].append(particles[f"{clutter}_o{meta['i']:02d}"])
-                cols["pts_j"].append(particles[f"{clutter}_o{meta['j']:02d}"])
+                cols["pts_i"].append(particles[particles_key(clutter, meta["i"])])
+                cols["pts_j"].append(particles[particles_key(clutter, meta["j"])])
             except KeyError as e:
                 raise DatasetError(f"dataset {ds.ref}: pair {s['__key__']} refers to particles {e.args[0]} that its "
                                    f"{split} particles stream does not hold; regenerate the dataset") from None

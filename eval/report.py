@@ -244,12 +244,17 @@ def plots(report: dict, out: Path) -> list[Path]:
 
 def finish_chart(fig, ax, n_methods: int, path: Path) -> Path:
     """Legend under the bars, then the PNG written atomically (no timestamp, so bytes repeat)."""
+    ax.legend(fontsize=7, ncol=min(n_methods, 5), loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
+    return save_png(fig, path)
+
+
+def save_png(fig, path: Path, dpi: float | None = None) -> Path:
+    """``fig`` laid out and written to ``path`` atomically, without a timestamp (the same bytes on every run)."""
     import matplotlib.pyplot as plt
 
-    ax.legend(fontsize=7, ncol=min(n_methods, 5), loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
     fig.tight_layout()
     tmp = path.with_name(path.name + ".partial.png")
-    fig.savefig(tmp, metadata={"Software": None})
+    fig.savefig(tmp, metadata={"Software": None}, dpi=dpi)
     plt.close(fig)
     tmp.replace(path)
     return path

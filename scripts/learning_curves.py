@@ -50,22 +50,13 @@ def run_one(arch: str, data: str, store: str | None, n: int, out: Path, cfg_kw: 
     return train(arch, data, ck, TrainConfig(train_clutters=n, **cfg_kw), overrides, progress=progress, store=store, resume=resume)
 
 
-def _save(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    tmp = path.with_name(path.stem + ".partial.png")
-    fig.tight_layout()
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
-
-
 def plots(rows: list[dict], out: Path) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from clutterbench.eval.report import save_png
 
     paths = []
     for arch in sorted({r["arch"] for r in rows}):
@@ -77,7 +68,7 @@ def plots(rows: list[dict], out: Path) -> list[Path]:
         ax.set(xlabel="epoch", ylabel=f"validation {metric}", title=f"{arch}: validation {metric} per epoch")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        paths.append(_save(fig, out / f"{arch}-epochs.png"))
+        paths.append(save_png(fig, out / f"{arch}-epochs.png", dpi=120))
         fig, ax = plt.subplots(figsize=(6, 4))
         x = [r["clutters"] for r in runs]
         y = [r["test"] for r in runs]
@@ -88,7 +79,7 @@ def plots(rows: list[dict], out: Path) -> list[Path]:
         ax.set_xticks(x, [str(v) for v in x])
         ax.set(xlabel="training clutters", ylabel=f"held-out {metric}", title=f"{arch}: held-out {metric} (95% Wilson CI)")
         ax.grid(alpha=0.3)
-        paths.append(_save(fig, out / f"{arch}-clutters.png"))
+        paths.append(save_png(fig, out / f"{arch}-clutters.png", dpi=120))
     return paths
 
 

@@ -282,15 +282,21 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
                # the share of the training steps' time spent assembling batches (the rest: forward, backward, update)
                "data_wait_share": data_s / step_s if step_s > 0 else 0.0}
     if val_set is not None:
-        metrics["val"] = task.evaluate(best_model, val_set)
         rel = task.relation_probabilities(best_model, val_set)
-        if rel is not None:  # the decision threshold that fits the validation clutters best (tasks.calibrate_threshold)
+        if rel is None:
+            metrics["val"] = task.evaluate(best_model, val_set)
+        else:  # one prediction pass: the metrics at 0.5 and the threshold that fits the validation clutters best
+            metrics["val"] = classification_metrics(*rel)
             metrics["calibration"] = calibrate_threshold(*rel)
     if has_test:
         test_set = task.load(ds, "test")
-        metrics["test"] = task.evaluate(best_model, test_set)
-        if "calibration" in metrics:
-            metrics["test_calibrated"] = task.evaluate(best_model, test_set, metrics["calibration"]["threshold"])
+        rel = task.relation_probabilities(best_model, test_set)
+        if rel is None:
+            metrics["test"] = task.evaluate(best_model, test_set)
+        else:
+            metrics["test"] = classification_metrics(*rel)
+            if "calibration" in metrics:
+                metrics["test_calibrated"] = classification_metrics(*rel, metrics["calibration"]["threshold"])
     training = {**{k: v for k, v in run.items() if k not in ("arch", "model")}}
     save_checkpoint(best_model, out, training, metrics)
     _barrier(world)
