@@ -666,7 +666,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--batch-size", type=_positive("batch-size"), default=32, help="samples per step, over all DDP ranks (default: 32)")
     t.add_argument("--val-fraction", type=float, default=0.1, help="share of training clutters held out for validation (default: 0.1)")
     t.add_argument("--resume", action="store_true", help="continue the interrupted run in <out>.train/last")
-    t.add_argument("--lr", type=_positive_float("lr"), default=1e-3, help="Adam learning rate (default: 1e-3)")
+    t.add_argument("--lr", type=_positive_float("lr"),
+                   help="Adam learning rate (default: the architecture's: 3e-4 for ldp-particle, 1e-3 for the others)")
     t.add_argument("--seed", type=_nonnegative("seed"), default=0, help="seed for init and batches (default: 0)")
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config override (repeatable)")
     t.add_argument("--force", action="store_true", help="replace an existing checkpoint folder")

@@ -545,7 +545,8 @@ def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: 
                         overrides: dict[str, str] | None = None) -> dict[str, str]:
     """Which checkpoint each architecture uses: an explicit override (a folder or a zoo name), else
     ``ARCH.<zoo_tag>`` (and nothing else) when a tag is given, else ``ARCH.<scenario>`` when the zoo
-    has it, else ``ARCH.demo``, else the zoo's first ``ARCH.*`` (e.g. ``affordance.food``)."""
+    has it, else ``ARCH.demo``, else the zoo's first ``ARCH.*`` (e.g. ``affordance.food``); a
+    fallback for a scenario is named in a warning on stderr."""
     from ..zoo.hub import load_index
 
     index = load_index()["models"]
@@ -561,6 +562,9 @@ def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: 
         if found is None:
             raise ValueError(f"no checkpoint for architecture {a!r}: the zoo has {', '.join(have) or 'none'}; "
                              f"pass --checkpoint {a}=PATH or a --zoo-tag the zoo has")
+        if scenario and not zoo_tag and found != f"{a}.{scenario}":
+            print(f"clutterbench eval: warning: the zoo has no {a}.{scenario}; {a} uses {found} "
+                  f"(trained on {index[found].get('data', 'unknown data')})", file=sys.stderr)
         out[a] = found
     return out
 

@@ -64,6 +64,15 @@ class Paired:
                 "wins": self.wins, "losses": self.losses, "significant": self.significant}
 
 
+def wilson(p: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a proportion ``p`` over ``n`` samples."""
+    if n == 0:
+        return 0.0, 1.0
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def _f(x: float) -> float | None:
     return None if x is None or not np.isfinite(x) else float(x)
 
@@ -78,6 +87,23 @@ def bootstrap_mean(values, seed: int = 0, resamples: int = RESAMPLES, level: flo
     a = (1 - level) / 2
     lo, hi = np.quantile(means, [a, 1 - a])
     return Interval(float(v.mean()), float(lo), float(hi), len(v))
+
+
+def cluster_bootstrap(values, groups, seed: int = 0, resamples: int = RESAMPLES, level: float = LEVEL) -> Interval:
+    """Percentile bootstrap CI of the mean of ``values`` when they come in correlated ``groups``
+    (e.g. the pairs of one clutter): whole groups are resampled, and each resample's mean is its
+    total over its count. ``n`` is the number of groups."""
+    v = np.asarray(values, float)
+    if not len(v):
+        return Interval(float("nan"), float("nan"), float("nan"), 0)
+    _, g = np.unique(np.asarray(groups).astype(str), return_inverse=True)
+    sums, counts = np.bincount(g, weights=v), np.bincount(g).astype(float)
+    rng = np.random.default_rng([seed, len(sums), 23])
+    pick = rng.integers(0, len(sums), size=(resamples, len(sums)))
+    means = sums[pick].sum(1) / counts[pick].sum(1)
+    a = (1 - level) / 2
+    lo, hi = np.quantile(means, [a, 1 - a])
+    return Interval(float(v.mean()), float(lo), float(hi), len(sums))
 
 
 def mcnemar_exact(wins: int, losses: int) -> float:

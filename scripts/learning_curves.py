@@ -20,21 +20,11 @@ import argparse
 import csv
 import io
 import json
-import math
 import sys
 from pathlib import Path
 
 METRIC = {"dynamics": "accuracy", "graph": "accuracy", "direction": "direction_success", "affordance": "safe_f1",
           "policy": "target_direction_success"}
-
-
-def wilson(p: float, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a proportion ``p`` over ``n`` samples."""
-    if n == 0:
-        return 0.0, 1.0
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def run_one(arch: str, data: str, store: str | None, n: int, out: Path, cfg_kw: dict, overrides: dict, progress: bool) -> dict:
@@ -92,7 +82,7 @@ def main(argv=None) -> int:
     p.add_argument("--clutters", default="10,20,40,80", help="training-clutter counts (default: 10,20,40,80)")
     p.add_argument("--epochs", type=int, default=20)
     p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: each architecture's own)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--val-fraction", type=float, default=0.1, help="share of the training clutters that validate (default: 0.1)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="model config override, as in `clutterbench train`")
@@ -101,6 +91,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     from clutterbench.cli import _parse_overrides
     from clutterbench.datasets.manifest import write_json_atomic, write_text_atomic
+    from clutterbench.eval.stats import wilson
     from clutterbench.models import create_model
     from clutterbench.models.roles import role_of
 

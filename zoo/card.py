@@ -33,8 +33,18 @@ def _metrics_table(metrics: dict) -> list[str]:
     keys = list(dict.fromkeys(k for _, ks, _ in rows for k in ks))
     out = ["| split | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
     for split, _, m in rows:
-        out.append(f"| {split} | " + " | ".join(_fmt(m.get(k, "")) for k in keys) + " |")
+        out.append(f"| {split} | " + " | ".join(_cell(m, k) for k in keys) + " |")
+    if any(f"{k}_ci" in m for _, ks, m in rows for k in ks):
+        out += ["", "Brackets: 95% bootstrap interval over whole clutters (`clutters` of them; the samples of one pile "
+                    "are not independent)."]
     return out
+
+
+def _cell(m: dict, key: str) -> str:
+    if key not in m:
+        return ""
+    ci = m.get(f"{key}_ci")
+    return _fmt(m[key]) + (f" [{ci[0]:.3f}, {ci[1]:.3f}]" if isinstance(ci, list) and len(ci) == 2 else "")
 
 
 def model_card(model, config: dict, metrics: dict) -> str:
@@ -52,6 +62,11 @@ def model_card(model, config: dict, metrics: dict) -> str:
                   f"- training: `{json.dumps(tr.get('config', {}), sort_keys=True)}`; class balancing: {tr.get('balancing', 'none')}; "
                   f"best epoch {metrics.get('best_epoch', '?')} of {metrics.get('epochs_run', '?')} by validation "
                   f"{'/'.join(tr.get('primary_metric', ['?']))}"]
+    b = metrics.get("budget")
+    if b:
+        cost = (f"{b['cpu_core_hours']:.3f} CPU core-hours" if "cpu_core_hours" in b else f"{b.get('gpu_hours', 0):.3f} GPU-hours")
+        lines.append(f"- budget: {cost} ({b['wall_s'] / 60:.1f} min wall on {b['processes']} process(es) x {b['threads']} "
+                     f"thread(s), {b['device']})")
     lines += ["", "## Metrics", "", "Held-out means the dataset's `test` split (clutters from a seed range never seen "
               "in training); `val` is a share of the training clutters used to pick the epoch.", ""]
     lines += _metrics_table(metrics)

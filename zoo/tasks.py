@@ -26,7 +26,19 @@ def classification_metrics(prob: np.ndarray, label: np.ndarray, threshold: float
     rec = tp / (tp + fn) if tp + fn else 0.0
     return {"accuracy": float(np.mean(pred == lab)) if len(lab) else 0.0, "precision": prec, "recall": rec,
             "f1": 2 * prec * rec / (prec + rec) if prec + rec else 0.0, "samples": int(len(lab)),
-            "positive_rate": float(np.mean(lab)) if len(lab) else 0.0}
+            "positive_rate": float(np.mean(lab)) if len(lab) else 0.0,
+            "predicted_positive_rate": float(np.mean(pred)) if len(lab) else 0.0}
+
+
+def relation_metrics(prob: np.ndarray, label: np.ndarray, groups: np.ndarray, threshold: float = 0.5) -> dict:
+    """:func:`classification_metrics` plus ``accuracy_ci``, the 95% bootstrap interval of the
+    accuracy over whole clutters (``groups``: each sample's clutter; a clutter's pairs are not
+    independent), and ``clutters``, how many there are."""
+    from ..eval.stats import cluster_bootstrap
+
+    out = classification_metrics(prob, label, threshold)
+    iv = cluster_bootstrap((prob > threshold) == (label > 0.5), groups)
+    return {**out, "accuracy_ci": [iv.low, iv.high] if iv.n else None, "clutters": iv.n}
 
 
 def calibrate_threshold(prob: np.ndarray, label: np.ndarray) -> dict:
@@ -118,6 +130,10 @@ class Task(abc.ABC):
     def relation_probabilities(self, model, data: dict) -> tuple[np.ndarray, np.ndarray] | None:
         """(P(relation), label) per sample for roles whose output a threshold turns into a relation, else None."""
         return None
+
+    def relation_groups(self, data: dict) -> np.ndarray:
+        """The clutter of each sample of :meth:`relation_probabilities`, in the same order."""
+        return np.array([str(k).split("_", 1)[0] for k in data["keys"]])
 
 
 class DynamicsTask(Task):
@@ -231,6 +247,9 @@ class GraphTask(_SceneTask):
                 labels.append(b["support"].numpy()[k, :n, :n][off])
         return np.concatenate(probs), np.concatenate(labels)
 
+    def relation_groups(self, data: dict) -> np.ndarray:
+        return np.repeat(np.asarray(data["keys"]).astype(str), [int(n) * (int(n) - 1) for n in data["n_objects"]])
+
     @torch.no_grad()
     def evaluate(self, model, data: dict, threshold: float = 0.5) -> dict:
         return classification_metrics(*self.relation_probabilities(model, data), threshold)
@@ -305,6 +324,16 @@ class DirectionTask(_SceneTask):
         out.update({"score_l1": float(np.concatenate(l1).mean()) if l1 else 0.0,
                     "direction_success": float(np.concatenate(ok).mean()) if ok else 0.0,
                     "up_direction_success": float(np.mean(up)) if len(up) else 0.0, "samples": self.size(data)})
+        if ok:  # 95% intervals over whole clutters (an object's directions share its pile), and the paired gain over "up"
+            from ..eval.stats import cluster_bootstrap
+
+            ok, groups = np.concatenate(ok).astype(float), data["scene"]
+            for name, v in (("direction_success", ok), ("up_direction_success", np.asarray(up, float)),
+                            ("gain_over_up", ok - np.asarray(up, float))):
+                iv = cluster_bootstrap(v, groups)
+                out[name + "_ci"] = [iv.low, iv.high]
+            out["gain_over_up"] = float(np.mean(ok - np.asarray(up, float)))
+            out["clutters"] = iv.n
         return out
 
 

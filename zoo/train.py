@@ -33,22 +33,31 @@ from ..datasets.manifest import write_json_atomic
 from ..datasets.registry import Dataset, open_dataset
 from ..models import create_model
 from .checkpoint import CONFIG, save_checkpoint
-from .tasks import TaskLoss, calibrate_threshold, classification_metrics, task_for  # noqa: F401  (re-exported)
+from .tasks import TaskLoss, calibrate_threshold, classification_metrics, relation_metrics, task_for  # noqa: F401  (re-exported)
 
 STATE_SUFFIX = ".train"
+DEFAULT_LR = 1e-3
+
+
+def default_lr(model) -> float:
+    """The Adam learning rate an architecture trains at when none is given: its class's
+    ``DEFAULT_LR`` (ldp-particle's is lower: at 1e-3 and above its default width collapses to the
+    class prior; README.md, Training stability), else 1e-3."""
+    return float(getattr(type(model), "DEFAULT_LR", DEFAULT_LR))
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """``epochs`` passes over the training pairs in batches of ``batch_size`` (global, over all DDP
     ranks), Adam at ``lr`` cosine-annealed to 0 over the run unless ``schedule='constant'``;
+    ``lr=None`` takes the architecture's ``DEFAULT_LR`` (1e-3 unless the model class says otherwise);
     ``val_fraction`` of the training clutters validate; ``max_steps`` caps the run (quick checks);
     ``train_clutters`` keeps the first N of the remaining training clutters (the validation
     clutters stay the same whatever N, so runs of a learning curve are scored alike)."""
 
     epochs: int = 10
     batch_size: int = 32
-    lr: float = 1e-3
+    lr: float | None = None  # None: the architecture's DEFAULT_LR
     weight_decay: float = 0.0
     seed: int = 0
     balance: bool = True
@@ -66,7 +75,7 @@ class TrainConfig:
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or v < 1):
                 raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
-        if not self.lr > 0:
+        if self.lr is not None and not self.lr > 0:
             raise ValueError(f"lr must be positive, got {self.lr!r}")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"val-fraction must be in [0, 1), got {self.val_fraction!r}")
@@ -147,6 +156,18 @@ def _lr(cfg: TrainConfig, step: int, total: int) -> float:
     return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
 
 
+def _budget(wall_s: float, world: int, device) -> dict:
+    """What the run cost: its wall time on ``world`` processes of ``torch.get_num_threads()`` CPU
+    threads each (CPU core-hours), or on ``world`` GPUs (GPU-hours)."""
+    threads = torch.get_num_threads()
+    out = {"wall_s": wall_s, "processes": world, "device": str(device.type), "threads": threads}
+    if device.type == "cpu":
+        out["cpu_core_hours"] = wall_s * world * threads / 3600
+    else:
+        out["gpu_hours"] = wall_s * world / 3600
+    return out
+
+
 def _better(a: float, b: float | None, mode: str) -> bool:
     return b is None or (a > b if mode == "max" else a < b)
 
@@ -163,11 +184,14 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
         raise ValueError(f"batch-size {cfg.batch_size} must be divisible by the {world} DDP processes")
     ds = data if isinstance(data, Dataset) else open_dataset(data, store=store)
     overrides = dict(overrides or {})
-    task = task_for(create_model(arch, **overrides))  # bad names fail before any data is read
+    first = create_model(arch, **overrides)  # bad names fail before any data is read
+    task = task_for(first)
     if ds.kind != task.kind:
         raise ValueError(f"{arch} ({task.role}) trains on a {task.kind} dataset, got {ds.ref} ({ds.kind})")
     for k, v in task.model_overrides(ds).items():
         overrides.setdefault(k, v)
+    if cfg.lr is None:
+        cfg = dataclasses.replace(cfg, lr=default_lr(first))
     torch.manual_seed(cfg.seed)
     model = create_model(arch, **overrides)
     t_load = time.perf_counter()
@@ -253,6 +277,13 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
             rec = {"epoch": epoch, "step": step, "train_loss": float(np.mean(epoch_losses)), "lr": _lr(cfg, step, total)}
             if val_set is not None:
                 rec["val"] = task.evaluate(model, val_set)
+                share = rec["val"].get("predicted_positive_rate")
+                if share in (0.0, 1.0):  # one class for every validation sample: collapsed to the prior
+                    rec["collapsed"] = True
+                    bar.write(f"train {arch}: warning: epoch {epoch}: every validation prediction is "
+                              f"{'positive' if share else 'negative'} (lr {cfg.lr:g}); if later epochs say the same, the "
+                              "network has collapsed to the class prior, and a lower --lr avoids that (README.md, Training "
+                              "stability)", file=sys.stderr)
             score = rec["val"][metric] if "val" in rec else -step if mode == "min" else step
             improved = _better(score, best, mode)
             if improved:
@@ -279,6 +310,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
                "train_loss_first10": float(np.mean(losses[:10])), "train_loss_last10": float(np.mean(losses[-10:])),
                "train": task.evaluate(best_model, train_set), "history": history, "loss_curve": losses,
                "samples_per_s": samples_seen / wall if wall > 0 else 0.0, "wall_s": wall, "load_s": load_s,
+               "budget": _budget(wall, world, next(model.parameters()).device),
                # the share of the training steps' time spent assembling batches (the rest: forward, backward, update)
                "data_wait_share": data_s / step_s if step_s > 0 else 0.0}
     if val_set is not None:
@@ -286,7 +318,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
         if rel is None:
             metrics["val"] = task.evaluate(best_model, val_set)
         else:  # one prediction pass: the metrics at 0.5 and the threshold that fits the validation clutters best
-            metrics["val"] = classification_metrics(*rel)
+            metrics["val"] = relation_metrics(*rel, task.relation_groups(val_set))
             metrics["calibration"] = calibrate_threshold(*rel)
     if has_test:
         test_set = task.load(ds, "test")
@@ -294,9 +326,10 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
         if rel is None:
             metrics["test"] = task.evaluate(best_model, test_set)
         else:
-            metrics["test"] = classification_metrics(*rel)
+            groups = task.relation_groups(test_set)
+            metrics["test"] = relation_metrics(*rel, groups)
             if "calibration" in metrics:
-                metrics["test_calibrated"] = classification_metrics(*rel, metrics["calibration"]["threshold"])
+                metrics["test_calibrated"] = relation_metrics(*rel, groups, metrics["calibration"]["threshold"])
     training = {**{k: v for k, v in run.items() if k not in ("arch", "model")}}
     save_checkpoint(best_model, out, training, metrics)
     _barrier(world)

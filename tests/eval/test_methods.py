@@ -90,6 +90,13 @@ def test_unknown_method_missing_checkpoint_and_unknown_tag():
         resolve_checkpoints(["ldp-particle"], "desk", zoo_tag="nosuchtag")
 
 
+def test_a_scenario_without_its_own_checkpoint_says_which_one_it_uses(capsys):
+    assert resolve_checkpoints(["ldp-particle"], "desk") == {"ldp-particle": "ldp-particle.desk"}
+    assert capsys.readouterr().err == ""
+    assert resolve_checkpoints(["ldp-particle"], "kitchen") == {"ldp-particle": "ldp-particle.demo"}
+    assert "the zoo has no ldp-particle.kitchen; ldp-particle uses ldp-particle.demo (trained on demo-dynamics@0.1.0)" in capsys.readouterr().err
+
+
 def test_gripper_execution_grasps_the_top_box_and_refuses_a_covered_one(stack):
     cfg = EpisodeConfig(execution="gripper")
     env = RetrievalEnv(stack, 0, cfg, seed=1)

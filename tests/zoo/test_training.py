@@ -148,3 +148,54 @@ def test_threshold_calibration_picks_the_most_accurate_cut():
     # separable anywhere between 0.3 and 0.6: the tie goes to the cut nearest 0.5
     assert calibrate_threshold(np.array([0.3, 0.6]), np.array([0, 1]))["threshold"] == 0.5
     assert calibrate_threshold(np.array([0.1, 0.2]), np.array([0, 0]))["accuracy"] == 1.0
+
+
+def test_lr_defaults_to_the_architecture_s_own(tiny, tmp_path):
+    """No --lr: ldp-particle trains at its DEFAULT_LR (3e-4: 1e-3 and above collapse its default
+    width), the others at 1e-3; the resolved rate is what the checkpoint records."""
+    for arch, data, lr in (("ldp-particle", tiny["dynamics"], 3e-4), ("ldp-object", tiny["dynamics"], 1e-3)):
+        out = tmp_path / arch
+        over = SMALL if arch == "ldp-particle" else None
+        train(arch, data, out, TrainConfig(max_steps=1, batch_size=4, val_fraction=0.0), overrides=over, progress=False)
+        assert json.loads((out / "config.json").read_text())["training"]["config"]["lr"] == lr
+    out = tmp_path / "given"
+    train("ldp-particle", tiny["dynamics"], out, TrainConfig(max_steps=1, batch_size=4, lr=2e-3, val_fraction=0.0), overrides=SMALL, progress=False)
+    assert json.loads((out / "config.json").read_text())["training"]["config"]["lr"] == 2e-3
+
+
+def test_a_collapsed_epoch_is_flagged_and_warned(tiny, tmp_path, capsys):
+    """An absurd learning rate drives every validation prediction to one class: the epoch's history
+    says so and the trainer prints one sentence naming the epoch and the rate; a sane run is not flagged."""
+    m = train("ldp-particle", tiny["dynamics"], tmp_path / "hot", TrainConfig(epochs=2, batch_size=4, lr=3.0, val_fraction=0.8),
+              overrides=SMALL, progress=False)
+    shares = [h["val"]["predicted_positive_rate"] for h in m["history"]]
+    assert [h.get("collapsed", False) for h in m["history"]] == [s in (0.0, 1.0) for s in shares]
+    assert any(h.get("collapsed") for h in m["history"]), shares
+    err = capsys.readouterr().err
+    assert "every validation prediction is" in err and "(lr 3)" in err and "collapsed to the class prior" in err
+    m = train("ldp-particle", tiny["dynamics"], tmp_path / "ok", TrainConfig(epochs=1, batch_size=4, val_fraction=0.8),
+              overrides=SMALL, progress=False)
+    assert (0.0 < m["history"][0]["val"]["predicted_positive_rate"] < 1.0) == (not m["history"][0].get("collapsed", False))
+
+
+def test_card_gives_budget_and_clutter_intervals(tiny, tmp_path):
+    out = tmp_path / "ck"
+    m = train("ldp-particle", tiny["dynamics"], out, TrainConfig(max_steps=2, batch_size=4, val_fraction=0.8), overrides=SMALL, progress=False)
+    b = m["budget"]
+    assert b["processes"] == 1 and b["threads"] == torch.get_num_threads() and b["device"] == "cpu"
+    assert b["cpu_core_hours"] == pytest.approx(b["wall_s"] * b["threads"] / 3600)
+    lo, hi = m["test"]["accuracy_ci"]
+    assert lo <= m["test"]["accuracy"] <= hi and m["test"]["clutters"] == len({str(k).split("_", 1)[0] for k in load_pairs(tiny["dynamics"], "test", adjacent_only=True)["keys"]})
+    card = (out / "card.md").read_text()
+    assert "CPU core-hours" in card and f"{m['test']['accuracy']:.3f} [{lo:.3f}, {hi:.3f}]" in card
+
+
+def test_cluster_bootstrap_resamples_whole_groups():
+    from clutterbench.eval.stats import bootstrap_mean, cluster_bootstrap
+
+    # two clutters, one all right and one all wrong: per-sample resampling is falsely narrow
+    v, g = [1] * 50 + [0] * 50, ["a"] * 50 + ["b"] * 50
+    iv = cluster_bootstrap(v, g)
+    assert iv.n == 2 and iv.mean == 0.5 and iv.low == 0.0 and iv.high == 1.0
+    assert bootstrap_mean(v).high - bootstrap_mean(v).low < 0.25
+    assert cluster_bootstrap(v, g) == iv  # seeded

@@ -1,0 +1,99 @@
+"""Training stability: does an architecture leave the class prior, per learning rate and seed?
+
+    .venv/bin/python scripts/stability_sweep.py --arch ldp-particle --data desk-dynamics@0.0.1 --store /tmp/benchstore \
+        [--lrs 3e-3,1e-3,3e-4] [--seeds 0,1,2] [--epochs 2] [--val-fraction 0.3] [--set KEY=VALUE ...] [--out runs/stability]
+
+Every (lr, seed) point is an ordinary training run (``clutterbench.zoo.train.train``) into
+``<out>/<arch>/lr<lr>-s<seed>``; a finished one is read back, an interrupted one resumes from its
+last epoch. A run has *collapsed* in an epoch when every validation prediction falls in one class
+(the trainer flags the epoch and warns). Writes ``<out>/<arch>/sweep.csv`` and ``sweep.md``: per
+run, the epochs that collapsed, the last epoch's validation accuracy and predicted-positive share,
+and the held-out test accuracy with its 95% Wilson interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def run_point(arch: str, data: str, store: str | None, out: Path, lr: float, seed: int, epochs: int, val_fraction: float,
+              overrides: dict, progress: bool) -> dict:
+    from clutterbench.zoo.train import STATE_SUFFIX, TrainConfig, train
+
+    ck = out / f"lr{lr:g}-s{seed}"
+    if (ck / "metrics.json").is_file():
+        return json.loads((ck / "metrics.json").read_text())
+    state = ck.with_name(ck.name + STATE_SUFFIX)
+    resume = (state / "last").is_dir() or (state / "last.old").is_dir()
+    ck.parent.mkdir(parents=True, exist_ok=True)
+    cfg = TrainConfig(epochs=epochs, lr=lr, seed=seed, val_fraction=val_fraction)
+    return train(arch, data, ck, cfg, overrides, progress=progress, store=store, resume=resume)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--arch", default="ldp-particle")
+    p.add_argument("--data", required=True, help="a dynamics or graph dataset NAME@VERSION")
+    p.add_argument("--store")
+    p.add_argument("--lrs", type=_floats, default=[3e-3, 1e-3, 3e-4])
+    p.add_argument("--seeds", type=_ints, default=[0, 1, 2])
+    p.add_argument("--epochs", type=int, default=2)
+    p.add_argument("--val-fraction", type=float, default=0.3)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="model config override, as in `clutterbench train`")
+    p.add_argument("--out", default="runs/stability")
+    p.add_argument("--quiet", action="store_true")
+    a = p.parse_args(argv)
+    from clutterbench.cli import _parse_overrides
+    from clutterbench.datasets.manifest import write_text_atomic
+    from clutterbench.eval.stats import wilson
+
+    overrides = _parse_overrides(a.set)
+    out = Path(a.out) / a.arch
+    rows = []
+    for lr in a.lrs:
+        for seed in a.seeds:
+            m = run_point(a.arch, a.data, a.store, out, lr, seed, a.epochs, a.val_fraction, overrides, not a.quiet)
+            last = m["history"][-1]["val"] if m["history"] and "val" in m["history"][-1] else {}
+            test = m.get("test", {})
+            lo, hi = wilson(test.get("accuracy", 0.0), test.get("samples", 0))
+            rows.append({"lr": lr, "seed": seed, "epochs": len(m["history"]),
+                         "collapsed_epochs": " ".join(str(h["epoch"]) for h in m["history"] if h.get("collapsed")) or "-",
+                         "val_accuracy": round(last.get("accuracy", float("nan")), 3),
+                         "val_predicted_positive": round(last.get("predicted_positive_rate", float("nan")), 3),
+                         "test_accuracy": round(test.get("accuracy", float("nan")), 3), "test_lo": round(lo, 3), "test_hi": round(hi, 3),
+                         "test_samples": test.get("samples", 0)})
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    write_text_atomic(out / "sweep.csv", buf.getvalue())
+    md = ["| lr | seed | collapsed epochs | val accuracy | val predicted positive | test accuracy [95% CI] (n) |", "|---|---|---|---|---|---|"]
+    md += [f"| {r['lr']:g} | {r['seed']} | {r['collapsed_epochs']} | {r['val_accuracy']:.3f} | {r['val_predicted_positive']:.3f} | "
+           f"{r['test_accuracy']:.3f} [{r['test_lo']:.3f}, {r['test_hi']:.3f}] ({r['test_samples']}) |" for r in rows]
+    write_text_atomic(out / "sweep.md", "\n".join(md) + "\n")
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
