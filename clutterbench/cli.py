@@ -291,6 +291,9 @@ def cmd_train(a) -> int:
 
     overrides = _parse_overrides(a.set)
     create_model(a.arch, **overrides)  # unknown names and keys fail before anything is read or written
+    cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, val_fraction=a.val_fraction,
+                      max_steps=a.max_steps, train_clutters=a.train_clutters, device=a.device)
+    cfg.validate()  # bad values (a --device this machine lacks) fail before the checkpoint folder is touched
     out = Path(a.out)
     state = out.with_name(out.name + STATE_SUFFIX)
     if out.exists() and any(out.iterdir()) and not a.force:
@@ -299,8 +302,6 @@ def cmd_train(a) -> int:
         raise UsageError(f"nothing to resume: {state / 'last'} does not exist; run without --resume")
     if out.exists() and a.force:
         shutil.rmtree(out)
-    cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, val_fraction=a.val_fraction,
-                      max_steps=a.max_steps, train_clutters=a.train_clutters)
     m = train(a.arch, a.data, out, cfg, overrides, progress=not a.quiet, store=a.store, resume=a.resume)
     if not m:  # a DDP rank other than 0
         return 0
@@ -669,6 +670,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--lr", type=_positive_float("lr"),
                    help="Adam learning rate (default: the architecture's: 3e-4 for ldp-particle, 1e-3 for the others)")
     t.add_argument("--seed", type=_nonnegative("seed"), default=0, help="seed for init and batches (default: 0)")
+    t.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun each rank takes cuda:LOCAL_RANK; default: cpu)")
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config override (repeatable)")
     t.add_argument("--force", action="store_true", help="replace an existing checkpoint folder")
     t.add_argument("--quiet", action="store_true", help="no progress bars")

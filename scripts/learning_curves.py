@@ -84,6 +84,7 @@ def main(argv=None) -> int:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: each architecture's own)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     p.add_argument("--val-fraction", type=float, default=0.1, help="share of the training clutters that validate (default: 0.1)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="model config override, as in `clutterbench train`")
     p.add_argument("--out", required=True, help="sweep folder")
@@ -106,7 +107,7 @@ def main(argv=None) -> int:
     roles = {arch: role_of(create_model(arch, **overrides)) for arch in archs}  # bad names fail before training
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg_kw = dict(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, val_fraction=a.val_fraction)
+    cfg_kw = dict(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, val_fraction=a.val_fraction, device=a.device)
     rows = []
     for arch in archs:
         metric = METRIC[roles[arch]]

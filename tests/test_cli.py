@@ -89,6 +89,21 @@ def test_train_bad_counts(tiny, tmp_path, capsys):
     assert e.value.code == 2 and "epochs must be a positive integer, got 0" in capsys.readouterr().err
 
 
+def test_train_bad_device_leaves_the_folder_alone(tiny, tmp_path, capsys):
+    import torch
+
+    out = tmp_path / "ck"
+    out.mkdir()
+    (out / "keep").write_text("x")
+    bad = {"tpu": "device must be 'cpu' or 'cuda', got 'tpu'"}
+    if not torch.cuda.is_available():
+        bad["cuda"] = "device 'cuda': this machine has no CUDA device"
+    for device, message in bad.items():
+        code = main(["train", "ldp-particle", "--data", str(tiny["dynamics"].dir), "--out", str(out), "--force", "--device", device, "--quiet"])
+        assert code == 2 and message in capsys.readouterr().err
+        assert (out / "keep").read_text() == "x"
+
+
 def test_train_wrong_kind_of_dataset(tiny_store, tmp_path, capsys):
     out = tmp_path / "ck"
     code = main(["train", "ldp-particle", "--data", "demo-clutters@0.1.0", "--store", str(tiny_store), "--out", str(out), "--quiet"])

@@ -80,6 +80,7 @@ class Task(abc.ABC):
 
     def __init__(self, arch: str):
         self.arch = arch
+        self.device = torch.device("cpu")  # where batches go (the trainer sets it)
 
     @abc.abstractmethod
     def load(self, ds: Dataset, split: str) -> dict:
@@ -120,7 +121,7 @@ class Task(abc.ABC):
         """Implemented by each role's task."""
 
     def batch(self, data: dict, idx: np.ndarray) -> dict:
-        return {k: torch.from_numpy(v[idx]) for k, v in data.items() if k != "keys"}
+        return {k: torch.from_numpy(v[idx]).to(self.device) for k, v in data.items() if k != "keys"}
 
     @torch.no_grad()
     @abc.abstractmethod
@@ -162,8 +163,8 @@ class DynamicsTask(Task):
         out = []
         for s in range(0, self.size(data), batch):
             sl = slice(s, s + batch)
-            out.append(model.predict_proba(torch.from_numpy(data["pts_i"][sl]), torch.from_numpy(data["pts_j"][sl]),
-                                           torch.from_numpy(data["direction"][sl])).numpy())
+            args = [torch.from_numpy(data[k][sl]).to(self.device) for k in ("pts_i", "pts_j", "direction")]
+            out.append(model.predict_proba(*args).cpu().numpy())
         return np.concatenate(out) if out else np.zeros(0, np.float32)
 
     @torch.no_grad()
@@ -201,7 +202,7 @@ class _SceneTask(Task):
         for k, v in data.items():
             if k not in ("keys", "scene", "object") and not k.startswith("scene_"):
                 out[k] = torch.from_numpy(v[idx])
-        return out
+        return {k: v.to(self.device) for k, v in out.items()}
 
 
 class GraphTask(_SceneTask):
@@ -240,11 +241,11 @@ class GraphTask(_SceneTask):
         for s in range(0, self.size(data), 8):
             idx = np.arange(s, min(s + 8, self.size(data)))
             b = self.batch(data, idx)
-            p = torch.sigmoid(model(b["points"], b["labels"], b["n_objects"])).numpy()
+            p = torch.sigmoid(model(b["points"], b["labels"], b["n_objects"])).cpu().numpy()
             for k, n in enumerate(b["n_objects"].tolist()):
                 off = ~np.eye(n, dtype=bool)
                 probs.append(p[k, :n, :n][off])
-                labels.append(b["support"].numpy()[k, :n, :n][off])
+                labels.append(b["support"].cpu().numpy()[k, :n, :n][off])
         return np.concatenate(probs), np.concatenate(labels)
 
     def relation_groups(self, data: dict) -> np.ndarray:
@@ -313,10 +314,10 @@ class DirectionTask(_SceneTask):
             for name, v in p.items():
                 parts.setdefault(name, []).append(float(v) * len(idx))
             pred = model.score(b["points"], b["mask"], b["directions"])
-            l1.append(torch.abs(pred - b["scores"]).mean(1).numpy())
+            l1.append(torch.abs(pred - b["scores"]).mean(1).cpu().numpy())
             chosen = model.select(b["points"], b["mask"], k)
             chosen = chosen[0] if isinstance(chosen, tuple) else chosen
-            ok.append(direction_success(chosen.numpy().reshape(len(idx), 3), b["directions"].numpy(), b["scores"].numpy()))
+            ok.append(direction_success(chosen.cpu().numpy().reshape(len(idx), 3), b["directions"].cpu().numpy(), b["scores"].cpu().numpy()))
         n = max(1, self.size(data))
         out = {name: sum(v) / n for name, v in parts.items()}
         # reference: always choosing straight up (the first probed direction), as w/o DP does
@@ -371,7 +372,7 @@ class AffordanceTask(_SceneTask):
             _, p = model.loss(b)
             for name, v in p.items():
                 parts.setdefault(name, []).append(float(v) * len(idx))
-            probs.append(model.score_grasps(b["points"], b["mask"], b["point"], b["rotation"][:, None]).reshape(-1).numpy())
+            probs.append(model.score_grasps(b["points"], b["mask"], b["point"], b["rotation"][:, None]).reshape(-1).cpu().numpy())
         n = max(1, self.size(data))
         out = {name: sum(v) / n for name, v in parts.items()}
         m = classification_metrics(np.concatenate(probs) if probs else np.zeros(0), data["safe"])
@@ -426,11 +427,11 @@ class PolicyTask(_SceneTask):
             idx = np.arange(s, min(s + 8, self.size(data)))
             b = self.batch(data, idx)
             values, valid, target = self._forward(model, b)
-            v = valid.numpy()
-            err.append(np.abs(values.numpy() - target.numpy())[v].mean(-1))
-            t = b["target"].numpy()
-            best = np.argmax(values.numpy()[np.arange(len(idx)), t], axis=1)
-            tv = target.numpy()[np.arange(len(idx)), t]
+            v = valid.cpu().numpy()
+            err.append(np.abs(values.cpu().numpy() - target.cpu().numpy())[v].mean(-1))
+            t = b["target"].cpu().numpy()
+            best = np.argmax(values.cpu().numpy()[np.arange(len(idx)), t], axis=1)
+            tv = target.cpu().numpy()[np.arange(len(idx)), t]
             dist = -np.log(np.clip(tv, 1e-12, None))
             ok.append(dist[np.arange(len(idx)), best] <= dist.min(1) + DIRECTION_TOLERANCE)
         return {"value_l1": float(np.concatenate(err).mean()) if err else 0.0,

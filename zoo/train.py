@@ -65,6 +65,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     max_steps: int | None = None
     train_clutters: int | None = None  # train on the first N training clutters (by key) only: learning curves
+    device: str = "cpu"  # or "cuda" (each DDP rank takes cuda:<LOCAL_RANK>); the final metrics are computed on the CPU
 
     def validate(self) -> None:
         for name in ("epochs", "batch_size"):
@@ -81,17 +82,28 @@ class TrainConfig:
             raise ValueError(f"val-fraction must be in [0, 1), got {self.val_fraction!r}")
         if self.schedule not in ("cosine", "constant"):
             raise ValueError(f"schedule must be 'cosine' or 'constant', got {self.schedule!r}")
+        if self.device != "cpu" and not self.device.startswith("cuda"):
+            raise ValueError(f"device must be 'cpu' or 'cuda', got {self.device!r}")
+        if self.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ValueError(f"device {self.device!r}: this machine has no CUDA device (torch.cuda.is_available() is "
+                             "False); train with --device cpu")
 
 
-def _dist() -> tuple[int, int]:
+def _dist(device: str = "cpu") -> tuple[int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return 0, 1
     import torch.distributed as dist
 
     if not dist.is_initialized():
-        dist.init_process_group("gloo")
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
     return dist.get_rank(), dist.get_world_size()
+
+
+def _device(name: str, world: int) -> torch.device:
+    if name.startswith("cuda") and world > 1:
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    return torch.device(name)
 
 
 def _barrier(world: int) -> None:
@@ -106,13 +118,13 @@ def _save_state(path: Path, model, opt, state: dict) -> None:
     tmp = path.with_name(path.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    save_file({k: v.detach().contiguous() for k, v in model.state_dict().items()}, str(tmp / "model.safetensors"))
+    save_file({k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}, str(tmp / "model.safetensors"))
     sd = opt.state_dict()
     tensors, scalars = {}, {}
     for idx, st in sd["state"].items():
         for name, v in st.items():
             if torch.is_tensor(v):
-                tensors[f"{idx}.{name}"] = v.detach().contiguous()
+                tensors[f"{idx}.{name}"] = v.detach().contiguous().cpu()
             else:
                 scalars[f"{idx}.{name}"] = v
     save_file(tensors or {"_empty": torch.zeros(0)}, str(tmp / "optimizer.safetensors"))
@@ -179,7 +191,8 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
     cfg.validate()
     out = Path(out)
     state_dir = out.with_name(out.name + STATE_SUFFIX)
-    rank, world = _dist()
+    rank, world = _dist(cfg.device)
+    device = _device(cfg.device, world)
     if cfg.batch_size % world:
         raise ValueError(f"batch-size {cfg.batch_size} must be divisible by the {world} DDP processes")
     ds = data if isinstance(data, Dataset) else open_dataset(data, store=store)
@@ -193,7 +206,8 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
     if cfg.lr is None:
         cfg = dataclasses.replace(cfg, lr=default_lr(first))
     torch.manual_seed(cfg.seed)
-    model = create_model(arch, **overrides)
+    model = create_model(arch, **overrides).to(device)
+    task.device = device
     t_load = time.perf_counter()
     train_all = task.load(ds, "train")
     load_s = time.perf_counter() - t_load
@@ -237,7 +251,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
-        net = DistributedDataParallel(net)
+        net = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
     from tqdm import tqdm
 
     bar = tqdm(total=total, initial=step, desc=f"train {arch}", unit="step", disable=not progress or rank != 0, file=sys.stderr)
@@ -301,6 +315,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
         _barrier(world)
         return {}
 
+    task.device = torch.device("cpu")  # the final metrics: on the CPU, like every later use of the checkpoint
     best_model = create_model(arch, **overrides)
     best_dir = _state_path(state_dir, "best")
     best_model.load_state_dict(load_file(str(best_dir / "model.safetensors")))
@@ -310,7 +325,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
                "train_loss_first10": float(np.mean(losses[:10])), "train_loss_last10": float(np.mean(losses[-10:])),
                "train": task.evaluate(best_model, train_set), "history": history, "loss_curve": losses,
                "samples_per_s": samples_seen / wall if wall > 0 else 0.0, "wall_s": wall, "load_s": load_s,
-               "budget": _budget(wall, world, next(model.parameters()).device),
+               "budget": _budget(wall, world, device),
                # the share of the training steps' time spent assembling batches (the rest: forward, backward, update)
                "data_wait_share": data_s / step_s if step_s > 0 else 0.0}
     if val_set is not None:
