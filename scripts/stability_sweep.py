@@ -8,7 +8,9 @@ Every (lr, seed) point is an ordinary training run (``clutterbench.zoo.train.tra
 last epoch. A run has *collapsed* in an epoch when every validation prediction falls in one class
 (the trainer flags the epoch and warns). Writes ``<out>/<arch>/sweep.csv`` and ``sweep.md``: per
 run, the epochs that collapsed, the last epoch's validation accuracy and predicted-positive share,
-and the held-out test accuracy with its 95% Wilson interval.
+the held-out test accuracy (best epoch) with its 95% Wilson interval over pairs, and, for PointNet++
+models, the share of dead channels per level of the last weights (a channel <= 0 at every point of 64
+test pairs): where a collapse starts.
 """
 
 from __future__ import annotations
@@ -49,6 +51,43 @@ def run_point(arch: str, data: str, store: str | None, out: Path, lr: float, see
     return train(arch, data, ck, cfg, overrides, progress=progress, store=store, resume=resume)
 
 
+def level_stats(arch: str, run: Path, data: str, store: str | None, overrides: dict, samples: int = 64) -> str:
+    """Where a PointNet++ model's features died: per level of the run's *last* weights (not the
+    best epoch's), the share of channels that are <= 0 at every point of ``samples`` test pairs.
+    Empty for models without a PointNet++ segmentation backbone."""
+    import numpy as np
+    import torch
+    from safetensors.torch import load_file
+
+    from clutterbench.datasets.registry import open_dataset
+    from clutterbench.models import create_model
+    from clutterbench.zoo.tasks import task_for
+    from clutterbench.zoo.train import STATE_SUFFIX
+
+    cfg = json.loads((run / "config.json").read_text())
+    model = create_model(arch, **cfg["model"])
+    backbone = getattr(model, "backbone", None)
+    if backbone is None or not hasattr(backbone, "fp"):
+        return ""
+    state = run.with_name(run.name + STATE_SUFFIX)
+    last = state / "last" if (state / "last").is_dir() else state / "last.old"
+    model.load_state_dict(load_file(str(last / "model.safetensors")))
+    task = task_for(model)
+    test = task.load(open_dataset(data, store=store), "test")
+    batch = task.batch(test, np.arange(min(samples, task.size(test))))
+    levels = [(f"sa{i}", m) for i, m in enumerate(backbone.encoder.sa)] + [("global", backbone.encoder.global_sa)]
+    levels += [(f"fp{i}", m) for i, m in enumerate(backbone.fp)]
+    outs, hooks = {}, []
+    for name, mod in levels:
+        hooks.append(mod.register_forward_hook(lambda _m, _i, o, name=name: outs.__setitem__(name, o[1] if isinstance(o, tuple) else o)))
+    with torch.no_grad():
+        model.eval()
+        task.loss(model, batch)
+    for h in hooks:
+        h.remove()
+    return " ".join(f"{name} {float((outs[name].amax(dim=(0, 1)) <= 0).float().mean()):.2f}" for name, _ in levels)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
@@ -81,15 +120,17 @@ def main(argv=None) -> int:
                          "val_accuracy": round(last.get("accuracy", float("nan")), 3),
                          "val_predicted_positive": round(last.get("predicted_positive_rate", float("nan")), 3),
                          "test_accuracy": round(test.get("accuracy", float("nan")), 3), "test_lo": round(lo, 3), "test_hi": round(hi, 3),
-                         "test_samples": test.get("samples", 0)})
+                         "test_samples": test.get("samples", 0),
+                         "dead_channels": level_stats(a.arch, out / f"lr{lr:g}-s{seed}", a.data, a.store, overrides)})
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
     w.writeheader()
     w.writerows(rows)
     write_text_atomic(out / "sweep.csv", buf.getvalue())
-    md = ["| lr | seed | collapsed epochs | val accuracy | val predicted positive | test accuracy [95% CI] (n) |", "|---|---|---|---|---|---|"]
+    md = ["| lr | seed | collapsed epochs | val accuracy | val predicted positive | test accuracy [95% CI] (n) | dead channels, last weights |",
+          "|---|---|---|---|---|---|---|"]
     md += [f"| {r['lr']:g} | {r['seed']} | {r['collapsed_epochs']} | {r['val_accuracy']:.3f} | {r['val_predicted_positive']:.3f} | "
-           f"{r['test_accuracy']:.3f} [{r['test_lo']:.3f}, {r['test_hi']:.3f}] ({r['test_samples']}) |" for r in rows]
+           f"{r['test_accuracy']:.3f} [{r['test_lo']:.3f}, {r['test_hi']:.3f}] ({r['test_samples']}) | {r['dead_channels']} |" for r in rows]
     write_text_atomic(out / "sweep.md", "\n".join(md) + "\n")
     print("\n".join(md))
     return 0
