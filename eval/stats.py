@@ -92,12 +92,14 @@ def bootstrap_mean(values, seed: int = 0, resamples: int = RESAMPLES, level: flo
 def cluster_bootstrap(values, groups, seed: int = 0, resamples: int = RESAMPLES, level: float = LEVEL) -> Interval:
     """Percentile bootstrap CI of the mean of ``values`` when they come in correlated ``groups``
     (e.g. the pairs of one clutter): whole groups are resampled, and each resample's mean is its
-    total over its count. ``n`` is the number of groups."""
+    total over its count. ``n`` is the number of groups; with fewer than two the bounds are NaN."""
     v = np.asarray(values, float)
     if not len(v):
         return Interval(float("nan"), float("nan"), float("nan"), 0)
     _, g = np.unique(np.asarray(groups).astype(str), return_inverse=True)
     sums, counts = np.bincount(g, weights=v), np.bincount(g).astype(float)
+    if len(sums) < 2:  # one clutter says nothing about the spread between clutters
+        return Interval(float(v.mean()), float("nan"), float("nan"), len(sums))
     rng = np.random.default_rng([seed, len(sums), 23])
     pick = rng.integers(0, len(sums), size=(resamples, len(sums)))
     means = sums[pick].sum(1) / counts[pick].sum(1)

@@ -38,7 +38,7 @@ def relation_metrics(prob: np.ndarray, label: np.ndarray, groups: np.ndarray, th
 
     out = classification_metrics(prob, label, threshold)
     iv = cluster_bootstrap((prob > threshold) == (label > 0.5), groups)
-    return {**out, "accuracy_ci": [iv.low, iv.high] if iv.n else None, "clutters": iv.n}
+    return {**out, "accuracy_ci": [iv.low, iv.high] if np.isfinite(iv.low) else None, "clutters": iv.n}
 
 
 def calibrate_threshold(prob: np.ndarray, label: np.ndarray) -> dict:
@@ -332,7 +332,7 @@ class DirectionTask(_SceneTask):
             for name, v in (("direction_success", ok), ("up_direction_success", np.asarray(up, float)),
                             ("gain_over_up", ok - np.asarray(up, float))):
                 iv = cluster_bootstrap(v, groups)
-                out[name + "_ci"] = [iv.low, iv.high]
+                out[name + "_ci"] = [iv.low, iv.high] if np.isfinite(iv.low) else None
             out["gain_over_up"] = float(np.mean(ok - np.asarray(up, float)))
             out["clutters"] = iv.n
         return out

@@ -184,10 +184,22 @@ def test_card_gives_budget_and_clutter_intervals(tiny, tmp_path):
     b = m["budget"]
     assert b["processes"] == 1 and b["threads"] == torch.get_num_threads() and b["device"] == "cpu"
     assert b["cpu_core_hours"] == pytest.approx(b["wall_s"] * b["threads"] / 3600)
-    lo, hi = m["test"]["accuracy_ci"]
-    assert lo <= m["test"]["accuracy"] <= hi and m["test"]["clutters"] == len({str(k).split("_", 1)[0] for k in load_pairs(tiny["dynamics"], "test", adjacent_only=True)["keys"]})
+    clutters = len({str(k).split("_", 1)[0] for k in load_pairs(tiny["dynamics"], "test", adjacent_only=True)["keys"]})
+    assert m["test"]["clutters"] == clutters
     card = (out / "card.md").read_text()
-    assert "CPU core-hours" in card and f"{m['test']['accuracy']:.3f} [{lo:.3f}, {hi:.3f}]" in card
+    assert "CPU core-hours" in card
+    assert clutters == 1 and m["test"]["accuracy_ci"] is None  # the tiny set's one test clutter: no interval
+    assert f"| test | {m['test']['accuracy']:.3f} |" in card
+
+
+def test_relation_metrics_interval_is_over_clutters():
+    from clutterbench.zoo.tasks import relation_metrics
+
+    prob = np.array([0.9] * 10 + [0.1] * 10 + [0.9] * 10)
+    label = np.array([1] * 10 + [1] * 10 + [0] * 10)
+    m = relation_metrics(prob, label, np.array(["a"] * 10 + ["b"] * 10 + ["c"] * 10))
+    assert m["clutters"] == 3 and m["accuracy"] == pytest.approx(1 / 3)
+    assert m["accuracy_ci"][0] == 0.0 and m["accuracy_ci"][1] >= 2 / 3  # whole clutters right or wrong: wide
 
 
 def test_cluster_bootstrap_resamples_whole_groups():
@@ -199,3 +211,5 @@ def test_cluster_bootstrap_resamples_whole_groups():
     assert iv.n == 2 and iv.mean == 0.5 and iv.low == 0.0 and iv.high == 1.0
     assert bootstrap_mean(v).high - bootstrap_mean(v).low < 0.25
     assert cluster_bootstrap(v, g) == iv  # seeded
+    one = cluster_bootstrap([1, 0, 1], ["a"] * 3)  # a single clutter gives no interval
+    assert one.n == 1 and one.mean == pytest.approx(2 / 3) and np.isnan(one.low) and np.isnan(one.high)
