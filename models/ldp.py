@@ -176,9 +176,9 @@ class LDPParticle(DynamicsPredictor):
     """
 
     arch: str = "ldp-particle"
-    # At 1e-3 and above, Adam collapses the default width to the class prior within ~100 steps in
-    # most seeds (dead channels from the second SA level to the first FP level); 3e-4 did not
-    # collapse in any (README.md, Training stability).
+    # At 3e-3 (the demo's rate for its compact width) Adam collapses the default width to the class
+    # prior in every seed tried (dead channels from the second SA level on); 1e-3 sits near that edge
+    # and 3e-4 trained best in the sweep (README.md, Training stability).
     DEFAULT_LR = 3e-4
     CARD = {"intended_use": "The paper's local dynamics predictor: for a pair of objects adjacent in the observation, "
                             "P(j moves | i is retrieved along d). The recursive broadcaster queries it level by level "

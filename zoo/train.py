@@ -41,8 +41,8 @@ DEFAULT_LR = 1e-3
 
 def default_lr(model) -> float:
     """The Adam learning rate an architecture trains at when none is given: its class's
-    ``DEFAULT_LR`` (ldp-particle's is lower: at 1e-3 and above its default width collapses to the
-    class prior; README.md, Training stability), else 1e-3."""
+    ``DEFAULT_LR`` (ldp-particle's is lower: at 3e-3 its default width collapses to the class prior;
+    README.md, Training stability), else 1e-3."""
     return float(getattr(type(model), "DEFAULT_LR", DEFAULT_LR))
 
 
