@@ -316,10 +316,14 @@ _SUMMARY_KEYS = ("accuracy", "f1", "direction_success", "score_l1", "safe_f1", "
 
 def _metric_summary(split: dict) -> str:
     """The headline metrics a split has (they depend on the task), e.g. 'accuracy 0.84, f1 0.82 (n=1044)'."""
-    parts = [f"{k} {split[k]:.3f}" + (f" [{split[k + '_ci'][0]:.3f}, {split[k + '_ci'][1]:.3f}]" if split.get(k + "_ci") else "")
-             for k in _SUMMARY_KEYS if isinstance(split.get(k), (int, float))]
-    n = f"n={split['samples']}" + (f", {split['clutters']} clutters" if split.get("clutters") else "") if "samples" in split else ""
-    return ", ".join(parts) + (f" ({n})" if n else "")
+    parts = []
+    for k in _SUMMARY_KEYS:
+        if isinstance(split.get(k), (int, float)):
+            ci = split.get(k + "_ci")
+            parts.append(f"{k} {split[k]:.3f}" + (f" [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else ""))
+    count = [f"n={split['samples']}"] if "samples" in split else []
+    count += [f"{split['clutters']} clutters"] if split.get("clutters") else []
+    return ", ".join(parts) + (f" ({', '.join(count)})" if count else "")
 
 
 def cmd_eval(a) -> int:

@@ -33,6 +33,10 @@ class Interval:
     def to_json(self) -> dict:
         return {"mean": _f(self.mean), "low": _f(self.low), "high": _f(self.high), "n": self.n}
 
+    def bounds(self) -> list[float] | None:
+        """``[low, high]``, or None when there is no interval (no values, or one group)."""
+        return [self.low, self.high] if np.isfinite(self.low) else None
+
 
 @dataclasses.dataclass(frozen=True)
 class Paired:

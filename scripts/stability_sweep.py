@@ -51,15 +51,26 @@ def run_point(arch: str, data: str, store: str | None, out: Path, lr: float, see
     return train(arch, data, ck, cfg, overrides, progress=progress, store=store, resume=resume)
 
 
-def level_stats(arch: str, run: Path, data: str, store: str | None, overrides: dict, samples: int = 64) -> str:
-    """Where a PointNet++ model's features died: per level of the run's *last* weights (not the
-    best epoch's), the share of channels that are <= 0 at every point of ``samples`` test pairs.
-    Empty for models without a PointNet++ segmentation backbone."""
+def probe_batch(arch: str, data: str, store: str | None, overrides: dict, samples: int = 64) -> dict:
+    """The first ``samples`` test pairs of ``data`` as one batch, for :func:`level_stats` (read once per sweep)."""
     import numpy as np
+
+    from clutterbench.datasets.registry import open_dataset
+    from clutterbench.models import create_model
+    from clutterbench.zoo.tasks import task_for
+
+    task = task_for(create_model(arch, **overrides))
+    test = task.load(open_dataset(data, store=store), "test")
+    return task.batch(test, np.arange(min(samples, task.size(test))))
+
+
+def level_stats(arch: str, run: Path, batch: dict) -> str:
+    """Where a PointNet++ model's features died: per level of the run's *last* weights (not the
+    best epoch's), the share of channels that are <= 0 at every point of ``batch``.
+    Empty for models without a PointNet++ segmentation backbone."""
     import torch
     from safetensors.torch import load_file
 
-    from clutterbench.datasets.registry import open_dataset
     from clutterbench.models import create_model
     from clutterbench.zoo.tasks import task_for
     from clutterbench.zoo.train import STATE_SUFFIX
@@ -72,9 +83,6 @@ def level_stats(arch: str, run: Path, data: str, store: str | None, overrides: d
     state = run.with_name(run.name + STATE_SUFFIX)
     last = state / "last" if (state / "last").is_dir() else state / "last.old"
     model.load_state_dict(load_file(str(last / "model.safetensors")))
-    task = task_for(model)
-    test = task.load(open_dataset(data, store=store), "test")
-    batch = task.batch(test, np.arange(min(samples, task.size(test))))
     levels = [(f"sa{i}", m) for i, m in enumerate(backbone.encoder.sa)] + [("global", backbone.encoder.global_sa)]
     levels += [(f"fp{i}", m) for i, m in enumerate(backbone.fp)]
     outs, hooks = {}, []
@@ -82,7 +90,7 @@ def level_stats(arch: str, run: Path, data: str, store: str | None, overrides: d
         hooks.append(mod.register_forward_hook(lambda _m, _i, o, name=name: outs.__setitem__(name, o[1] if isinstance(o, tuple) else o)))
     with torch.no_grad():
         model.eval()
-        task.loss(model, batch)
+        task_for(model).loss(model, batch)
     for h in hooks:
         h.remove()
     return " ".join(f"{name} {float((outs[name].amax(dim=(0, 1)) <= 0).float().mean()):.2f}" for name, _ in levels)
@@ -108,6 +116,7 @@ def main(argv=None) -> int:
 
     overrides = _parse_overrides(a.set)
     out = Path(a.out) / a.arch
+    batch = probe_batch(a.arch, a.data, a.store, overrides)
     rows = []
     for lr in a.lrs:
         for seed in a.seeds:
@@ -121,7 +130,7 @@ def main(argv=None) -> int:
                          "val_predicted_positive": round(last.get("predicted_positive_rate", float("nan")), 3),
                          "test_accuracy": round(test.get("accuracy", float("nan")), 3), "test_lo": round(lo, 3), "test_hi": round(hi, 3),
                          "test_samples": test.get("samples", 0),
-                         "dead_channels": level_stats(a.arch, out / f"lr{lr:g}-s{seed}", a.data, a.store, overrides)})
+                         "dead_channels": level_stats(a.arch, out / f"lr{lr:g}-s{seed}", batch)})
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
     w.writeheader()

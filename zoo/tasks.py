@@ -38,7 +38,7 @@ def relation_metrics(prob: np.ndarray, label: np.ndarray, groups: np.ndarray, th
 
     out = classification_metrics(prob, label, threshold)
     iv = cluster_bootstrap((prob > threshold) == (label > 0.5), groups)
-    return {**out, "accuracy_ci": [iv.low, iv.high] if np.isfinite(iv.low) else None, "clutters": iv.n}
+    return {**out, "accuracy_ci": iv.bounds(), "clutters": iv.n}
 
 
 def calibrate_threshold(prob: np.ndarray, label: np.ndarray) -> dict:
@@ -328,13 +328,12 @@ class DirectionTask(_SceneTask):
         if ok:  # 95% intervals over whole clutters (an object's directions share its pile), and the paired gain over "up"
             from ..eval.stats import cluster_bootstrap
 
-            ok, groups = np.concatenate(ok).astype(float), data["scene"]
-            for name, v in (("direction_success", ok), ("up_direction_success", np.asarray(up, float)),
-                            ("gain_over_up", ok - np.asarray(up, float))):
-                iv = cluster_bootstrap(v, groups)
-                out[name + "_ci"] = [iv.low, iv.high] if np.isfinite(iv.low) else None
-            out["gain_over_up"] = float(np.mean(ok - np.asarray(up, float)))
-            out["clutters"] = iv.n
+            chosen_ok, up_ok = np.concatenate(ok).astype(float), np.asarray(up, float)
+            gain = chosen_ok - up_ok
+            for name, v in (("direction_success", chosen_ok), ("up_direction_success", up_ok), ("gain_over_up", gain)):
+                out[name + "_ci"] = cluster_bootstrap(v, data["scene"]).bounds()
+            out["gain_over_up"] = float(gain.mean())
+            out["clutters"] = len(np.unique(data["scene"]))
         return out
 
 
