@@ -20,7 +20,8 @@ EXECUTIONS = ("kinematic", "gripper")
 @dataclasses.dataclass(frozen=True)
 class EpisodeConfig:
     """``max_steps``: actions allowed before the episode fails; ``settle_steps``: steps the rebuilt
-    scene runs before the first observation; ``execution``: how an action is carried out:
+    scene runs before the first observation (0, the default: the episode starts at the recorded
+    poses, see below); ``execution``: how an action is carried out:
 
     - ``kinematic``: the retrieval step of the probes that make the labels (``pull``: pulled along
       the direction until clear of its neighbours, held, taken away, settled);
@@ -34,10 +35,19 @@ class EpisodeConfig:
     no probe sees: on 40 desk piles, 7 removals that a fresh scene called safe moved something
     there). Only poses carry over between steps; what a settled step leaves moving is a failure
     already.
+
+    A clutter's recorded poses are its canonical rest (:func:`clutterbench.datagen.clutter.canonical_rest`),
+    the poses every label probe starts from, so an episode starts there too and its first step is
+    the labelling probe bit for bit. Settling the rebuilt scene first drifts the poses by up to
+    0.3 mm, and the probes are not robust to that: in food 1.0.0's ``c000500028``, object 6 pulled
+    along probe direction 8 moved objects 0 and 10 in the label and 0, 8, 10 and 12 after a 60-step
+    settle, which changed its best direction and broke the oracle's episode. ``settle_steps`` > 0
+    is for poses that are not a canonical rest (hand-written ones go through
+    :func:`~clutterbench.datagen.clutter.settle_spec` instead).
     """
 
     max_steps: int = 12
-    settle_steps: int = 60
+    settle_steps: int = 0
     num_points: int = 4096
     adjacency_eps: float = 0.04
     execution: str = "kinematic"
@@ -93,11 +103,14 @@ class RetrievalEnv:
             raise ValueError("an episode step takes the retrieved object away: pull.settle must be at least 1 step "
                              "(settle=0 is label rule 1, for regenerating old datasets only)")
         cfg.pull.validate()
+        if not isinstance(cfg.settle_steps, int) or cfg.settle_steps < 0:
+            raise ValueError(f"settle_steps must be zero (start at the recorded poses) or a positive integer, got {cfg.settle_steps!r}")
         self.spec, self.target, self.cfg, self.seed = spec, int(target), cfg, int(seed)
         self.geoms = spec.geometries()
         self.n = len(self.geoms)
         self.sim = Sim.from_poses(self.geoms, spec.poses)
-        self.sim.step(cfg.settle_steps)
+        if cfg.settle_steps:
+            self.sim.step(cfg.settle_steps)
         self.steps: list[StepResult] = []
         self.fallen = np.zeros(self.n, bool)  # fell off the table: taken out of the scene, never "retrieved"
         self.timing = {"observe": 0.0, "act": 0.0}

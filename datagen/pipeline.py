@@ -76,8 +76,10 @@ STAGE_FIELDS = {
     "directions": ("directions", "first", "split", "shard_size", "labels"),
     "dynamics": ("particles", "first", "split", "shard_size", "labels", "dynamics_format"),
     "grasps": ("grasps", "first", "split", "shard_size", "labels"),
-    "certificates": ("certify_rollouts", "first", "split", "shard_size", "labels"),
+    "certificates": ("certify_rollouts", "first", "split", "shard_size", "labels", "episode_settle"),
 }
+# certificates made before the field was recorded certified episodes that settled this long first
+LEGACY_EPISODE_SETTLE = 60
 # kept for readers of older code: the record kinds are the stage names
 KINDS = STAGES
 DYNAMICS_FORMATS = {1: "particles inside every pair record (0.x datasets)",
@@ -113,6 +115,7 @@ class GenConfig:
     labels: int = LABEL_RULE  # label rule (datagen/step.py LABEL_RULES); derived stages take their clutters'
     certify_rollouts: int = 400  # certificates: fresh-scene probes the plan search may spend per clutter
     dynamics_format: int = DYNAMICS_FORMAT  # dynamics record layout (DYNAMICS_FORMATS)
+    episode_settle: int = 0  # certificates: settle steps of the certified episodes before their first step (EpisodeConfig.settle_steps)
 
     def validate(self) -> None:
         get_scenario(self.scenario)
@@ -135,6 +138,8 @@ class GenConfig:
         hemisphere_directions(self.directions)
         if self.labels not in LABEL_RULES:
             raise ValueError(f"labels must be a label rule, one of {', '.join(map(str, LABEL_RULES))}, got {self.labels!r}")
+        if not isinstance(self.episode_settle, int) or self.episode_settle < 0:
+            raise ValueError(f"episode-settle must be zero or a positive integer, got {self.episode_settle!r}")
         if self.dynamics_format not in DYNAMICS_FORMATS:
             raise ValueError(f"dynamics-format must be one of {', '.join(map(str, DYNAMICS_FORMATS))}, got {self.dynamics_format!r}")
         if self.observation not in BACKENDS:
@@ -157,6 +162,8 @@ class GenConfig:
             fields.update(m["generator"])
         fields.setdefault("labels", 1)  # manifests from before label rule 2 do not name their rule
         fields.setdefault("dynamics_format", 1)  # nor those from before dynamics format 2 their layout
+        if any(m.get("kind") == "certificates" for m in manifests):
+            fields.setdefault("episode_settle", LEGACY_EPISODE_SETTLE)  # nor old certificates their episodes' start
         known = {f.name for f in dataclasses.fields(GenConfig)}
         return GenConfig(**{k: v for k, v in fields.items() if k in known})
 
@@ -358,7 +365,7 @@ def certificates_unit(cfg: GenConfig, clutter: dict, directions: list[dict], gra
     tr = np.stack([by_obj[i]["translation.npy"] for i in range(n)]).astype(np.float64)
     ro = np.stack([by_obj[i]["rotation.npy"] for i in range(n)]).astype(np.float64)
     target = int(graph["json"]["target"])
-    episode = EpisodeConfig(pull=pull_config(cfg.labels))
+    episode = EpisodeConfig(pull=pull_config(cfg.labels), settle_steps=cfg.episode_settle)
     cert = certify(spec, target, graph["support.npy"].astype(bool), tr, ro, by_obj[0]["directions.npy"].astype(np.float64),
                    episode, CertifyConfig(max_rollouts=cfg.certify_rollouts), seed=seed)
     seconds = cert.pop("seconds")  # wall time is not part of the bytes

@@ -619,7 +619,7 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
     if track not in TRACK_CHOICES:
         raise ValueError(f"track {track!r} must be one of {', '.join(TRACK_CHOICES)}")
     clutters = load_episodes(ds, split, store=store)
-    certs, cert_ref = load_certificates(ds, split, store, required=track != "all")
+    certs, cert_ref = load_certificates(ds, split, store, required=track != "all", cfg=cfg)
     if track != "all":
         clutters = [c for c in clutters if certs.get(c["__key__"], {}).get("track") == track]
     if not clutters:
@@ -648,24 +648,45 @@ def ground_truth(support: np.ndarray, source: str) -> dict:
 TRACK_CHOICES = ("all", *TRACKS)
 
 
-def load_certificates(ds, split: str, store=None, required: bool = False) -> tuple[dict[str, dict], str | None]:
-    """The certificates of a directions dataset's release (``<scenario>-certificates`` at its version,
-    beside it in the store): clutter key -> certificate record, and the dataset's ref (None when
-    there are none and ``required`` is False)."""
+def load_certificates(ds, split: str, store=None, required: bool = False,
+                      cfg: EpisodeConfig = EpisodeConfig()) -> tuple[dict[str, dict], str | None]:
+    """The certificates of a directions dataset: clutter key -> certificate record, and the
+    certificates' ref (None when there are none and ``required`` is False).
+
+    They are the newest ``<scenario>-certificates`` version in the dataset's store (or ``store``)
+    that was made from ``ds`` and certified episodes that start as ``cfg``'s do (``settle_steps``);
+    certificates of episodes that start otherwise certify other episodes and are never used."""
+    from ..datagen.pipeline import LEGACY_EPISODE_SETTLE
     from ..datasets.manifest import DatasetError
     from ..datasets.reader import read_samples
+    from ..datasets.registry import in_store
 
-    name = ds.name.rsplit("-", 1)[0] + "-certificates"
-    try:
-        cert = open_dataset(f"{name}@{ds.version}", store=store, _near=ds.dir)
-    except (DatasetError, FileNotFoundError, ValueError) as e:
+    scenario = ds.name.rsplit("-", 1)[0]
+    name = f"{scenario}-certificates"
+    make = f"`clutterbench datagen certify --from {scenario}-clutters@{ds.version} --split {split} --version VERSION`"
+    versions = {v for root in (ds.dir.parent.parent, store) if root is not None for n, v in in_store(root) if n == name}
+    found = []
+    for v in sorted(versions, key=lambda v: tuple(int(x) for x in v.split(".")), reverse=True):
+        try:
+            found.append(open_dataset(f"{name}@{v}", store=store, _near=ds.dir))
+        except (DatasetError, FileNotFoundError, ValueError):
+            continue
+    mine = [c for c in found if (ds.name, ds.version, ds.manifest_sha256)
+            in {(p["name"], p["version"], p["manifest_sha256"]) for p in c.manifest.get("lineage", [])}]
+    usable = [c for c in mine if c.manifest["generator"].get("episode_settle", LEGACY_EPISODE_SETTLE) == cfg.settle_steps]
+    if not usable:
+        if mine:
+            c = mine[0]
+            settle = c.manifest["generator"].get("episode_settle", LEGACY_EPISODE_SETTLE)
+            raise ValueError(f"{c.ref} certified episodes that settle {settle} steps before their first step, but these "
+                             f"episodes settle {cfg.settle_steps}; regenerate the certificates with this code ({make})")
+        if found and required:
+            raise ValueError(f"{', '.join(c.ref for c in found)} {'was' if len(found) == 1 else 'were'} not made from "
+                             f"{ds.ref}; regenerate the certificates ({make})")
         if required:
-            raise ValueError(f"--track needs the certificates of {ds.ref}: {name}@{ds.version} ({e}); "
-                             f"make them with `clutterbench datagen certify --from {ds.name.rsplit('-', 1)[0]}-clutters@{ds.version}`") from None
+            raise ValueError(f"--track needs the certificates of {ds.ref}, and the store has no {name}; make them with {make}")
         return {}, None
-    lineage = {(p["name"], p["version"], p["manifest_sha256"]) for p in cert.manifest.get("lineage", [])}
-    if (ds.name, ds.version, ds.manifest_sha256) not in lineage:
-        raise ValueError(f"{cert.ref} was not made from {ds.ref}; regenerate the certificates")
+    cert = usable[0]
     if split not in cert.manifest["splits"]:
         if required:
             raise ValueError(f"{cert.ref} has no {split!r} split")

@@ -34,6 +34,22 @@ def test_removal_not_the_pull_topples_the_book(book):
     assert step.moved == [1] and step.translation[1] == live.translation[1] and step.rotation[1] == live.rotation[1]
 
 
+def test_the_labels_are_the_first_step_of_the_episode_bit_for_bit(book):
+    """An episode starts at the recorded poses the labels were probed from (no settle first), so
+    every label of the sweep is exactly what the episode's first step does."""
+    dirs = hemisphere_directions(9)
+    sw = sweep(book.geometries(), book.poses, dirs)
+    for i in range(len(book.objects)):
+        for k, d in enumerate(dirs):
+            env = RetrievalEnv(book, target=1)
+            assert np.array_equal(env.poses(), book.poses), "the episode starts at the recorded poses"
+            step = env.step(Action(i, d))
+            others = np.arange(len(book.objects)) != i
+            assert np.array_equal(np.asarray(step.translation, float)[others], sw.translation[i, k][others]), (i, k)
+            assert np.array_equal(np.asarray(step.rotation, float)[others], sw.rotation[i, k][others]), (i, k)
+            assert step.moved == np.flatnonzero(sw.moved[i, k]).tolist(), (i, k)
+
+
 def test_ground_truth_has_the_edge_the_episode_shows(book):
     sw = sweep(book.geometries(), book.poses, hemisphere_directions(9))
     assert sw.moved[0, 2, 1], "retrieving the box along the tilted +y direction moves the book"

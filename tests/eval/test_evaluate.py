@@ -86,3 +86,17 @@ def test_a_certified_plan_longer_than_the_step_limit_gets_its_steps(tiny, tiny_s
     (rec,) = r["records"]
     assert rec["certificate"]["plan_length"] == cert["plan_length"] and rec["max_steps"] == cert["plan_length"]
     assert rec["success"], "the oracle replays a safe plan within the certificate's length"
+    assert certs.manifest["generator"]["episode_settle"] == 0
+    # certificates are of episodes that start as the evaluation's do: the newest such version is used
+    from clutterbench.eval.runner import load_certificates
+
+    generate_stage("certificates", GenConfig(certify_rollouts=60, split="test", episode_settle=60), "0.2.0", store, parents,
+                   progress=False)
+    assert load_certificates(d, "test", store, True, EpisodeConfig())[1] == "demo-certificates@0.1.0"
+    assert load_certificates(d, "test", store, True, EpisodeConfig(settle_steps=60))[1] == "demo-certificates@0.2.0"
+    # and none of them certifies episodes that start otherwise: refused, nothing written
+    with pytest.raises(ValueError, match=r"demo-certificates@0.2.0 certified episodes that settle 60 steps .* but these "
+                                         r"episodes settle 30; regenerate the certificates"):
+        evaluate(f"{d.name}@{d.version}", ["oracle"], tmp_path / "run60", cfg=EpisodeConfig(settle_steps=30), store=store,
+                 progress=False, rerun=False, track="standard")
+    assert not (tmp_path / "run60").exists()
