@@ -147,9 +147,11 @@ class GenConfig:
 
     def stage_config(self, stage: str) -> dict:
         # ``first`` and ``split`` are recorded only when set, so full derived datasets keep the same config;
-        # label rule 1 and dynamics format 1 are not recorded (what manifests without the fields were made with)
+        # label rule 1, dynamics format 1 and the legacy episode settle are not recorded (what manifests
+        # without the fields were made with)
+        legacy = {"labels": 1, "dynamics_format": 1, "episode_settle": LEGACY_EPISODE_SETTLE}
         return {f: getattr(self, f) for f in STAGE_FIELDS[stage]
-                if not (f in ("first", "split") and not getattr(self, f)) and not (f in ("labels", "dynamics_format") and getattr(self, f) == 1)}
+                if not (f in ("first", "split") and not getattr(self, f)) and not (f in legacy and getattr(self, f) == legacy[f])}
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)

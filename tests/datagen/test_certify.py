@@ -83,6 +83,18 @@ def test_certificates_stage_is_byte_stable_and_resumable(tiny, tmp_path):
     assert split["standard"] + split["hard"] == split["clutters"] == len(recs)
 
 
+def test_certificates_of_settled_episodes_keep_their_manifest():
+    """Certificates made before episodes started at the recorded poses (1.0.0) name no episode start:
+    their config is still the one they were made with, so they regenerate byte for byte."""
+    from pathlib import Path
+
+    old = json.loads((Path(__file__).parents[2] / "datasets/sundries-certificates/1.0.0/manifest.json").read_text())
+    assert "episode_settle" not in old["generator"]
+    cfg = GenConfig.from_manifests(old)
+    assert cfg.episode_settle == 60 and cfg.stage_config("certificates") == old["generator"]
+    assert GenConfig(certify_rollouts=400, split="test").stage_config("certificates")["episode_settle"] == 0
+
+
 def test_rule_1_datasets_keep_their_manifest_and_cannot_be_certified(tiny_cfg, tmp_path):
     import dataclasses
 
