@@ -709,8 +709,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True, help="run folder (config.json, episodes/, recordings/, results.*, plots/)")
     e.add_argument("--episodes", type=_positive("episodes"), help="test clutters per scenario (default: all)")
     e.add_argument("--track", default="all", choices=["all", "standard", "hard"],
-                   help="standard: certified clutters with a leaf-first plan; hard: the rest (needs the release's "
-                        "<scenario>-certificates; default: all clutters)")
+                   help="standard: certified clutters with a leaf-first plan; hard: the rest (needs "
+                        "<scenario>-certificates made from the dataset for episodes that start as these do: the "
+                        "newest in the store is used; default: all clutters)")
     e.add_argument("--max-steps", type=_positive("max-steps"), default=12, help="step limit per episode (default: 12)")
     e.add_argument("--execution", default="kinematic", choices=["kinematic", "gripper"],
                    help="kinematic: the object is moved along the direction, as in the probes that made the "
