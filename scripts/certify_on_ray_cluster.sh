@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Certify a 1.0 release again on a real Ray cluster (a head and a worker node started with `ray start`
 # on 127.0.0.1) and check that its bytes equal the release's certificates in STORE.
-#   scripts/certify_on_ray_cluster.sh SCENARIO [STORE] [VERSION] [CPUS_PER_NODE]
+#   scripts/certify_on_ray_cluster.sh SCENARIO [STORE] [VERSION] [CPUS_PER_NODE] [CERT_VERSION]
+# VERSION: the clutters and directions; CERT_VERSION: the certificates (default 1.1.0).
 set -euo pipefail
-scenario=${1:?scenario}; store=$(realpath "${2:-runs/store}"); version=${3:-1.0.0}; cpus=${4:-1}
+scenario=${1:?scenario}; store=$(realpath "${2:-runs/store}"); version=${3:-1.0.0}; cpus=${4:-1}; cert_version=${5:-1.1.0}
 bin=$(realpath .venv/bin)
 work=$(mktemp -d /tmp/cbray.XXXX)   # short: Ray's socket paths must fit 107 characters
 port=$(( 20000 + RANDOM % 20000 ))
@@ -18,9 +19,9 @@ done
 "$bin/ray" start --address=127.0.0.1:$port --node-ip-address=127.0.0.1 --num-cpus=$cpus --disable-usage-stats > /dev/null
 t0=$(date +%s)
 RAY_ADDRESS=127.0.0.1:$port "$bin/clutterbench" datagen certify --from "$scenario-clutters@$version" --split test \
-  --version "$version" --store "$work/store" --executor ray --workers $((2 * cpus)) --quiet
+  --version "$cert_version" --store "$work/store" --executor ray --workers $((2 * cpus)) --quiet
 echo "certified on a 2-node Ray cluster in $(( $(date +%s) - t0 )) s"
-"$bin/python" - "$store/$scenario-certificates/$version" "$work/store/$scenario-certificates/$version" <<'PY'
+"$bin/python" - "$store/$scenario-certificates/$cert_version" "$work/store/$scenario-certificates/$cert_version" <<'PY'
 import json, sys
 a, b = (json.load(open(f"{d}/manifest.json")) for d in sys.argv[1:])
 same = [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]
