@@ -23,7 +23,10 @@ from .zoo.train import TrainConfig, train
 DEMO_DATA = GenConfig(scenario="demo", train_clutters=40, test_clutters=10, seed=0, directions=9, labels=1, dynamics_format=1)
 DEMO_VERSION = "0.1.0"
 DEMO_STAGES = ("clutters", "directions", "dynamics")  # the demo does not train the affordance model
-DEMO_TRAIN = TrainConfig(epochs=7, batch_size=32, lr=3e-3, seed=0)
+# lr: the architecture's default (3e-4 for ldp-particle). The demo's old 3e-3 is in the range where
+# the stability sweep collapsed (README "Training stability"): with the nearest-neighbour grouping it
+# reached 0.699 held-out accuracy, against 0.825 at 3e-4 and 0.752 at 1e-3 (same data and epochs).
+DEMO_TRAIN = TrainConfig(epochs=7, batch_size=32, seed=0)
 # A compact PointNet++ (about 4x faster than the default) so the demo trains in ~2 min on 2 cores.
 DEMO_MODEL = dict(sa_centers=[64, 16], sa_neighbors=[16, 16], sa_mlps=[[32, 64], [64, 128]], global_mlp=[128],
                   fp_mlps=[[64], [64], [64]], head_hidden=[64])
