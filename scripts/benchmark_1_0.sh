@@ -2,10 +2,11 @@
 # The 1.0 benchmark tables of README.md: every paper method on the standard track, the mutual-support
 # fallback on the hard track, then the reports. Resumable: rerun the same command after a kill.
 #   scripts/benchmark_1_0.sh SCENARIOS [STORE] [OUT] [EPISODES]
-#   e.g. scripts/benchmark_1_0.sh desk;  scripts/benchmark_1_0.sh food runs/store runs/bench-1.0/food 110
+#   e.g. scripts/benchmark_1_0.sh desk;  scripts/benchmark_1_0.sh food runs/store runs/bench-1.1/food 110
+# The certificates are the newest made for these episodes (1.1.0: episodes start at the recorded poses).
 # EPISODES: only the first N standard episodes (default: all); the hard track is always whole.
 set -euo pipefail
-scenarios=${1:?comma-separated scenarios}; store=${2:-runs/store}; out=${3:-runs/bench-1.0}; episodes=${4:-}
+scenarios=${1:?comma-separated scenarios}; store=${2:-runs/store}; out=${3:-runs/bench-1.1}; episodes=${4:-}
 cb=.venv/bin/clutterbench
 $cb eval --scenarios "$scenarios" --version 1.0.0 --store "$store" --track standard --relation-sources 2 --workers 2 \
   ${episodes:+--episodes "$episodes"} --quiet --out "$out/standard"
