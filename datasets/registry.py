@@ -96,7 +96,12 @@ def committed() -> list[tuple[str, str]]:
         name, version = p.parent.parent.name, p.parent.name
         if _NAME.match(name) and _VERSION.match(version):
             out.append((name, version))
-    return sorted(out, key=lambda nv: (nv[0], tuple(int(x) for x in nv[1].split("."))))
+    return sorted(out, key=lambda nv: (nv[0], version_key(nv[1])))
+
+
+def version_key(version: str) -> tuple[int, ...]:
+    """A MAJOR.MINOR.PATCH version as a tuple that sorts in release order."""
+    return tuple(int(x) for x in version.split("."))
 
 
 def in_store(store: str | os.PathLike | None = None) -> list[tuple[str, str]]:
@@ -207,4 +212,4 @@ def canonical_json(obj) -> bytes:
 
 
 __all__ = ["FORMAT_VERSION", "KINDS", "Dataset", "DatasetError", "open_dataset", "parse_ref", "default_store", "committed",
-           "in_store", "store_dir", "committed_manifest_path", "lineage_entry", "dataset_name", "check_version", "is_ref"]
+           "in_store", "store_dir", "committed_manifest_path", "lineage_entry", "version_key", "dataset_name", "check_version", "is_ref"]

@@ -656,30 +656,30 @@ def load_certificates(ds, split: str, store=None, required: bool = False,
     They are the newest ``<scenario>-certificates`` version in the dataset's store (or ``store``)
     that was made from ``ds`` and certified episodes that start as ``cfg``'s do (``settle_steps``);
     certificates of episodes that start otherwise certify other episodes and are never used."""
-    from ..datagen.pipeline import LEGACY_EPISODE_SETTLE
+    from ..datagen.pipeline import GenConfig
     from ..datasets.manifest import DatasetError
     from ..datasets.reader import read_samples
-    from ..datasets.registry import in_store
+    from ..datasets.registry import in_store, lineage_entry, version_key
+
+    def settle(c) -> int:  # the start of the episodes c certified (old manifests do not name it)
+        return GenConfig.from_manifests(c.manifest).episode_settle
 
     scenario = ds.name.rsplit("-", 1)[0]
     name = f"{scenario}-certificates"
     make = f"`clutterbench datagen certify --from {scenario}-clutters@{ds.version} --split {split} --version VERSION`"
     versions = {v for root in (ds.dir.parent.parent, store) if root is not None for n, v in in_store(root) if n == name}
     found = []
-    for v in sorted(versions, key=lambda v: tuple(int(x) for x in v.split(".")), reverse=True):
+    for v in sorted(versions, key=version_key, reverse=True):
         try:
             found.append(open_dataset(f"{name}@{v}", store=store, _near=ds.dir))
         except (DatasetError, FileNotFoundError, ValueError):
             continue
-    mine = [c for c in found if (ds.name, ds.version, ds.manifest_sha256)
-            in {(p["name"], p["version"], p["manifest_sha256"]) for p in c.manifest.get("lineage", [])}]
-    usable = [c for c in mine if c.manifest["generator"].get("episode_settle", LEGACY_EPISODE_SETTLE) == cfg.settle_steps]
+    mine = [c for c in found if lineage_entry(ds) in c.manifest.get("lineage", [])]
+    usable = [c for c in mine if settle(c) == cfg.settle_steps]
     if not usable:
         if mine:
-            c = mine[0]
-            settle = c.manifest["generator"].get("episode_settle", LEGACY_EPISODE_SETTLE)
-            raise ValueError(f"{c.ref} certified episodes that settle {settle} steps before their first step, but these "
-                             f"episodes settle {cfg.settle_steps}; regenerate the certificates with this code ({make})")
+            raise ValueError(f"{mine[0].ref} certified episodes that settle {settle(mine[0])} steps before their first step, "
+                             f"but these episodes settle {cfg.settle_steps}; regenerate the certificates with this code ({make})")
         if found and required:
             raise ValueError(f"{', '.join(c.ref for c in found)} {'was' if len(found) == 1 else 'were'} not made from "
                              f"{ds.ref}; regenerate the certificates ({make})")
