@@ -19,7 +19,7 @@ import numpy as np
 
 from clutterbench.datagen.episode import EpisodeConfig
 from clutterbench.eval.methods import method_needs
-from clutterbench.eval.runner import ChecksConfig, evaluate, pairs_possible, resolve_checkpoints
+from clutterbench.eval.runner import ChecksConfig, EvalConfig, evaluate, pairs_possible, resolve_checkpoints
 
 
 def main(argv=None) -> int:
@@ -35,8 +35,9 @@ def main(argv=None) -> int:
     scenario = a.data.split("@")[0].rsplit("-", 1)[0]
     ck = resolve_checkpoints(method_needs(methods), scenario, a.zoo_tag)
     with tempfile.TemporaryDirectory() as tmp:
-        r = evaluate(a.data, methods, tmp, episodes=a.episodes, checkpoints=ck, cfg=EpisodeConfig(max_steps=a.max_steps),
-                     rerun=False, progress=False, store=a.store, checks=ChecksConfig(relation_sources=0, direction_q=0))
+        config = EvalConfig(episode=EpisodeConfig(max_steps=a.max_steps), checks=ChecksConfig(relation_sources=0, direction_q=0),
+                            episodes=a.episodes, rerun=False, progress=False, store=a.store)
+        r = evaluate(a.data, methods, tmp, checkpoints=ck, config=config)
     recs = r["records"]
     print(f"{a.data}, {a.episodes} test clutters; checkpoints: " + ", ".join(f"{k}={v}" for k, v in ck.items()))
     print()

@@ -69,18 +69,10 @@ def _positive_float(name):
 # ----------------------------------------------------------------------------- commands
 
 def _gen_config(a, **extra):
+    from .common.configs import options_from
     from .datagen.pipeline import GenConfig
 
-    fields = {}
-    for name, attr in (("scenario", "scenario"), ("train_clutters", "clutters"), ("test_clutters", "test_clutters"),
-                       ("seed", "seed"), ("directions", "directions"), ("num_points", "points"), ("particles", "particles"),
-                       ("shard_size", "shard_size"), ("observation", "observation"), ("grasps", "grasps"),
-                       ("depth_noise", "depth_noise"), ("views", "views"), ("first", "first"),
-                       ("split", "split"), ("certify_rollouts", "max_rollouts"), ("dynamics_format", "dynamics_format")):
-        if getattr(a, attr, None) is not None:
-            fields[name] = getattr(a, attr)
-    fields.update(extra)
-    return GenConfig(**fields)
+    return options_from(a, GenConfig, **extra)
 
 
 def _open(ref, store):
@@ -176,7 +168,7 @@ def cmd_data(a) -> int:
     if a.action == "list":
         return _data_list(a)
     if a.action == "download":
-        from .datasets.store import download_dataset
+        from .datasets.download import download_dataset
 
         name, version = registry.parse_ref(a.ref)
         base = a.base_url or os.environ.get("CLUTTERBENCH_REMOTE")
@@ -194,7 +186,7 @@ def cmd_data(a) -> int:
             print(f"  its parents are not in the store yet; download them too: {', '.join(missing)}")
         return 0
     if a.action == "serve":
-        from .datasets.store import serve
+        from .datasets.serve import serve
 
         root = Path(a.store or registry.default_store())
         server = serve(root, host=a.host, port=a.port)
@@ -287,13 +279,12 @@ def _parse_overrides(items: list[str]) -> dict:
 
 def cmd_train(a) -> int:
     from .models import create_model
+    from .common.configs import options_from
     from .zoo.train import STATE_SUFFIX, TrainConfig, train
 
     overrides = _parse_overrides(a.set)
     create_model(a.arch, **overrides)  # unknown names and keys fail before anything is read or written
-    cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, seed=a.seed, val_fraction=a.val_fraction,
-                      max_steps=a.max_steps, train_clutters=a.train_clutters, device=a.device)
-    cfg.validate()  # bad values (a --device this machine lacks) fail before the checkpoint folder is touched
+    cfg = options_from(a, TrainConfig)  # bad values (a --device this machine lacks) fail before the folder is touched
     out = Path(a.out)
     state = out.with_name(out.name + STATE_SUFFIX)
     if out.exists() and any(out.iterdir()) and not a.force:
@@ -327,9 +318,11 @@ def _metric_summary(split: dict) -> str:
 
 
 def cmd_eval(a) -> int:
+    from .common.configs import options_from
     from .datagen.episode import EpisodeConfig
     from .eval.methods import method_needs
-    from .eval.runner import ChecksConfig, evaluate, evaluate_scenarios, needed_archs
+    from .eval.runner import ChecksConfig, EvalConfig, evaluate, evaluate_scenarios, needed_archs
+    from .eval.solver import SolverConfig
 
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     if not methods:
@@ -341,14 +334,10 @@ def cmd_eval(a) -> int:
             raise UsageError(f"--checkpoint {item!r} must look like ARCH=REF, e.g. ldp-particle=runs/zoo/ldp-particle.desk")
         arch, ref = item.split("=", 1)
         overrides[arch.strip()] = ref.strip()
-    cfg = EpisodeConfig(max_steps=a.max_steps, observation=a.observation, execution=a.execution)
-    checks = ChecksConfig(relation_sources=a.relation_sources, direction_q=a.direction_q)
-    if not 0.0 < a.threshold < 1.0:
-        raise UsageError(f"--threshold {a.threshold} must be a probability strictly between 0 and 1")
-    from .eval.solver import SolverConfig
-
-    kw = dict(solver=SolverConfig(threshold=a.threshold), episodes=a.episodes, cfg=cfg, rerun=not a.no_rerun, progress=not a.quiet, store=a.store, checks=checks,
-              workers=a.workers, executor=a.executor, with_affordance=not a.no_affordance, track=a.track)
+    cfg = options_from(a, EpisodeConfig, ["max_steps", "observation", "execution"])
+    config = options_from(a, EvalConfig, episode=cfg, checks=options_from(a, ChecksConfig),
+                          solver=options_from(a, SolverConfig), store=a.store, rerun=not a.no_rerun,
+                          progress=not a.quiet, with_affordance=not a.no_affordance)
     if a.spec is not None:
         from .eval.runner import evaluate_spec, resolve_checkpoints
 
@@ -365,15 +354,15 @@ def cmd_eval(a) -> int:
 
         for w in visibility_warnings(spec, a.target, cfg, spec.seed):
             print(f"clutterbench eval: warning: {w}", file=sys.stderr)
-        kw.pop("episodes"), kw.pop("store")
-        if kw.pop("track") != "all":
+        if config.track != "all":
             raise UsageError("--track selects certified clutters of a release; a --spec has no certificate")
-        r = evaluate_spec(spec, a.target, methods, a.out, name=path.stem, checkpoints=ck, **kw)
+        r = evaluate_spec(spec, a.target, methods, a.out, name=path.stem, checkpoints=ck, config=config)
         print(r["table"])
         print(f"results: {Path(a.out) / 'results.md'}, {Path(a.out) / 'results.csv'}")
     elif a.scenarios is not None:
         scen = [s.strip() for s in a.scenarios.split(",") if s.strip()]
-        r = evaluate_scenarios(scen, methods, a.out, version=a.version, checkpoint_overrides=overrides, zoo_tag=a.zoo_tag, **kw)
+        r = evaluate_scenarios(scen, methods, a.out, version=a.version, checkpoint_overrides=overrides, zoo_tag=a.zoo_tag,
+                               config=config)
         print(r["markdown"])
         print(f"results: {Path(a.out) / 'results.md'}, {Path(a.out) / 'results.csv'}, plots: {Path(a.out) / 'plots'}")
     else:
@@ -382,7 +371,7 @@ def cmd_eval(a) -> int:
         archs = needed_archs(methods, a.execution, not a.no_affordance)
         scenario = Path(a.data.split("@")[0]).name.rsplit("-", 1)[0]
         ck = resolve_checkpoints(archs, scenario, a.zoo_tag, overrides)
-        r = evaluate(a.data, methods, a.out, checkpoints=ck, **kw)
+        r = evaluate(a.data, methods, a.out, checkpoints=ck, config=config)
         print(r["table"])
         print(f"results: {Path(a.out) / 'results.md'}, {Path(a.out) / 'results.csv'}")
     if not a.no_rerun:
@@ -563,40 +552,37 @@ def build_parser() -> argparse.ArgumentParser:
     gsub = g.add_subparsers(dest="stage", metavar="STAGE")
     gsub.required = True
 
-    def common(x, shard=True):
+    from .common.configs import add_options
+    from .datagen.pipeline import GenConfig
+
+    def common(x, shard=True):  # the run's settings; every generator setting comes from GenConfig
         x.add_argument("--version", default="0.1.0", help="dataset version, MAJOR.MINOR.PATCH (default: 0.1.0)")
         x.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
         x.add_argument("--workers", type=_positive("workers"), default=1, help="parallel workers (same bytes for any count)")
         x.add_argument("--executor", default="local", choices=["local", "ray"],
                        help="local process pool (default) or Ray (pip install 'clutterbench[ray]'; RAY_ADDRESS for a cluster)")
         if shard:
-            x.add_argument("--shard-size", type=_positive("shard-size"), default=500, help="samples per shard (default: 500)")
+            add_options(x, GenConfig, ["shard_size"])
         x.add_argument("--quiet", action="store_true", help="no progress bars")
         x.set_defaults(fn=cmd_datagen)
 
     def clutter_opts(x):
-        x.add_argument("--scenario", default="demo", help="scenario: demo, kitchen, desk, food, sundries (default: demo)")
-        x.add_argument("--clutters", type=_positive("clutters"), default=8, help="training clutters (default: 8)")
-        x.add_argument("--test-clutters", type=_nonnegative("test-clutters"), default=4, help="held-out clutters (default: 4)")
-        x.add_argument("--seed", type=_nonnegative("seed"), default=0, help="base seed; train and test seeds are disjoint (default: 0)")
-        x.add_argument("--points", type=_positive("points"), default=4096, help="points per observation (default: 4096)")
-        x.add_argument("--views", type=_positive("views"), default=1, help="cameras on a ring around the pile (default: 1)")
-        x.add_argument("--depth-noise", type=float, default=0.0, help="std (m) of noise along each viewing ray (default: 0)")
-        x.add_argument("--observation", default="raycast", help="observation backend: raycast (default) or sapien (needs Vulkan)")
+        add_options(x, GenConfig, ["scenario", "train_clutters", "test_clutters", "seed", "num_points", "views",
+                                   "depth_noise", "observation"])
 
     def dir_opts(x):
-        x.add_argument("--directions", type=_positive("directions"), default=17,
-                       help="probe directions per object over the upper hemisphere, 1+2k (default: 17)")
+        add_options(x, GenConfig, ["directions"])
 
     def dyn_opts(x):
-        x.add_argument("--particles", type=_positive("particles"), default=256, help="particles per object (default: 256)")
-        x.add_argument("--dynamics-format", type=int, choices=(1, 2), default=2,
-                       help="record layout: 2 stores each object's particles once per clutter (default), "
-                            "1 puts them in every pair record (the 0.x datasets)")
+        add_options(x, GenConfig, ["particles", "dynamics_format"])
 
     def grasp_opts(x, zero_ok=False):
-        x.add_argument("--grasps", type=(_nonnegative if zero_ok else _positive)("grasps"), default=4,
-                       help="candidate gripper grasps per visible object (default: 4" + ("; 0 skips the grasps stage)" if zero_ok else ")"))
+        if not zero_ok:
+            add_options(x, GenConfig, ["grasps"])
+            return
+        f = GenConfig.__dataclass_fields__["grasps"]  # `all`: 0 skips the grasps stage, so 0 is allowed here
+        x.add_argument("--grasps", type=_nonnegative("grasps"), default=f.default,
+                       help=f"{f.metadata['help']}; 0 skips the grasps stage (default: {f.default})")
 
     x = gsub.add_parser("clutters", help="drop and observe piles -> <scenario>-clutters@VERSION")
     clutter_opts(x)
@@ -607,10 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
         x = gsub.add_parser(stage, help=f"{what} -> <scenario>-{stage}@VERSION")
         x.add_argument("--from", dest="source", required=True, metavar="DATASET",
                        help=f"parent dataset, <scenario>-{parent}@VERSION or a directory")
-        x.add_argument("--first", type=_nonnegative("first"), default=0,
-                       help="only the first N clutters of each parent split (default: 0 = all)")
-        x.add_argument("--split", choices=("train", "test"), default=None,
-                       help="only this parent split, e.g. an evaluation release of the test clutters (default: every split)")
+        add_options(x, GenConfig, ["first", "split"], split={"choices": ("train", "test")})
         opts(x)
         common(x)
     x = gsub.add_parser("certify", help="safe retrieval plans on privileged state, replayed live -> <scenario>-certificates@VERSION",
@@ -621,10 +604,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "version (or pass the directions dataset).")
     x.add_argument("--from", dest="source", required=True, metavar="DATASET",
                    help="<scenario>-clutters@VERSION (its directions@VERSION beside it) or <scenario>-directions@VERSION")
-    x.add_argument("--first", type=_nonnegative("first"), default=0, help="only the first N clutters of each split (default: 0 = all)")
-    x.add_argument("--split", choices=("train", "test"), default=None, help="only this split (default: every split the directions cover)")
-    x.add_argument("--max-rollouts", type=_positive("max-rollouts"), default=400,
-                   help="fresh-scene probes the search may spend per clutter (default: 400)")
+    add_options(x, GenConfig, ["first", "split", "certify_rollouts"],
+                first={"help": "only the first N clutters of each split (default: 0 = all)"},
+                split={"choices": ("train", "test"), "help": "only this split (default: every split the directions cover)"})
     common(x)
     x = gsub.add_parser("all", help="every stage in order, all at --version")
     clutter_opts(x)
@@ -666,17 +648,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "safepicking), <s>-grasps (affordance)")
     t.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
     t.add_argument("--out", required=True, help="checkpoint folder to write (config.json, model.safetensors, metrics.json)")
-    t.add_argument("--epochs", type=_positive("epochs"), default=10, help="passes over the training split (default: 10)")
-    t.add_argument("--max-steps", type=_positive("max-steps"), help="stop after this many optimiser steps (default: no cap)")
-    t.add_argument("--train-clutters", type=_positive("train-clutters"),
-                   help="train on the first N training clutters only, the validation clutters unchanged (learning curves; default: all)")
-    t.add_argument("--batch-size", type=_positive("batch-size"), default=32, help="samples per step, over all DDP ranks (default: 32)")
-    t.add_argument("--val-fraction", type=float, default=0.1, help="share of training clutters held out for validation (default: 0.1)")
+    from .zoo.train import TrainConfig
+
+    add_options(t, TrainConfig)  # every training setting, default and check from the dataclass
     t.add_argument("--resume", action="store_true", help="continue the interrupted run in <out>.train/last")
-    t.add_argument("--lr", type=_positive_float("lr"),
-                   help="Adam learning rate (default: the architecture's: 3e-4 for ldp-particle, 1e-3 for the others)")
-    t.add_argument("--seed", type=_nonnegative("seed"), default=0, help="seed for init and batches (default: 0)")
-    t.add_argument("--device", default="cpu", help="cpu or cuda (under torchrun each rank takes cuda:LOCAL_RANK; default: cpu)")
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config override (repeatable)")
     t.add_argument("--force", action="store_true", help="replace an existing checkpoint folder")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -707,27 +682,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checkpoint for an architecture: a folder or a zoo name (repeatable)")
     e.add_argument("--zoo-tag", help="use ARCH.TAG from the zoo for every architecture")
     e.add_argument("--out", required=True, help="run folder (config.json, episodes/, recordings/, results.*, plots/)")
-    e.add_argument("--episodes", type=_positive("episodes"), help="test clutters per scenario (default: all)")
-    e.add_argument("--track", default="all", choices=["all", "standard", "hard"],
-                   help="standard: certified clutters with a leaf-first plan; hard: the rest (needs "
-                        "<scenario>-certificates made from the dataset for episodes that start as these do: the "
-                        "newest in the store is used; default: all clutters)")
-    e.add_argument("--max-steps", type=_positive("max-steps"), default=12, help="step limit per episode (default: 12)")
-    e.add_argument("--execution", default="kinematic", choices=["kinematic", "gripper"],
-                   help="kinematic: the object is moved along the direction, as in the probes that made the "
-                        "training data (default); gripper: the floating parallel-jaw gripper grasps where the "
-                        "affordance predictor says, then retrieves along the direction")
+    from .datagen.episode import EpisodeConfig
+    from .eval.runner import ChecksConfig, EvalConfig
+    from .eval.solver import SolverConfig
+
+    # every setting's default, help and check come from its config dataclass
+    add_options(e, EvalConfig, ["episodes", "track"])
+    add_options(e, EpisodeConfig, ["max_steps", "execution"])
     e.add_argument("--no-affordance", action="store_true", help="gripper execution with the top-down heuristic grasp")
-    e.add_argument("--observation", default="raycast", help="observation backend: raycast (default) or sapien (needs Vulkan)")
-    e.add_argument("--relation-sources", type=_nonnegative("relation-sources"), default=4,
-                   help="source objects probed per step to score relation predictions (0: off; default 4)")
-    e.add_argument("--direction-q", type=_nonnegative("direction-q"), default=9,
-                   help="hemisphere directions probed per step to score the chosen direction (0: off; default 9)")
-    e.add_argument("--threshold", type=float, default=0.5,
-                   help="P(moved) above which a predicted relation counts as support (default: 0.5)")
-    e.add_argument("--workers", type=_positive("workers"), default=1, help="parallel episode workers (default: 1)")
-    e.add_argument("--executor", default="local", choices=["local", "ray"],
-                   help="local process pool (default) or Ray (RAY_ADDRESS for a cluster)")
+    add_options(e, EpisodeConfig, ["observation"])
+    add_options(e, ChecksConfig)
+    add_options(e, SolverConfig, ["threshold"])
+    add_options(e, EvalConfig, ["workers", "executor"])
     e.add_argument("--no-rerun", action="store_true", help="do not write .rrd recordings")
     e.add_argument("--quiet", action="store_true", help="no progress bars")
     e.set_defaults(fn=cmd_eval)
@@ -803,7 +769,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"clutterbench {a.command}: error: {msg}", file=sys.stderr)
         return 2
     except Exception as e:  # dataset/checkpoint errors carry their own fix
-        from .datagen.pipeline import WorkerDied
+        from .common.executors import WorkerDied
         from .datasets.manifest import DatasetError
         from .zoo.checkpoint import CheckpointError
 

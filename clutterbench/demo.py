@@ -11,9 +11,8 @@ import time
 from pathlib import Path
 
 from .datagen.pipeline import GenConfig, generate_all
-from .datagen.episode import EpisodeConfig
 from .eval.methods import PAPER_METHODS, method_needs
-from .eval.runner import ChecksConfig, evaluate, resolve_checkpoints
+from .eval.runner import EvalConfig, evaluate, resolve_checkpoints
 from .zoo.checkpoint import CONFIG, load_checkpoint
 from .zoo.train import TrainConfig, train
 
@@ -71,8 +70,8 @@ def run_demo(out: Path, fresh: bool = False, quiet: bool = False) -> int:
 
     t = time.perf_counter()
     checkpoints = resolve_checkpoints(method_needs(DEMO_METHODS), "demo", overrides={"ldp-particle": str(ckpt)})
-    r = evaluate(data["directions"], DEMO_METHODS, out / "eval", checkpoints=checkpoints, cfg=EpisodeConfig(),
-                 progress=not quiet, store=store, checks=ChecksConfig(), workers=min(2, os.cpu_count() or 1))
+    r = evaluate(data["directions"], DEMO_METHODS, out / "eval", checkpoints=checkpoints,
+                 config=EvalConfig(progress=not quiet, store=store, workers=min(2, os.cpu_count() or 1)))
     times["eval_s"] = time.perf_counter() - t
 
     print()

@@ -27,43 +27,74 @@ class Scenario:
     doc: str = ""
 
 
-SCENARIOS: dict[str, Scenario] = {
-    s.name: s
-    for s in [
-        Scenario(
-            "demo",
-            {"box": 0.5, "can": 0.25, "bowl": 0.25},
-            min_objects=5,
-            max_objects=7,
-            spread=0.07,
-            doc="Skeleton mix of boxes, cans and bowls (concave); small piles for the embedded demo.",
-        ),
-        Scenario(
-            "kitchen",
-            {"plate": 3, "bowl": 3, "mug": 2, "cup": 2, "glass": 1, "bottle": 1, "can": 1, "jar": 1, "tray": 1},
-            min_objects=10, max_objects=20, spread=0.10,
-            doc="Dishes in a sink-like pile: plates, bowls, mugs, cups, glasses, a bottle, a can, a jar, a board.",
-        ),
-        Scenario(
-            "desk",
-            {"book": 4, "tablet": 2, "pen": 2, "box": 2, "block": 1, "mug": 1, "cup": 1, "tray": 1},
-            min_objects=10, max_objects=20, spread=0.10,
-            doc="Books and notebooks piled with pens, small boxes, a toy block, a mug and a cup.",
-        ),
-        Scenario(
-            "food",
-            {"fruit": 3, "banana": 2, "can": 2, "jar": 2, "box": 2, "bottle": 1, "plate": 1, "bowl": 1},
-            min_objects=10, max_objects=20, spread=0.10,
-            doc="Groceries: fruit, bananas, cans, jars, cereal boxes, a bottle, a plate and a bowl.",
-        ),
-        Scenario(
-            "sundries",
-            {"box": 3, "block": 2, "can": 1, "jar": 1, "book": 1, "pen": 1, "cup": 1, "bottle": 1, "fruit": 1, "tray": 1},
-            min_objects=10, max_objects=20, spread=0.10,
-            doc="A bit of everything: boxes, blocks, a can, a jar, a book, a pen, a cup, a bottle, fruit, a tray.",
-        ),
-    ]
-}
+SCENARIOS: dict[str, Scenario] = {}
+
+
+def register_scenario(name: str, *, min_objects: int, max_objects: int, spread: float = 0.08):
+    """Decorator registering a scenario: the function returns its category mix (category -> weight)
+    and its docstring says what the piles are. Like the model and method registries, it checks what
+    it is given: known categories, positive weights, ``1 <= min_objects <= max_objects``, a positive
+    drop spread, and a name no other function holds.
+
+    >>> @register_scenario("mugs", min_objects=3, max_objects=6)  # doctest: +SKIP
+    ... def mugs():
+    ...     "Mugs and cups only."
+    ...     return {"mug": 2, "cup": 1}
+    """
+
+    def decorator(fn):
+        mix = fn()
+        unknown = sorted(set(mix) - set(CATEGORIES))
+        if not isinstance(name, str) or not name or not name.replace("_", "").isalnum() or not name.islower():
+            raise ValueError(f"scenario name {name!r} must be a lower-case word (letters, digits, '_')")
+        if unknown:
+            raise ValueError(f"scenario {name!r} names unknown categories {unknown}; expected some of {sorted(CATEGORIES)}")
+        if not mix or any(not isinstance(w, (int, float)) or isinstance(w, bool) or not w > 0 for w in mix.values()):
+            raise ValueError(f"scenario {name!r} needs a non-empty mix of positive weights, got {mix!r}")
+        if not (isinstance(min_objects, int) and isinstance(max_objects, int) and 1 <= min_objects <= max_objects):
+            raise ValueError(f"scenario {name!r} needs 1 <= min_objects <= max_objects, got {min_objects!r} and {max_objects!r}")
+        if not spread > 0:
+            raise ValueError(f"scenario {name!r} needs a positive drop spread (m), got {spread!r}")
+        old = SCENARIOS.get(name)
+        if old is not None and getattr(old, "_source", None) != (fn.__module__, fn.__qualname__):
+            raise ValueError(f"scenario {name!r} is already registered")
+        sc = Scenario(name, dict(mix), min_objects=min_objects, max_objects=max_objects, spread=spread,
+                      doc=" ".join((fn.__doc__ or "").split()))
+        object.__setattr__(sc, "_source", (fn.__module__, fn.__qualname__))
+        SCENARIOS[name] = sc
+        return fn
+
+    return decorator
+
+
+@register_scenario("demo", min_objects=5, max_objects=7, spread=0.07)
+def _demo():
+    """Skeleton mix of boxes, cans and bowls (concave); small piles for the embedded demo."""
+    return {"box": 0.5, "can": 0.25, "bowl": 0.25}
+
+
+@register_scenario("kitchen", min_objects=10, max_objects=20, spread=0.10)
+def _kitchen():
+    """Dishes in a sink-like pile: plates, bowls, mugs, cups, glasses, a bottle, a can, a jar, a board."""
+    return {"plate": 3, "bowl": 3, "mug": 2, "cup": 2, "glass": 1, "bottle": 1, "can": 1, "jar": 1, "tray": 1}
+
+
+@register_scenario("desk", min_objects=10, max_objects=20, spread=0.10)
+def _desk():
+    """Books and notebooks piled with pens, small boxes, a toy block, a mug and a cup."""
+    return {"book": 4, "tablet": 2, "pen": 2, "box": 2, "block": 1, "mug": 1, "cup": 1, "tray": 1}
+
+
+@register_scenario("food", min_objects=10, max_objects=20, spread=0.10)
+def _food():
+    """Groceries: fruit, bananas, cans, jars, cereal boxes, a bottle, a plate and a bowl."""
+    return {"fruit": 3, "banana": 2, "can": 2, "jar": 2, "box": 2, "bottle": 1, "plate": 1, "bowl": 1}
+
+
+@register_scenario("sundries", min_objects=10, max_objects=20, spread=0.10)
+def _sundries():
+    """A bit of everything: boxes, blocks, a can, a jar, a book, a pen, a cup, a bottle, fruit, a tray."""
+    return {"box": 3, "block": 2, "can": 1, "jar": 1, "book": 1, "pen": 1, "cup": 1, "bottle": 1, "fruit": 1, "tray": 1}
 
 
 def get_scenario(name: str) -> Scenario:
@@ -244,5 +275,5 @@ def generate_clutter(scenario: str, seed: int, max_redrops: int = 3) -> ClutterS
     return ClutterSpec(scenario=scenario, seed=seed, objects=objects, poses=poses)
 
 
-__all__ = ["CATEGORIES", "SCENARIOS", "ClutterSpec", "Scenario", "UnstableClutter", "canonical_rest", "generate_clutter",
+__all__ = ["CATEGORIES", "SCENARIOS", "register_scenario", "ClutterSpec", "Scenario", "UnstableClutter", "canonical_rest", "generate_clutter",
            "get_scenario", "settle_spec", "spec_from_user_json"]

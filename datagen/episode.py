@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from ..common.configs import check_options, nonnegative_int, one_of, option, positive_int
 from .clutter import ClutterSpec
 from .gripper import GraspConfig, execute_grasp, pregrasp_in_collision
 from .observe import BACKENDS, Camera, Observation, adjacency, observe
@@ -46,19 +47,24 @@ class EpisodeConfig:
     :func:`~clutterbench.datagen.clutter.settle_spec` instead).
     """
 
-    max_steps: int = 12
-    settle_steps: int = 0
+    max_steps: int = option(12, "step limit per episode", check=positive_int)
+    settle_steps: int = option(0, "steps the rebuilt scene runs before the first observation", check=nonnegative_int)
     num_points: int = 4096
     adjacency_eps: float = 0.04
-    execution: str = "kinematic"
+    execution: str = option("kinematic", "kinematic: the object is moved along the direction, as in the probes that "
+                            "made the training data; gripper: the floating parallel-jaw gripper grasps where the "
+                            "affordance predictor says, then retrieves along the direction", choices=EXECUTIONS)
     grasp: GraspConfig = GraspConfig()
-    observation: str = "raycast"
+    observation: str = option("raycast", "observation backend: raycast or sapien (needs Vulkan)", check=one_of(*BACKENDS))
     depth_noise: float = 0.0  # m
     views: int = 1
     pull: PullConfig = PullConfig()
     thresholds: Thresholds = Thresholds()
     camera: Camera = Camera()
     fresh_steps: bool = True
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 @dataclasses.dataclass
@@ -95,16 +101,10 @@ class RetrievalEnv:
     step; with ``EpisodeConfig.fresh_steps`` each step runs in a scene rebuilt from them."""
 
     def __init__(self, spec: ClutterSpec, target: int, cfg: EpisodeConfig = EpisodeConfig(), seed: int = 0):
-        if cfg.execution not in EXECUTIONS:
-            raise ValueError(f"unknown execution mode {cfg.execution!r}; expected one of {', '.join(EXECUTIONS)}")
-        if cfg.observation not in BACKENDS:
-            raise ValueError(f"unknown observation backend {cfg.observation!r}; expected one of {sorted(BACKENDS)}")
         if cfg.pull.measured_held:
             raise ValueError("an episode step takes the retrieved object away: pull.settle must be at least 1 step "
                              "(settle=0 is label rule 1, for regenerating old datasets only)")
         cfg.pull.validate()
-        if not isinstance(cfg.settle_steps, int) or cfg.settle_steps < 0:
-            raise ValueError(f"settle_steps must be zero (start at the recorded poses) or a positive integer, got {cfg.settle_steps!r}")
         self.spec, self.target, self.cfg, self.seed = spec, int(target), cfg, int(seed)
         self.geoms = spec.geometries()
         self.n = len(self.geoms)

@@ -207,10 +207,11 @@ def pregrasp_in_collision(geoms: list[ObjectGeometry], poses: np.ndarray, presen
 
 def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, point: np.ndarray, rot: np.ndarray,
                   direction: np.ndarray = np.array([0.0, 0.0, 1.0]), cfg: GraspConfig = GraspConfig(),
-                  th: Thresholds = Thresholds(), present: np.ndarray | None = None, opening: float = MAX_OPENING) -> GraspResult:
+                  th: Thresholds = Thresholds(), opening: float = MAX_OPENING) -> GraspResult:
     """Approach along rot's z axis to ``point`` on object ``obj`` with the fingers ``opening`` apart
-    (see :func:`pre_opening`), close, retrieve along ``direction``, in a scene rebuilt from ``poses``."""
-    sim = Sim.from_poses(geoms, poses, present)
+    (see :func:`pre_opening`), close, retrieve along ``direction``, in a scene rebuilt from ``poses``
+    (every object present: the grasps stage rolls grasps out on whole piles)."""
+    sim = Sim.from_poses(geoms, poses)
     before = sim.poses()
     out = execute_grasp(sim, obj, point, rot, direction, cfg, opening)
     dt, dr = pose_change(before, sim.poses())
@@ -220,8 +221,6 @@ def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, poin
         return GraspResult(False, 0.0, out.opening, dt, dr, np.zeros(n, bool), out.reason)
     others = np.ones(n, bool)
     others[obj] = False
-    if present is not None:
-        others &= np.asarray(present, bool)
     moved = others & th.moved(dt, dr)
     return GraspResult(out.success, out.lifted, out.opening, dt, dr, moved, out.reason)
 

@@ -50,15 +50,18 @@ from typing import Callable, Iterator
 import numpy as np
 
 from .. import __version__
+from ..common.directions import hemisphere_directions
+from ..common.configs import check_options, nonnegative_int, nonnegative_number, one_of, option, positive_int
+from ..common.executors import make_executor
 from ..datasets.manifest import (DYNAMICS_FORMAT_VERSION, FORMAT_VERSION, MANIFEST, DatasetError, load_manifest,
                                  write_bytes_atomic, write_json_atomic)
 from ..datasets.registry import Dataset, check_version, dataset_name, lineage_entry, open_dataset, store_dir
 from ..datasets.loaders import particles_key
 from ..datasets.reader import iter_raw, read_samples
 from ..datasets.shards import ShardSetWriter, encode_tar
-from .clutter import ClutterSpec, UnstableClutter, generate_clutter, get_scenario
+from .clutter import SCENARIOS, ClutterSpec, UnstableClutter, generate_clutter, get_scenario
 from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe, visible_points
-from .probe import choose_target, graph_hops, hemisphere_directions, longest_chain, null_probe, sweep, transitive_closure
+from .probe import choose_target, graph_hops, longest_chain, null_probe, sweep, transitive_closure
 from .sim import Sim, Thresholds
 from .step import LABEL_RULE, LABEL_RULES, pull_config
 
@@ -81,7 +84,6 @@ STAGE_FIELDS = {
 # certificates made before the field was recorded certified episodes that settled this long first
 LEGACY_EPISODE_SETTLE = 60
 # kept for readers of older code: the record kinds are the stage names
-KINDS = STAGES
 DYNAMICS_FORMATS = {1: "particles inside every pair record (0.x datasets)",
                     2: "particles once per object per clutter (stream `particles`), pairs refer to them"}
 DYNAMICS_FORMAT = 2
@@ -93,57 +95,53 @@ def stage_streams(stage: str, cfg: "GenConfig") -> tuple[str, ...]:
     return ("particles", "dynamics") if stage == "dynamics" and cfg.dynamics_format >= 2 else STREAMS[stage]
 
 
+def _known_scenario(label: str, v) -> None:
+    get_scenario(v)
+
+
+def _direction_count(label: str, v) -> None:
+    positive_int(label, v)
+    hemisphere_directions(v)  # 1 + 2k
+
+
+def _split_or_all(label: str, v) -> None:
+    if v not in ("", *SPLIT_OFFSET):
+        raise ValueError(f"{label} must be one of {', '.join(SPLIT_OFFSET)} (or unset for every split), got {v!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class GenConfig:
     """Every generator setting; each stage records the fields it uses (:data:`STAGE_FIELDS`)."""
 
-    scenario: str = "demo"
-    train_clutters: int = 8
-    test_clutters: int = 4
-    seed: int = 0
-    directions: int = 17
-    num_points: int = 4096
-    particles: int = 256
-    shard_size: int = 500
+    scenario: str = option("demo", "scenario: " + ", ".join(SCENARIOS), check=_known_scenario)
+    train_clutters: int = option(8, "training clutters", flag="clutters", check=positive_int)
+    test_clutters: int = option(4, "held-out clutters", check=nonnegative_int)
+    seed: int = option(0, "base seed; train and test seeds are disjoint", check=nonnegative_int)
+    directions: int = option(17, "probe directions per object over the upper hemisphere, 1+2k", check=_direction_count)
+    num_points: int = option(4096, "points per observation", flag="points", check=positive_int)
+    particles: int = option(256, "particles per object", check=positive_int)
+    shard_size: int = option(500, "samples per shard", check=positive_int)
     adjacency_eps: float = 0.04
-    observation: str = "raycast"
-    grasps: int = 4  # candidate grasps per visible object
-    depth_noise: float = 0.0  # m, std along the viewing ray
-    views: int = 1  # cameras on a ring around the pile
-    first: int = 0  # derived stages: only the first N clutters of each parent split (0: all)
-    split: str = ""  # derived stages: only this parent split ("": every split), e.g. an evaluation release
+    observation: str = option("raycast", "observation backend: raycast or sapien (needs Vulkan)", check=one_of(*BACKENDS))
+    grasps: int = option(4, "candidate gripper grasps per visible object", check=positive_int)
+    depth_noise: float = option(0.0, "std (m) of noise along each viewing ray", check=nonnegative_number)
+    views: int = option(1, "cameras on a ring around the pile", check=positive_int)
+    first: int = option(0, "only the first N clutters of each parent split", check=nonnegative_int, default_text="0 = all")
+    split: str = option("", "only this parent split, e.g. an evaluation release of the test clutters",
+                        check=_split_or_all, default_text="every split")
     labels: int = LABEL_RULE  # label rule (datagen/step.py LABEL_RULES); derived stages take their clutters'
-    certify_rollouts: int = 400  # certificates: fresh-scene probes the plan search may spend per clutter
-    dynamics_format: int = DYNAMICS_FORMAT  # dynamics record layout (DYNAMICS_FORMATS)
+    certify_rollouts: int = option(400, "fresh-scene probes the search may spend per clutter", flag="max-rollouts",
+                                   check=positive_int)
+    dynamics_format: int = option(DYNAMICS_FORMAT, "record layout: 2 stores each object's particles once per clutter, "
+                                  "1 puts them in every pair record (the 0.x datasets)", choices=tuple(DYNAMICS_FORMATS))
     episode_settle: int = 0  # certificates: settle steps of the certified episodes before their first step (EpisodeConfig.settle_steps)
 
-    def validate(self) -> None:
-        get_scenario(self.scenario)
-        for name in ("train_clutters", "directions", "num_points", "particles", "shard_size", "grasps", "certify_rollouts"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
-        if not isinstance(self.views, int) or self.views < 1:
-            raise ValueError(f"views must be a positive integer, got {self.views!r}")
-        if not self.depth_noise >= 0:
-            raise ValueError(f"depth-noise must be zero or positive (m), got {self.depth_noise!r}")
-        if not isinstance(self.test_clutters, int) or self.test_clutters < 0:
-            raise ValueError(f"test-clutters must be zero or positive, got {self.test_clutters!r}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be zero or positive, got {self.seed!r}")
-        if not isinstance(self.first, int) or self.first < 0:
-            raise ValueError(f"first must be zero (all clutters) or a positive integer, got {self.first!r}")
-        if self.split not in ("", *SPLIT_OFFSET):
-            raise ValueError(f"split must be one of {', '.join(SPLIT_OFFSET)} (or unset for every split), got {self.split!r}")
-        hemisphere_directions(self.directions)
+    def __post_init__(self) -> None:
+        check_options(self)
         if self.labels not in LABEL_RULES:
             raise ValueError(f"labels must be a label rule, one of {', '.join(map(str, LABEL_RULES))}, got {self.labels!r}")
         if not isinstance(self.episode_settle, int) or self.episode_settle < 0:
             raise ValueError(f"episode-settle must be zero or a positive integer, got {self.episode_settle!r}")
-        if self.dynamics_format not in DYNAMICS_FORMATS:
-            raise ValueError(f"dynamics-format must be one of {', '.join(map(str, DYNAMICS_FORMATS))}, got {self.dynamics_format!r}")
-        if self.observation not in BACKENDS:
-            raise ValueError(f"unknown observation backend {self.observation!r}; expected one of {sorted(BACKENDS)}")
 
     def stage_config(self, stage: str) -> dict:
         # ``first`` and ``split`` are recorded only when set, so full derived datasets keep the same config;
@@ -389,118 +387,6 @@ def _run_unit(stage: str, cfg: GenConfig, args: tuple) -> dict:
     return UNITS[stage](cfg, *args)
 
 
-# ----------------------------------------------------------------------------- executors
-
-class SerialExecutor:
-    def submit(self, fn, *args):
-        return (fn, args)
-
-    def result(self, handle):
-        fn, args = handle
-        return fn(*args)
-
-    def shutdown(self):
-        """Nothing to release: jobs run in this process (serial) or belong to the Ray cluster."""
-
-
-class WorkerDied(RuntimeError):
-    """The local pool's worker processes kept dying; the message says how to resume."""
-
-
-class PoolExecutor:
-    """A local process pool (the default for ``workers > 1``). A worker process that dies (killed, out
-    of memory) breaks the whole pool; the pool is then started again and every job not yet finished
-    is resubmitted, at most ``restarts`` times. Jobs must be safe to run twice (every unit and episode
-    job is: deterministic, written atomically)."""
-
-    def __init__(self, workers: int, restarts: int = 3):
-        self.workers, self.restarts_left = workers, restarts
-        self.pool = self._start()
-        self.pending: list[list] = []  # [fn, args, future] of every job whose result was not read yet
-
-    def _start(self):
-        from concurrent.futures import ProcessPoolExecutor
-
-        return ProcessPoolExecutor(self.workers)
-
-    def submit(self, fn, *args):
-        handle = [fn, args, self.pool.submit(fn, *args)]
-        self.pending.append(handle)
-        return handle
-
-    def result(self, handle):
-        from concurrent.futures.process import BrokenProcessPool
-
-        while True:
-            try:
-                out = handle[2].result()
-            except BrokenProcessPool:
-                if self.restarts_left <= 0:
-                    raise WorkerDied("worker processes died repeatedly (killed, or out of memory?); the finished work is "
-                                       "kept: rerun the same command to resume, perhaps with fewer --workers") from None
-                self._restart()
-                continue
-            self.pending.remove(handle)
-            return out
-
-    def _restart(self):
-        print("clutterbench: a worker process died; restarting the pool and resubmitting the unfinished jobs",
-              file=sys.stderr)
-        self.restarts_left -= 1
-        redo = [h for h in self.pending if not (h[2].done() and not h[2].cancelled() and h[2].exception() is None)]
-        self.pool.shutdown(wait=False, cancel_futures=True)  # the jobs finished before the breakage keep their results
-        self.pool = self._start()
-        for h in redo:
-            h[2] = self.pool.submit(h[0], *h[1])
-
-    def shutdown(self):
-        self.pool.shutdown(cancel_futures=True)
-
-
-class RayExecutor:
-    """Ray tasks (``--executor ray``): a running cluster if ``RAY_ADDRESS`` is set, else a local one.
-
-    Workers return each unit's bytes to the driver, so no shared file system is needed.
-    """
-
-    def __init__(self, workers: int):
-        try:
-            import ray
-        except ImportError:
-            raise ValueError("executor 'ray' needs Ray: pip install 'clutterbench[ray]' (or pip install ray)") from None
-        self.ray = ray
-        if not ray.is_initialized():
-            if os.environ.get("RAY_ADDRESS"):
-                ray.init(address=os.environ["RAY_ADDRESS"], log_to_driver=False)
-            else:
-                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        self._remotes: dict = {}
-
-    def submit(self, fn, *args):
-        if fn not in self._remotes:  # a module-level function (the generator's units, the evaluator's episodes)
-            self._remotes[fn] = self.ray.remote(num_cpus=1)(fn)
-        return self._remotes[fn].remote(*args)
-
-    def result(self, handle):
-        return self.ray.get(handle)
-
-    def shutdown(self):
-        """Nothing to release: jobs run in this process (serial) or belong to the Ray cluster."""
-
-
-EXECUTORS = ("local", "ray")
-
-
-def make_executor(name: str, workers: int):
-    if name not in EXECUTORS:
-        raise ValueError(f"unknown executor {name!r}; expected one of {', '.join(EXECUTORS)}")
-    if not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
-    if name == "ray":
-        return RayExecutor(workers)
-    return PoolExecutor(workers) if workers > 1 else SerialExecutor()
-
-
 # ----------------------------------------------------------------------------- the resumable stage driver
 
 class _Units:
@@ -643,7 +529,6 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
     if stage not in STAGES:
         raise ValueError(f"unknown datagen stage {stage!r}; expected one of {', '.join(STAGES)}")
     check_version(version)
-    cfg.validate()
     parents = parents or {}
     missing = [k for k in PARENTS[stage] if k not in parents]
     if missing:

@@ -22,22 +22,6 @@ SCORE_SCALE = 0.05  # m of summed displacement at which the direction score fall
 SCORE_SCALE_ROT = float(np.deg2rad(30.0))  # rad of summed rotation with the same weight
 
 
-def hemisphere_directions(q: int = 9) -> np.ndarray:
-    """(q,3) unit retrieval directions: straight up first, then rings at 45 deg and horizontal.
-
-    q = 1 + 2k: k azimuths at 45 deg elevation, k azimuths (offset by half a step) horizontal.
-    """
-    if q < 1 or (q - 1) % 2:
-        raise ValueError(f"direction count {q} must be 1 + 2k (up, k tilted, k horizontal)")
-    k = (q - 1) // 2
-    out = [np.array([0.0, 0.0, 1.0])]
-    for ring, (elev, offset) in enumerate([(np.pi / 4, 0.0), (0.0, 0.5)]):
-        for a in range(k):
-            az = 2 * np.pi * (a + offset) / k
-            out.append(np.array([np.cos(elev) * np.cos(az), np.cos(elev) * np.sin(az), np.sin(elev)]))
-    return np.stack(out)
-
-
 @dataclasses.dataclass
 class ProbeResult:
     """translation / rotation: (n,) change of every object (the pulled one and absent ones set to 0);

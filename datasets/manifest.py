@@ -7,6 +7,7 @@ so a directory with a manifest is a complete dataset.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -53,9 +54,23 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
 
 
+def canonical_json(obj) -> str:
+    """Strict JSON (NaN written as null), sorted keys, two-space indent: what every JSON file here holds."""
+    return json.dumps(_strict(obj), indent=2, sort_keys=True, allow_nan=False) + "\n"
+
+
 def write_json_atomic(path: str | os.PathLike, obj) -> None:
-    """Strict JSON (NaN written as null), sorted keys, written as :func:`write_bytes_atomic` writes."""
-    write_text_atomic(path, json.dumps(_strict(obj), indent=2, sort_keys=True, allow_nan=False) + "\n")
+    """:func:`canonical_json`, written as :func:`write_bytes_atomic` writes."""
+    write_text_atomic(path, canonical_json(obj))
+
+
+def manifest_sha256(manifest: dict | str | os.PathLike) -> str:
+    """sha256 of a manifest as written: the bytes of a manifest file, or for a dict the bytes
+    :func:`write_json_atomic` writes for it (the same thing for every manifest this project writes).
+    Lineage entries record it, and downloads compare it."""
+    if isinstance(manifest, dict):
+        return hashlib.sha256(canonical_json(manifest).encode("utf-8")).hexdigest()
+    return sha256_file(manifest)
 
 
 def load_manifest(directory: str | os.PathLike) -> dict:

@@ -18,13 +18,12 @@ it checks that the parents at hand are the ones it was made from.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import re
 from pathlib import Path
 
-from .manifest import FORMAT_VERSION, MANIFEST, DatasetError, load_manifest, shard_paths, verify
+from .manifest import FORMAT_VERSION, MANIFEST, DatasetError, load_manifest, manifest_sha256, shard_paths, verify
 
 REGISTRY_DIR = Path(__file__).resolve().parent
 
@@ -34,13 +33,14 @@ def registry_dir() -> Path:
     test's), else this repository's ``datasets/`` folder."""
     env = os.environ.get("CLUTTERBENCH_REGISTRY")
     return Path(env).expanduser() if env else REGISTRY_DIR
+STORE_ENV = "CLUTTERBENCH_STORE"  # where datasets live when no --store is given
 KINDS = ("clutters", "directions", "dynamics", "grasps", "certificates")
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_]*(-[a-z0-9_]+)*$")
 _VERSION = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)$")
 
 
 def default_store() -> Path:
-    env = os.environ.get("CLUTTERBENCH_STORE")
+    env = os.environ.get(STORE_ENV)
     return Path(env).expanduser() if env else Path.home() / ".cache" / "clutterbench" / "datasets"
 
 
@@ -75,10 +75,6 @@ def parse_ref(ref: str) -> tuple[str, str]:
 
 def is_ref(s: str) -> bool:
     return isinstance(s, str) and "@" in s and "/" not in s
-
-
-def manifest_sha256(path: str | os.PathLike) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def committed_manifest_path(name: str, version: str) -> Path:

@@ -21,7 +21,7 @@ from collections import Counter
 
 from .solver import SupportGraph
 
-KINDS = ["missed relation", "direction", "target too early", "grasp", "step limit", "other"]
+FAILURE_KINDS = ["missed relation", "direction", "target too early", "grasp", "step limit", "other"]
 
 
 def blame(rec: dict) -> str:

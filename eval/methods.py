@@ -24,7 +24,8 @@ from typing import Callable
 import numpy as np
 
 from ..datagen.observe import Observation, farthest_point_sample
-from ..datagen.probe import best_index, hemisphere_directions
+from ..common.directions import hemisphere_directions
+from ..datagen.probe import best_index
 from ..datagen.episode import Action, RetrievalEnv
 from .solver import SolverConfig, SupportGraph, broadcast, next_to_retrieve
 
@@ -353,8 +354,8 @@ class AllPairsPolicy(Policy):
     retrieving i (along its predicted direction) moves j, directly or through others; no recursion.
     The relation matrix is predicted again on every observation."""
 
-    def __init__(self, name: str, model, direction, threshold: float = 0.5):
-        self.name, self.model, self.direction, self.threshold = name, model, direction, threshold
+    def __init__(self, name: str, model, direction, cfg: SolverConfig = SolverConfig()):
+        self.name, self.model, self.direction, self.cfg = name, model, direction, cfg
         self.dynamics = LDPDynamics(model)
 
     def reset(self, env: RetrievalEnv) -> None:
@@ -377,7 +378,7 @@ class AllPairsPolicy(Policy):
             p = np.asarray(self.dynamics(queries)).reshape(-1)
             self._queries += len(queries)
             for (i, j, _), pk in zip(queries, p):
-                moves[i, j] = pk > self.threshold
+                moves[i, j] = pk > self.cfg.threshold
         self.relations = [(i, j, d, bool(moves[i, j])) for i, j, d in queries]
         k, edges = plan_from_relations(moves, env.target, np.array(vis), _heights(obs))
         d = dirs.get(k, UP)
@@ -390,8 +391,8 @@ class GraphModelPolicy(Policy):
     """RD-GNN: a GNN over every observed object classifies all pairwise relations at once; plan
     from the predicted graph (re-predicted on every observation); no direction model, so straight up."""
 
-    def __init__(self, name: str, model, threshold: float = 0.5):
-        self.name, self.model, self.threshold = name, model, threshold
+    def __init__(self, name: str, model, cfg: SolverConfig = SolverConfig()):
+        self.name, self.model, self.cfg = name, model, cfg
 
     def act(self, obs: Observation) -> Action:
         import torch
@@ -407,7 +408,7 @@ class GraphModelPolicy(Policy):
         for i in vis:
             for j in vis:
                 if i != j and i < m and j < m:
-                    moves[i, j] = p[i, j] > self.threshold
+                    moves[i, j] = p[i, j] > self.cfg.threshold
         self.relations = [(i, j, UP.copy(), bool(moves[i, j])) for i in vis for j in vis if i != j]
         k, edges = plan_from_relations(moves, env.target, np.array(vis), _heights(obs))
         graph = {"target": env.target, "edges": [list(e) for e in edges], "queries": self.queries}
@@ -454,17 +455,38 @@ class MethodEntry:
     needs: tuple[str, ...]  # zoo architectures, e.g. ("ldp-particle", "direction-cvae")
     doc: str
     group: str  # "ours", "ablation", "baseline", "bound", "diagnostic"
+    uses: tuple[str, ...]  # the SolverConfig fields the method reads
 
 
 METHODS: dict[str, MethodEntry] = {}
+SOLVER_FIELDS = tuple(f.name for f in dataclasses.fields(SolverConfig))
 
 
-def register_method(name: str, needs: tuple[str, ...] = (), doc: str = "", group: str = "baseline"):
+def register_method(name: str, needs: tuple[str, ...] = (), doc: str = "", group: str = "baseline",
+                    uses: tuple[str, ...] = SOLVER_FIELDS):
+    """Register ``fn(models, solver) -> Policy`` under ``name``; ``uses``: the solver settings it reads
+    (every one, for the recursive solver's methods), so that a setting a method ignores is said."""
+    unknown = [u for u in uses if u not in SOLVER_FIELDS]
+    if unknown:
+        raise ValueError(f"method {name!r} uses unknown solver settings {unknown}; expected some of {', '.join(SOLVER_FIELDS)}")
+
     def deco(fn):
-        METHODS[name] = MethodEntry(name, fn, tuple(needs), doc or (fn.__doc__ or "").strip(), group)
+        METHODS[name] = MethodEntry(name, fn, tuple(needs), doc or (fn.__doc__ or "").strip(), group, tuple(uses))
         return fn
 
     return deco
+
+
+def unused_settings(methods, solver: SolverConfig) -> list[str]:
+    """One sentence per solver setting changed from its default that a named method ignores."""
+    default, out = SolverConfig(), []
+    for f in SOLVER_FIELDS:
+        if getattr(solver, f) != getattr(default, f):
+            deaf = [m for m in methods if m in METHODS and f not in METHODS[m].uses]
+            if deaf:
+                out.append(f"{', '.join(deaf)} {'does' if len(deaf) == 1 else 'do'} not use the solver's {f} "
+                           f"({getattr(solver, f)!r}); {'its' if len(deaf) == 1 else 'their'} episodes run as with the default")
+    return out
 
 
 def list_methods() -> list[str]:
@@ -512,10 +534,10 @@ def _wo_pr(m, solver):
     return SolverPolicy("wo-pr", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-object"]), cfg=solver)
 
 
-@register_method("wo-rb", needs=("allpairs", "direction-cvae"), group="ablation")
+@register_method("wo-rb", needs=("allpairs", "direction-cvae"), group="ablation", uses=("threshold",))
 def _wo_rb(m, solver):
     """Ours w/o RB: one model predicts every pair's relation (direct or indirect); no recursion."""
-    return AllPairsPolicy("wo-rb", m["allpairs"], CVAEDirection(m["direction-cvae"]), solver.threshold)
+    return AllPairsPolicy("wo-rb", m["allpairs"], CVAEDirection(m["direction-cvae"]), solver)
 
 
 @register_method("wo-ga", needs=("ldp-particle", "direction-cvae"), group="ablation")
@@ -524,13 +546,13 @@ def _wo_ga(m, solver):
     return SolverPolicy("wo-ga", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-particle"]), ga=False, cfg=solver)
 
 
-@register_method("rd-gnn", needs=("rd-gnn",), group="baseline")
+@register_method("rd-gnn", needs=("rd-gnn",), group="baseline", uses=("threshold",))
 def _rd_gnn(m, solver):
     """RD-GNN baseline: a GNN predicts the whole relation graph; plan from it; retrieve straight up."""
-    return GraphModelPolicy("rd-gnn", m["rd-gnn"], solver.threshold)
+    return GraphModelPolicy("rd-gnn", m["rd-gnn"], solver)
 
 
-@register_method("safepicking", needs=("safepicking",), group="baseline")
+@register_method("safepicking", needs=("safepicking",), group="baseline", uses=())
 def _safepicking(m, solver):
     """SafePicking baseline: object-level pose map, learned values over discrete extraction motions, multi-step."""
     return SafePickingPolicy("safepicking", m["safepicking"])
@@ -550,7 +572,7 @@ def _oracle_view(m, solver):
     return SolverPolicy("oracle-view", OracleDirection(), OracleDynamics(), cfg=solver, exact=True)
 
 
-@register_method("naive", group="bound")
+@register_method("naive", group="bound", uses=())
 def _naive(m, solver):
     """Pull the target straight up (lower bound)."""
     return NaivePolicy()

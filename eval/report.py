@@ -19,9 +19,9 @@ import numpy as np
 
 from ..datagen.certify import TRACKS
 from ..datasets.manifest import write_json_atomic, write_text_atomic
-from .failures import KINDS, failure_cell, failure_counts
+from .failures import FAILURE_KINDS, failure_cell, failure_counts
 from .paper import paper_cell
-from .stats import Interval, bootstrap_mean, paired
+from ..common.stats import Interval, bootstrap_mean, paired
 
 # metric key, column title, digits, value of one episode record
 METRICS = [
@@ -181,10 +181,10 @@ def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
                     lines.append(f"| {m} | {p['n']} | {p['steps'].fmt(2)} | {p['plan_length'].fmt(2)} | {p['extra_steps'].fmt(2)} |")
             if failures:
                 lines += ["", "Failed episodes by the first disturbing step's cause:", "",
-                          "| method | episodes | failed | " + " | ".join(KINDS) + " |", "|---|---|---|" + "---|" * len(KINDS)]
+                          "| method | episodes | failed | " + " | ".join(FAILURE_KINDS) + " |", "|---|---|---|" + "---|" * len(FAILURE_KINDS)]
                 for m, c in s["failures"].items():
                     lines.append(f"| {m} | {s['summary']['methods'][m]['episodes']} | {sum(c.values())} | "
-                                 + " | ".join(failure_cell(c, k) for k in KINDS) + " |")
+                                 + " | ".join(failure_cell(c, k) for k in FAILURE_KINDS) + " |")
             lines.append("")
     return "\n".join(lines)
 

@@ -32,30 +32,71 @@ import numpy as np
 
 from ..datagen.certify import TRACKS
 from ..datagen.clutter import ClutterSpec
-from ..datagen.probe import direction_rank, hemisphere_directions, probe
+from ..common.directions import DIRECTION_TOLERANCE, hemisphere_directions
+from ..datagen.probe import direction_rank, probe
 from ..datasets.loaders import load_episodes
 from ..datasets.manifest import write_bytes_atomic, write_json_atomic, write_text_atomic
 from ..datasets.registry import open_dataset
 from ..datagen.episode import EpisodeConfig, RetrievalEnv
-from .methods import METHODS, Policy, create_method, method_needs
+from ..common.configs import check_options, nonnegative_int, optional, option, positive_int
+from ..common.executors import EXECUTORS
+from .methods import METHODS, Policy, create_method, method_needs, unused_settings
 from .solver import SolverConfig
-
-DIRECTION_TOLERANCE = 0.2  # same as the direction predictor's training metric (zoo/tasks.py)
 
 
 @dataclasses.dataclass(frozen=True)
 class ChecksConfig:
     """Measurement probes per step (0 turns a check off)."""
 
-    relation_sources: int = 4
-    direction_q: int = 9
+    relation_sources: int = option(4, "source objects probed per step to score relation predictions (0: off)",
+                                   check=nonnegative_int)
+    direction_q: int = option(9, "hemisphere directions probed per step to score the chosen direction (0: off)",
+                              check=nonnegative_int)
+
+    def __post_init__(self) -> None:
+        check_options(self)
+
+
+TRACK_CHOICES = ("all", *TRACKS)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Everything an evaluation takes besides what it evaluates (data, methods, checkpoints, run folder).
+
+    ``episode``, ``checks`` and ``solver`` say what the episodes do: they are every record's inputs, so a
+    resumed run with other values refuses the records it finds. The rest says how the run goes and
+    changes no record (``with_affordance``: in gripper execution, plan grasps with the affordance
+    checkpoint rather than the top-down heuristic; it is recorded as the run's grasp planner).
+    """
+
+    episode: EpisodeConfig = dataclasses.field(default_factory=EpisodeConfig)
+    checks: ChecksConfig = dataclasses.field(default_factory=ChecksConfig)
+    solver: SolverConfig = dataclasses.field(default_factory=SolverConfig)
+    episodes: int | None = option(None, "test clutters per scenario", check=optional(positive_int), default_text="all")
+    track: str = option("all", "standard: certified clutters with a leaf-first plan; hard: the rest (needs "
+                        "<scenario>-certificates made from the dataset for episodes that start as these do: the newest "
+                        "in the store is used); all: every clutter", choices=TRACK_CHOICES)
+    split: str = "test"
+    store: str | None = None
+    workers: int = option(1, "parallel episode workers", check=positive_int)
+    executor: str = option("local", "local process pool or Ray (RAY_ADDRESS for a cluster)", choices=EXECUTORS)
+    with_affordance: bool = True
+    rerun: bool = True
+    progress: bool = True
+    plots: bool = True
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 class ProbeCache:
-    """Probe results keyed by the exact physical state, so methods that visit the same state (every
-    method's first step) share the measurement rollouts."""
+    """The measurement checks of the episodes on one clutter: what to probe per step (``checks``) and
+    the probe results already run, keyed by the exact physical state, so methods that visit the same
+    state (every method's first step) share the measurement rollouts."""
 
-    def __init__(self):
+    def __init__(self, checks: ChecksConfig | None = None):
+        self.checks = checks if checks is not None else ChecksConfig()
         self.data: dict[tuple, object] = {}
         self.rollouts = 0
 
@@ -67,8 +108,9 @@ class ProbeCache:
         return self.data[key]
 
 
-def check_relations(env: RetrievalEnv, policy: Policy, checks: ChecksConfig, cache: ProbeCache, step: int) -> list[int]:
+def check_relations(env: RetrievalEnv, policy: Policy, cache: ProbeCache, step: int) -> list[int]:
     """[correct, checked] for the relations the policy predicted in this step."""
+    checks = cache.checks
     rel = getattr(policy, "relations", [])
     if not rel or checks.relation_sources <= 0:
         return [0, 0]
@@ -96,10 +138,11 @@ def check_relations(env: RetrievalEnv, policy: Policy, checks: ChecksConfig, cac
     return [correct, total]
 
 
-def check_direction(env: RetrievalEnv, obj: int, d: np.ndarray, checks: ChecksConfig, cache: ProbeCache) -> dict | None:
+def check_direction(env: RetrievalEnv, obj: int, d: np.ndarray, cache: ProbeCache) -> dict | None:
     """Is the chosen direction as good as the best probed one on the current state? It must move no
     more objects, and its disturbance (-log score) must be within ``DIRECTION_TOLERANCE`` of the best's
     (the ground truth's order: fewest objects moved, then the least disturbance)."""
+    checks = cache.checks
     if checks.direction_q <= 0:
         return None
     th = env.cfg.thresholds
@@ -116,16 +159,17 @@ def check_direction(env: RetrievalEnv, obj: int, d: np.ndarray, checks: ChecksCo
 
 
 def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConfig = EpisodeConfig(), seed: int = 0,
-                recorder=None, episode: str = "", grasps=None, checks: ChecksConfig = ChecksConfig(),
-                cache: ProbeCache | None = None) -> dict:
+                recorder=None, episode: str = "", grasps=None, checks: ChecksConfig | ProbeCache | None = None) -> dict:
     """Run one retrieval episode; returns its JSON record (with seeds, so it can be replayed).
 
-    ``grasps``: a grasp planner (:mod:`clutterbench.eval.grasping`) for ``gripper`` execution."""
+    ``grasps``: a grasp planner (:mod:`clutterbench.eval.grasping`) for ``gripper`` execution; ``checks``:
+    the measurement probes per step, a :class:`ChecksConfig` or a :class:`ProbeCache` shared with the other
+    methods' episodes on this clutter."""
     if cfg.execution == "gripper" and grasps is None:
         from .grasping import TopGrasp
 
         grasps = TopGrasp()
-    cache = cache if cache is not None else ProbeCache()
+    cache = checks if isinstance(checks, ProbeCache) else ProbeCache(checks)
     t0 = time.perf_counter()
     env = RetrievalEnv(spec, target, cfg, seed)
     setup_s = time.perf_counter() - t0
@@ -143,8 +187,8 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
                 action.info.setdefault("log", []).append(f"no grasp: {e}")
         plan_s += time.perf_counter() - t
         t = time.perf_counter()
-        rel = check_relations(env, policy, checks, cache, len(steps))
-        dcheck = check_direction(env, action.obj, action.direction, checks, cache)
+        rel = check_relations(env, policy, cache, len(steps))
+        dcheck = check_direction(env, action.obj, action.direction, cache)
         # what the view offered as neighbours of the retrieved object (failure attribution)
         neighbours = np.flatnonzero(env.adjacency(obs)[action.obj]).tolist()
         check_s += time.perf_counter() - t
@@ -172,7 +216,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
         "probe_rollouts": env.probe_rollouts,  # the oracle's own what-if rollouts (the checks' are apart)
         "time_s": {"total": setup_s + env.timing["observe"] + plan_s + env.timing["act"], "setup": setup_s,
                    "observe": env.timing["observe"], "plan": plan_s, "act": env.timing["act"], "checks": check_s},
-        "step_records": steps, "episode_config": _cfg_json(cfg), "checks": dataclasses.asdict(checks),
+        "step_records": steps, "episode_config": _cfg_json(cfg), "checks": dataclasses.asdict(cache.checks),
         "grasp_planner": getattr(grasps, "name", None),
     }
     record["failure"] = failure_reason(record)
@@ -197,14 +241,14 @@ def failure_reason(record: dict) -> str | None:
     return f"the target was still in the pile after {record['steps']} steps (the step limit)"
 
 
-def _error_record(method: str, job: dict, spec: ClutterSpec, error: str) -> dict:
+def _error_record(method: str, job: EpisodeJob, spec: ClutterSpec, error: str) -> dict:
     """A failed episode whose method raised: the same fields as :func:`run_episode`'s, plus the traceback."""
-    return {"episode": job["episode"], "method": method, "seed": spec.seed, "clutter_seed": spec.seed, "target": job["target"],
+    return {"episode": job.episode, "method": method, "seed": spec.seed, "clutter_seed": spec.seed, "target": job.target,
             "n_objects": len(spec.objects), "categories": [o.category for o in spec.objects], "success": False, "target_retrieved": False, "steps": 0, "displacement_cm": 0.0,
             "moved_objects": [], "fell_objects": [], "queries": 0, "relation_success": None, "relations_checked": 0,
             "direction_success": None, "grasp_failures": None, "probe_rollouts": 0,
             "time_s": {"total": 0.0, "setup": 0.0, "observe": 0.0, "plan": 0.0, "act": 0.0, "checks": 0.0},
-            "step_records": [], "episode_config": _cfg_json(job["cfg"]), "checks": dataclasses.asdict(job["checks"]),
+            "step_records": [], "episode_config": _cfg_json(job.cfg), "checks": dataclasses.asdict(job.checks),
             "grasp_planner": None, "error": error, "failure": f"the method raised {error.strip().splitlines()[-1]}"}
 
 
@@ -392,42 +436,62 @@ def _load_model(ref: str):
     return _MODELS[ref]
 
 
-def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
+@dataclasses.dataclass(frozen=True)
+class EpisodeJob:
+    """One clutter and every method still to run on it, as a worker receives it."""
+
+    episode: str
+    methods: tuple[str, ...]
+    clutter: dict
+    target: int
+    cfg: EpisodeConfig
+    checks: ChecksConfig
+    solver: SolverConfig
+    checkpoints: dict[str, str]  # architecture -> checkpoint folder or zoo name
+    inputs: dict[str, dict]  # method -> what its record must have been made from (the resume check)
+    rerun: bool = True
+    threads: int | None = None  # torch threads in a worker (1 when several workers share the cores)
+    certificate: dict | None = None
+    out: str | None = None  # the run folder, where a worker on this disk writes each record at once
+    ground_truth: dict | None = None
+
+
+def _episode_job(job: EpisodeJob) -> list[tuple[dict, bytes | None]]:
     """One clutter, every method still to run on it (in this process, sharing the measurement
     probes). Returns (record, rrd bytes) per method; the driver writes them."""
-    if job.get("threads"):
+    if job.threads:
         import torch
 
-        torch.set_num_threads(int(job["threads"]))
-    models = {arch: _load_model(ref) for arch, ref in job["checkpoints"].items()}
-    cfg = job["cfg"]
-    spec = ClutterSpec.from_json(job["clutter"])
+        torch.set_num_threads(int(job.threads))
+    models = {arch: _load_model(ref) for arch, ref in job.checkpoints.items()}
+    cfg = job.cfg
+    spec = ClutterSpec.from_json(job.clutter)
     grasps = None
     if cfg.execution == "gripper":
         from .grasping import AffordanceGrasp, TopGrasp
 
         grasps = AffordanceGrasp(models["affordance"]) if "affordance" in models else TopGrasp()
-    cache = ProbeCache()
+    cache = ProbeCache(job.checks)
     out = []
-    for m in job["methods"]:
+    for m in job.methods:
         done = _finished(job, m)
         if done is not None:  # a resubmitted job (its worker died): this method's episode was written before
             out.append(done)
             continue
-        policy = create_method(m, models, job["solver"])
+        policy = create_method(m, models, job.solver)
         rrd = None
         with tempfile.TemporaryDirectory(prefix="clutterbench-rrd-") as tmp:
             rec = None
-            if job["rerun"]:
+            if job.rerun:
                 from .rerun_log import EpisodeRecorder
 
-                truth = (job.get("ground_truth") or {}).get("support_edges")
-                rec = EpisodeRecorder(Path(tmp) / "e.rrd", f"{m}-{job['episode']}", len(spec.objects), job["target"],
+                truth = (job.ground_truth or {}).get("support_edges")
+                rec = EpisodeRecorder(Path(tmp) / "e.rrd", f"{m}-{job.episode}", len(spec.objects), job.target,
                                       [o.category for o in spec.objects], truth_edges=truth,
                                       moved_cm=cfg.thresholds.translation * 100.0)
             try:
-                r = run_episode(policy, spec, job["target"], cfg, seed=spec.seed, recorder=rec, episode=job["episode"],
-                                grasps=grasps, checks=job["checks"], cache=cache)
+                r = run_episode(policy, spec, job.target, cfg, seed=spec.seed, recorder=rec, episode=job.episode,
+                                grasps=grasps, checks=cache)
             except Exception:  # one method's error ends its episode as failed; the others go on
                 import traceback
 
@@ -435,29 +499,29 @@ def _episode_job(job: dict) -> list[tuple[dict, bytes | None]]:
             if rec is not None:
                 rrd = (Path(tmp) / "e.rrd").read_bytes()
         r["max_steps"] = cfg.max_steps
-        if job.get("certificate"):
-            r["certificate"] = job["certificate"]
-        if job.get("ground_truth"):
-            r["ground_truth"] = job["ground_truth"]
-        r["inputs"], r["inputs_sha256"] = job["inputs"][m], _sha256_json(job["inputs"][m])
+        if job.certificate:
+            r["certificate"] = job.certificate
+        if job.ground_truth:
+            r["ground_truth"] = job.ground_truth
+        r["inputs"], r["inputs_sha256"] = job.inputs[m], _sha256_json(job.inputs[m])
         r["checkpoints"] = {a: v["name"] for a, v in r["inputs"]["checkpoints"].items()}
-        if job.get("out") and Path(job["out"]).is_dir():  # at once: a kill later in the job keeps this method's episode
-            _write_episode(Path(job["out"]), r, rrd)
+        if job.out and Path(job.out).is_dir():  # at once: a kill later in the job keeps this method's episode
+            _write_episode(Path(job.out), r, rrd)
         out.append((r, rrd))
     return out
 
 
-def _finished(job: dict, m: str) -> tuple[dict, bytes | None] | None:
+def _finished(job: EpisodeJob, m: str) -> tuple[dict, bytes | None] | None:
     """The episode of method ``m`` that an earlier try of this job wrote, when its inputs match."""
-    if not job.get("out"):
+    if not job.out:
         return None
-    path = Path(job["out"]) / "episodes" / m / f"{job['episode']}.json"
+    path = Path(job.out) / "episodes" / m / f"{job.episode}.json"
     if not path.is_file():
         return None
     rec = json.loads(path.read_text())
-    if rec.get("inputs_sha256") != _sha256_json(job["inputs"][m]):
+    if rec.get("inputs_sha256") != _sha256_json(job.inputs[m]):
         return None
-    rrd = path.parent.parent.parent / "recordings" / m / f"{job['episode']}.rrd"
+    rrd = path.parent.parent.parent / "recordings" / m / f"{job.episode}.rrd"
     return rec, (rrd.read_bytes() if rrd.is_file() else None)
 
 
@@ -589,13 +653,9 @@ def _prepare_checkpoints(methods: list[str], cfg: EpisodeConfig, with_affordance
     return checkpoints, models
 
 
-def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = None,
-             checkpoints: dict[str, str] | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
-             progress: bool = True, split: str = "test", store: str | Path | None = None,
-             checks: ChecksConfig = ChecksConfig(), workers: int = 1, executor: str = "local",
-             with_affordance: bool = True, solver: SolverConfig = SolverConfig(), track: str = "all",
-             plots: bool = True) -> dict:
-    """Run every method on the first ``episodes`` clutters of ``split`` of a directions dataset
+def evaluate(data, methods: list[str], out: str | Path, checkpoints: dict[str, str] | None = None,
+             config: EvalConfig | None = None) -> dict:
+    """Run every method on the first ``config.episodes`` clutters of ``config.split`` of a directions dataset
     (``NAME@VERSION``, a directory, or an opened Dataset; targets come from its graphs); writes ``out``:
 
     ``config.json`` (resolved), ``episodes/<method>/<episode>.json``, ``recordings/<method>/<episode>.rrd``,
@@ -604,20 +664,18 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
     (see :func:`resolve_checkpoints`); in ``gripper`` execution an ``affordance`` checkpoint, when
     given, plans every method's grasps.
 
-    ``track``: ``standard`` or ``hard`` keeps the clutters of that track of the release's
+    ``config.track``: ``standard`` or ``hard`` keeps the clutters of that track of the release's
     certificates (``<scenario>-certificates`` at the dataset's version); ``all`` keeps every clutter.
     Whenever the certificates exist, every episode record carries its clutter's ``certificate``
     (track, plan length), so a report can split any run by track, and an episode whose certified
-    plan is longer than ``cfg.max_steps`` runs with the plan's length as its step limit (each record
-    carries its ``max_steps``).
+    plan is longer than ``config.episode.max_steps`` runs with the plan's length as its step limit
+    (each record carries its ``max_steps``).
     """
+    config = config or EvalConfig()
+    cfg, episodes, split, store, track = config.episode, config.episodes, config.split, config.store, config.track
     ds = data if not isinstance(data, (str, Path)) else open_dataset(data, store=store)
-    if episodes is not None and (not isinstance(episodes, int) or episodes < 1):
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     scenario = ds.name.rsplit("-", 1)[0]
-    checkpoints, models = _prepare_checkpoints(methods, cfg, with_affordance, checkpoints, scenario)
-    if track not in TRACK_CHOICES:
-        raise ValueError(f"track {track!r} must be one of {', '.join(TRACK_CHOICES)}")
+    checkpoints, models = _prepare_checkpoints(methods, cfg, config.with_affordance, checkpoints, scenario)
     clutters = load_episodes(ds, split, store=store)
     certs, cert_ref = load_certificates(ds, split, store, required=track != "all", cfg=cfg)
     if track != "all":
@@ -635,17 +693,13 @@ def evaluate(data, methods: list[str], out: str | Path, episodes: int | None = N
     source["certificate_of"] = {k: {"track": certs[k]["track"], "plan_length": certs[k]["plan_length"]}
                                 for k, _, _ in eps if k in certs}
     source["ground_truth_of"] = {c["__key__"]: ground_truth(c["graph"]["support.npy"], f"{ds.ref} graphs") for c in clutters}
-    return _evaluate_episodes(eps, source, scenario, methods, Path(out), checkpoints, models, cfg, rerun, progress,
-                              checks, workers, executor, solver, plots)
+    return _evaluate_episodes(eps, source, scenario, methods, Path(out), checkpoints, models, config)
 
 
 def ground_truth(support: np.ndarray, source: str) -> dict:
     """The ground-truth support edges of an episode's first state, in the form of the methods' graphs
     (``[i, j]``: retrieving i along its best direction moves j), for records and failure reading."""
     return {"support_edges": np.argwhere(np.asarray(support, bool)).tolist(), "source": source}
-
-
-TRACK_CHOICES = ("all", *TRACKS)
 
 
 def load_certificates(ds, split: str, store=None, required: bool = False,
@@ -717,18 +771,18 @@ def visibility_warnings(spec: ClutterSpec, target: int, cfg: EpisodeConfig = Epi
 
 
 def evaluate_spec(spec, target: int, methods: list[str], out: str | Path, name: str = "custom",
-                  checkpoints: dict[str, str] | None = None, cfg: EpisodeConfig = EpisodeConfig(), rerun: bool = True,
-                  progress: bool = True, checks: ChecksConfig = ChecksConfig(), workers: int = 1,
-                  executor: str = "local", with_affordance: bool = True, solver: SolverConfig = SolverConfig(),
-                  plots: bool = True, truth_directions: int = 17) -> dict:
+                  checkpoints: dict[str, str] | None = None, config: EvalConfig | None = None,
+                  truth_directions: int = 17) -> dict:
     """One episode per method on a user-written clutter spec (a :class:`ClutterSpec`, docs/clutter-spec.md)
     with the given target; the same outputs as :func:`evaluate`. The records' ground-truth support
     edges come from a sweep of ``truth_directions`` hemisphere directions per object (as the
-    generator's; 0: none)."""
+    generator's; 0: none). ``config``'s dataset fields (episodes, track, split, store) do not apply."""
+    config = config or EvalConfig()
+    cfg = config.episode
     n = len(spec.objects)
     if not isinstance(target, int) or not 0 <= target < n:
         raise ValueError(f"target {target!r} is not an object id of the spec; expected 0..{n - 1}")
-    checkpoints, models = _prepare_checkpoints(methods, cfg, with_affordance, checkpoints, spec.scenario)
+    checkpoints, models = _prepare_checkpoints(methods, cfg, config.with_affordance, checkpoints, spec.scenario)
     source = {"data": f"spec:{name}", "manifest_sha256": None, "dataset": name, "split": "spec", "target": target}
     if truth_directions:
         from ..datagen.probe import sweep
@@ -737,14 +791,14 @@ def evaluate_spec(spec, target: int, methods: list[str], out: str | Path, name: 
         source["ground_truth_of"] = {name: ground_truth(sw.support_graph(),
                                                         f"sweep of {truth_directions} directions per object")}
     return _evaluate_episodes([(name, spec.to_json(), int(target))], source, spec.scenario, methods, Path(out), checkpoints,
-                              models, cfg, rerun, progress, checks, workers, executor, solver, plots)
+                              models, config)
 
 
 def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario: str, methods: list[str], out: Path,
-                       checkpoints: dict[str, str], models: dict, cfg: EpisodeConfig, rerun: bool, progress: bool,
-                       checks: ChecksConfig, workers: int, executor: str, solver: SolverConfig, plots: bool = True) -> dict:
-    if not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+                       checkpoints: dict[str, str], models: dict, config: EvalConfig) -> dict:
+    cfg, checks, solver, workers = config.episode, config.checks, config.solver, config.workers
+    for w in unused_settings(methods, solver):
+        print(f"clutterbench eval: warning: {w}", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     for p in [*out.glob("episodes/*/*.partial"), *out.glob("recordings/*/*.partial"), *out.glob("*.partial")]:
         p.unlink()  # left by a killed run; never read
@@ -760,7 +814,7 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
     # no run-level check: every finished episode is checked against its own inputs below
     from tqdm import tqdm
 
-    from ..datagen.pipeline import make_executor
+    from ..common.executors import make_executor
 
     records: dict[tuple[str, str], dict] = {}
     jobs = []
@@ -782,14 +836,13 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
             else:
                 todo.append(m)
         if todo:
-            jobs.append({"episode": ep, "methods": todo, "clutter": clutter, "target": target, "cfg": ep_cfg, "checks": checks,
-                         "checkpoints": checkpoints, "rerun": rerun, "threads": 1 if workers > 1 else None,
-                         "solver": solver, "inputs": inputs, "certificate": cert, "out": str(out.resolve()),
-                         "ground_truth": source.get("ground_truth_of", {}).get(ep)})
+            jobs.append(EpisodeJob(ep, tuple(todo), clutter, target, ep_cfg, checks, solver, checkpoints, inputs,
+                                   rerun=config.rerun, threads=1 if workers > 1 else None, certificate=cert,
+                                   out=str(out.resolve()), ground_truth=source.get("ground_truth_of", {}).get(ep)))
     write_json_atomic(out / "config.json", resolved)  # after every finished episode passed its check
     bar = tqdm(total=len(eps) * len(methods), initial=len(records), desc=f"eval {source['dataset']}", unit="episode",
-               disable=not progress, file=sys.stderr)
-    ex = make_executor(executor, workers)
+               disable=not config.progress, file=sys.stderr)
+    ex = make_executor(config.executor, workers)
     try:
         handles = [ex.submit(_episode_job, j) for j in jobs]
         for h in handles:
@@ -810,25 +863,26 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
     write_json_atomic(out / "results.json", {"config": resolved, "metrics": agg})
     write_text_atomic(out / "results.md", results_header(resolved, scenario) + "\n" + table + "\n")
     write_csv(out / "results.csv", csv_rows(agg, scenario))
-    pngs = bar_charts({scenario: agg}, out / "plots") if plots else []
+    pngs = bar_charts({scenario: agg}, out / "plots") if config.plots else []
     return {"metrics": agg, "table": table, "records": ordered, "config": resolved, "errors": errors,
             "plots": [str(p) for p in pngs]}
 
 
 def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path, version: str = "0.1.0",
                        checkpoint_overrides: dict[str, str] | None = None, zoo_tag: str | None = None,
-                       plots: bool = True, **kw) -> dict:
+                       config: EvalConfig | None = None) -> dict:
     """:func:`evaluate` on ``<scenario>-directions@<version>`` for each scenario into
     ``out/<scenario>/``, then the combined ``results.md`` (a table per scenario), ``results.csv``
     and ``plots/<metric>.png`` in ``out``."""
     out = Path(out)
     if not scenarios:
         raise ValueError("--scenarios must name at least one scenario")
-    archs = needed_archs(methods, kw.get("cfg", EpisodeConfig()).execution, kw.get("with_affordance", True))
+    config = config or EvalConfig()
+    archs = needed_archs(methods, config.episode.execution, config.with_affordance)
     per, rows, sections, errors = {}, [], [], []
     for s in scenarios:
         ck = resolve_checkpoints(archs, s, zoo_tag, checkpoint_overrides)
-        r = evaluate(f"{s}-directions@{version}", methods, out / s, checkpoints=ck, plots=plots, **kw)
+        r = evaluate(f"{s}-directions@{version}", methods, out / s, checkpoints=ck, config=config)
         per[s] = r["metrics"]
         errors += [f"{s}: {e}" for e in r["errors"]]
         rows += csv_rows(r["metrics"], s)
@@ -839,9 +893,9 @@ def evaluate_scenarios(scenarios: list[str], methods: list[str], out: str | Path
     (out / "results.md").write_text(md)
     write_csv(out / "results.csv", rows)
     write_json_atomic(out / "results.json", {"scenarios": scenarios, "methods": methods, "metrics": per})
-    pngs = bar_charts(per, out / "plots") if plots else []
+    pngs = bar_charts(per, out / "plots") if config.plots else []
     return {"metrics": per, "markdown": md, "plots": [str(p) for p in pngs], "errors": errors}
 
 
-__all__ = ["ChecksConfig", "ProbeCache", "needed_archs", "pairs_possible", "aggregate", "evaluate", "evaluate_scenarios", "evaluate_spec", "markdown_table",
+__all__ = ["ChecksConfig", "EvalConfig", "ProbeCache", "needed_archs", "pairs_possible", "aggregate", "evaluate", "evaluate_scenarios", "evaluate_spec", "markdown_table",
            "resolve_checkpoints", "run_episode"]

@@ -17,6 +17,8 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
+from ..common.configs import check_options, open_probability, option
+
 Query = tuple[int, int, np.ndarray]
 
 
@@ -108,15 +110,14 @@ class SolverConfig:
     retrieving objects it no longer needed to touch, some of them mutually supported.
     """
 
-    threshold: float = 0.5
+    threshold: float = option(0.5, "P(moved) above which a predicted relation counts as support", check=open_probability)
     max_levels: int = 32
     fallback: str = "none"
     fallback_q: int = 9
     recheck: bool = True
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.threshold < 1.0:
-            raise ValueError(f"solver threshold {self.threshold!r} must be a probability strictly between 0 and 1")
+        check_options(self)
         if not isinstance(self.max_levels, int) or self.max_levels < 1:
             raise ValueError(f"solver max_levels must be a positive integer, got {self.max_levels!r}")
         if self.fallback not in FALLBACKS:

@@ -17,10 +17,10 @@ from .registry import (
     split_model_name,
 )
 
-# Imported for their side effect of registering architectures.
-from . import ldp  # noqa: E402,F401  isort: skip
-from . import _zoo_models  # noqa: E402,F401  isort: skip  (ldp-object, allpairs, rd-gnn)
-from . import _policy_models  # noqa: E402,F401  isort: skip  (direction-cvae, affordance, safepicking)
+# Every architecture module registers itself with @register_model when imported: the paper's LDP, its
+# object-level ablation (w/o PR), the all-pairs ablation (w/o RB), the RD-GNN and SafePicking baselines,
+# and the direction and affordance predictors.
+from . import affordance, allpairs, direction, ldp, ldp_object, rd_gnn, safepicking  # noqa: E402,F401  isort: skip
 
 __all__ = [
     "UnknownModelError",

@@ -51,16 +51,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .direction import (
-    _check_sa,
-    _coerce_fields,
-    centre_on_target,
-    check_scene,
-    kl_standard_normal,
-    masked_mean,
-    mlp,
-)
-from .pointnet2 import NORMS, PointNet2Seg
+from .direction import centre_on_target, check_scene, kl_standard_normal, masked_mean
+from .layers import coerce_fields, mlp
+from .pointnet2 import NORMS, PointNet2Seg, check_set_abstraction
 from .registry import register_model
 
 __all__ = [
@@ -187,12 +180,12 @@ class AffordanceConfig:
     norm: str = "layer"
 
     def __post_init__(self) -> None:
-        _coerce_fields(self, [
+        coerce_fields(self, [
             ("sa_centers", 1), ("sa_radii", 1), ("sa_neighbors", 1), ("sa_mlps", 2), ("global_mlp", 1),
             ("fp_mlps", 2), ("m1_hidden", 1), ("m2_hidden", 1), ("encoder_hidden", 1), ("decoder_hidden", 1),
             ("score_hidden", 1),
         ])
-        _check_sa("", self.sa_centers, self.sa_radii, self.sa_neighbors, self.sa_mlps, self.global_mlp)
+        check_set_abstraction("", self.sa_centers, self.sa_radii, self.sa_neighbors, self.sa_mlps, self.global_mlp)
         if len(self.fp_mlps) != len(self.sa_centers) + 1 or any(len(m) == 0 for m in self.fp_mlps):
             raise ValueError(
                 f"fp_mlps needs len(sa_centers) + 1 = {len(self.sa_centers) + 1} non-empty entries, got {self.fp_mlps}"

@@ -33,7 +33,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .ldp import DynamicsPredictor, mlp_head
+from .layers import coerce_fields, mlp
+from .ldp import DynamicsPredictor
 from .pointnet2 import GROUPINGS, NORMS, PointNet2Seg
 from .registry import register_model
 
@@ -41,13 +42,6 @@ __all__ = ["IN_CHANNELS", "AllPairs", "AllPairsConfig", "allpairs"]
 
 # direction (3) + source flags (2) + centroid offset (3) + distance (1) + point in own frame (3)
 IN_CHANNELS = 12
-
-
-def _as_tuple(value, depth: int) -> tuple:
-    """Coerce (nested) lists, e.g. from a JSON round trip, back into tuples."""
-    if depth == 1:
-        return tuple(value)
-    return tuple(_as_tuple(v, depth - 1) for v in value)
 
 
 @dataclass(frozen=True)
@@ -92,7 +86,7 @@ class AllPairsConfig:
     grouping: str = "nearest"
 
     def __post_init__(self) -> None:
-        for name, depth in [
+        coerce_fields(self, [
             ("sa_centers", 1),
             ("sa_radii", 1),
             ("sa_neighbors", 1),
@@ -100,8 +94,7 @@ class AllPairsConfig:
             ("global_mlp", 1),
             ("fp_mlps", 2),
             ("head_hidden", 1),
-        ]:
-            object.__setattr__(self, name, _as_tuple(getattr(self, name), depth))
+        ])
         n = len(self.sa_centers)
         if not (n == len(self.sa_radii) == len(self.sa_neighbors) == len(self.sa_mlps)) or n == 0:
             raise ValueError("sa_centers, sa_radii, sa_neighbors and sa_mlps must have the same non-zero length")
@@ -149,7 +142,7 @@ class AllPairs(DynamicsPredictor):
             norm=config.norm,
             grouping=config.grouping,
         )
-        self.head = mlp_head(self.backbone.out_channels, config.head_hidden, config.dropout)
+        self.head = mlp(self.backbone.out_channels, config.head_hidden, 1, config.dropout)
 
     def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:
         """Merge the two objects into the network's input cloud (encoding in the module docstring).

@@ -37,14 +37,14 @@ deterministic given ``torch.manual_seed``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .pointnet2 import NORMS, PointNet2Cls, farthest_point_sample, index_points
+from .layers import coerce_fields, mlp
+from .pointnet2 import NORMS, PointNet2Cls, check_set_abstraction, farthest_point_sample, index_points
 from .registry import register_model
 
 __all__ = [
@@ -63,47 +63,6 @@ SCORE_FLOOR = 1e-6  # scores below count as equally bad in the log_l1 score loss
 
 
 # ----------------------------------------------------------------------- helpers shared with affordance.py
-
-
-def _as_tuple(value, depth: int) -> tuple:
-    """Coerce (nested) lists, e.g. from a JSON round trip, back into tuples."""
-    if depth == 1:
-        return tuple(value)
-    return tuple(_as_tuple(v, depth - 1) for v in value)
-
-
-def _coerce_fields(config, spec: Sequence[tuple[str, int]]) -> None:
-    """Turn the listed list-valued fields of a frozen dataclass into (nested) tuples."""
-    for name, depth in spec:
-        object.__setattr__(config, name, _as_tuple(getattr(config, name), depth))
-
-
-def _check_sa(prefix: str, centers, radii, neighbors, mlps, global_mlp) -> None:
-    """Validate one PointNet++ set-abstraction spec (``prefix`` names the config fields)."""
-    n = len(centers)
-    if n == 0 or not (n == len(radii) == len(neighbors) == len(mlps)):
-        raise ValueError(
-            f"{prefix}sa_centers, {prefix}sa_radii, {prefix}sa_neighbors and {prefix}sa_mlps must have the same "
-            f"non-zero length, got {len(centers)}, {len(radii)}, {len(neighbors)}, {len(mlps)}"
-        )
-    if any(c < 1 for c in centers) or any(k < 1 for k in neighbors) or any(r <= 0 for r in radii):
-        raise ValueError(
-            f"{prefix}sa_centers and {prefix}sa_neighbors must be positive and {prefix}sa_radii > 0, got "
-            f"{centers}, {neighbors}, {radii}"
-        )
-    if any(len(m) == 0 for m in mlps) or len(global_mlp) == 0:
-        raise ValueError(f"{prefix}sa_mlps entries and {prefix}global_mlp must be non-empty, got {mlps}, {global_mlp}")
-
-
-def mlp(in_ch: int, hidden: Sequence[int], out_ch: int) -> nn.Sequential:
-    """``Linear -> ReLU`` for each hidden width, then a final ``Linear`` to ``out_ch`` (no activation)."""
-    layers: list[nn.Module] = []
-    width = in_ch
-    for h in hidden:
-        layers += [nn.Linear(width, h), nn.ReLU(inplace=True)]
-        width = h
-    layers.append(nn.Linear(width, out_ch))
-    return nn.Sequential(*layers)
 
 
 def check_scene(points: Tensor, mask: Tensor, *, require_target: bool = True) -> tuple[Tensor, Tensor]:
@@ -257,17 +216,17 @@ class DirectionCVAEConfig:
     norm: str = "layer"
 
     def __post_init__(self) -> None:
-        _coerce_fields(self, [
+        coerce_fields(self, [
             ("sa_centers", 1), ("sa_radii", 1), ("sa_neighbors", 1), ("sa_mlps", 2), ("global_mlp", 1),
             ("object_sa_centers", 1), ("object_sa_radii", 1), ("object_sa_neighbors", 1), ("object_sa_mlps", 2),
             ("object_global_mlp", 1), ("encoder_hidden", 1), ("decoder_hidden", 1), ("score_hidden", 1),
             ("swept_hidden", 1),
         ])
-        _check_sa("", self.sa_centers, self.sa_radii, self.sa_neighbors, self.sa_mlps, self.global_mlp)
+        check_set_abstraction("", self.sa_centers, self.sa_radii, self.sa_neighbors, self.sa_mlps, self.global_mlp)
         if self.object_points < 0:
             raise ValueError(f"object_points must be zero or positive, got {self.object_points}")
         if self.object_points:
-            _check_sa("object_", self.object_sa_centers, self.object_sa_radii, self.object_sa_neighbors,
+            check_set_abstraction("object_", self.object_sa_centers, self.object_sa_radii, self.object_sa_neighbors,
                       self.object_sa_mlps, self.object_global_mlp)
         if self.latent_dim < 1:
             raise ValueError(f"latent_dim must be positive, got {self.latent_dim}")
@@ -465,7 +424,7 @@ class DirectionCVAE(nn.Module):
         cond = self.condition(points, mask)
         cands = self.decode(self.sample_latent(cond.shape[0], k, cond, generator), cond)
         if extra is None and self.config.grid_candidates:
-            from ..datagen.probe import hemisphere_directions
+            from ..common.directions import hemisphere_directions
 
             extra = torch.from_numpy(hemisphere_directions(self.config.grid_candidates))
         if extra is not None:

@@ -19,20 +19,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .layers import coerce_fields, mlp
 from .pointnet2 import GROUPINGS, NORMS, PointNet2Seg, farthest_point_sample, index_points
 from .registry import register_model
 
-__all__ = ["DynamicsPredictor", "mlp_head", "LDPParticle", "LDPParticleConfig", "ldp_loss", "ldp_particle"]
+__all__ = ["DynamicsPredictor", "LDPParticle", "LDPParticleConfig", "ldp_loss", "ldp_particle"]
 
 # direction (3) + one-hot source flag (is O_i, is O_j)
 IN_CHANNELS = 5
-
-
-def _as_tuple(value, depth: int) -> tuple:
-    """Coerce (nested) lists, e.g. from a JSON round trip, back into tuples."""
-    if depth == 1:
-        return tuple(value)
-    return tuple(_as_tuple(v, depth - 1) for v in value)
 
 
 @dataclass(frozen=True)
@@ -76,7 +70,7 @@ class LDPParticleConfig:
 
     def __post_init__(self) -> None:
         # frozen=True forbids normal assignment; coercion happens once, here.
-        for name, depth in [
+        coerce_fields(self, [
             ("sa_centers", 1),
             ("sa_radii", 1),
             ("sa_neighbors", 1),
@@ -84,8 +78,7 @@ class LDPParticleConfig:
             ("global_mlp", 1),
             ("fp_mlps", 2),
             ("head_hidden", 1),
-        ]:
-            object.__setattr__(self, name, _as_tuple(getattr(self, name), depth))
+        ])
         n = len(self.sa_centers)
         if not (n == len(self.sa_radii) == len(self.sa_neighbors) == len(self.sa_mlps)) or n == 0:
             raise ValueError("sa_centers, sa_radii, sa_neighbors and sa_mlps must have the same non-zero length")
@@ -117,18 +110,6 @@ def ldp_loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None =
     if pos_weight is not None:
         pos_weight = torch.as_tensor(pos_weight, dtype=logits.dtype, device=logits.device)
     return F.binary_cross_entropy_with_logits(logits, labels, pos_weight=pos_weight)
-
-
-def mlp_head(width: int, hidden, dropout: float, out: int = 1) -> nn.Sequential:
-    """``Linear -> ReLU (-> Dropout)`` per hidden width, then ``Linear(width, out)``."""
-    layers: list[nn.Module] = []
-    for h in hidden:
-        layers += [nn.Linear(width, h), nn.ReLU(inplace=True)]
-        if dropout > 0:
-            layers.append(nn.Dropout(dropout))
-        width = h
-    layers.append(nn.Linear(width, out))
-    return nn.Sequential(*layers)
 
 
 class DynamicsPredictor(nn.Module):
@@ -201,7 +182,7 @@ class LDPParticle(DynamicsPredictor):
             norm=config.norm,
             grouping=config.grouping,
         )
-        self.head = mlp_head(self.backbone.out_channels, config.head_hidden, config.dropout)
+        self.head = mlp(self.backbone.out_channels, config.head_hidden, 1, config.dropout)
 
     def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:
         """Merge the two objects into the network's input cloud.

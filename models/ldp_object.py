@@ -30,7 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .ldp import DynamicsPredictor, mlp_head
+from .layers import mlp
+from .ldp import DynamicsPredictor
 from .registry import register_model
 
 __all__ = ["DESCRIPTOR_DIM", "PAIR_DIM", "LDPObject", "LDPObjectConfig", "ldp_object", "object_descriptor"]
@@ -114,7 +115,7 @@ class LDPObject(DynamicsPredictor):
     def __init__(self, config: LDPObjectConfig | None = None) -> None:
         super().__init__()
         self.config = config = config if config is not None else LDPObjectConfig()
-        self.mlp = mlp_head(PAIR_DIM, config.hidden, config.dropout)
+        self.mlp = mlp(PAIR_DIM, config.hidden, 1, config.dropout)
 
     def pair_features(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
         """The MLP input: descriptors of both objects, their relative placement and ``d``.

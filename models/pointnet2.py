@@ -165,6 +165,23 @@ def ball_query(radius: float, k: int, xyz: Tensor, centers: Tensor, grouping: st
 # ------------------------------------------------------------------------ layers
 
 
+def check_set_abstraction(prefix: str, centers, radii, neighbors, mlps, global_mlp) -> None:
+    """Validate one PointNet++ set-abstraction spec (``prefix`` names the config fields)."""
+    n = len(centers)
+    if n == 0 or not (n == len(radii) == len(neighbors) == len(mlps)):
+        raise ValueError(
+            f"{prefix}sa_centers, {prefix}sa_radii, {prefix}sa_neighbors and {prefix}sa_mlps must have the same "
+            f"non-zero length, got {len(centers)}, {len(radii)}, {len(neighbors)}, {len(mlps)}"
+        )
+    if any(c < 1 for c in centers) or any(k < 1 for k in neighbors) or any(r <= 0 for r in radii):
+        raise ValueError(
+            f"{prefix}sa_centers and {prefix}sa_neighbors must be positive and {prefix}sa_radii > 0, got "
+            f"{centers}, {neighbors}, {radii}"
+        )
+    if any(len(m) == 0 for m in mlps) or len(global_mlp) == 0:
+        raise ValueError(f"{prefix}sa_mlps entries and {prefix}global_mlp must be non-empty, got {mlps}, {global_mlp}")
+
+
 def shared_mlp(channels: Sequence[int], norm: str = "layer") -> nn.Sequential:
     """Per-point MLP applied on the last (channel) dimension.
 

@@ -43,6 +43,7 @@ from torch import Tensor, nn
 from torch_geometric.data import Batch
 from torch_geometric.nn import GATv2Conv, TransformerConv
 
+from .layers import mlp
 from .pointnet2 import shared_mlp
 from .registry import register_model
 
@@ -155,15 +156,7 @@ class RDGNN(nn.Module):
         )
         self.unseen = nn.Parameter(torch.randn(config.hidden) * 0.1)
         self.layers = nn.ModuleList(_MPLayer(config) for _ in range(config.layers))
-        edge: list[nn.Module] = []
-        width = 2 * config.hidden + EDGE_DIM
-        for hidden in config.edge_hidden:
-            edge += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
-            if config.dropout > 0:
-                edge.append(nn.Dropout(config.dropout))
-            width = hidden
-        edge.append(nn.Linear(width, 1))
-        self.edge_mlp = nn.Sequential(*edge)
+        self.edge_mlp = mlp(2 * config.hidden + EDGE_DIM, config.edge_hidden, 1, config.dropout)
 
     # ------------------------------------------------------------------ inputs
 

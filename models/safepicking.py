@@ -19,7 +19,7 @@ discrete extraction motions from it. Here:
 * **Value head**: an MLP on ``[h_k, h_target]`` -> ``sigmoid`` -> ``values (B, n, M)`` in (0, 1):
   the predicted score (the ``directions`` records' ``scores.npy``, ``exp(-disturbance)``) of
   extracting object ``k`` along motion ``m``. The ``M = num_motions`` motions are the dataset's
-  hemisphere directions in the order of ``clutterbench.datagen.probe.hemisphere_directions(M)``
+  hemisphere directions in the order of ``clutterbench.common.directions.hemisphere_directions(M)``
   (:meth:`SafePicking.motion_directions`). Invalid (padded) objects get value 0.
 * **Training** replaces the original reinforcement learning with regression (:meth:`SafePicking.loss`,
   L1 or MSE, masked to valid objects and finite targets) on the per-object direction scores.
@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from .direction import _coerce_fields, mlp
+from .layers import coerce_fields, mlp
 from .registry import register_model
 
 __all__ = [
@@ -210,7 +210,7 @@ class SafePickingConfig:
     near_distance: float = 0.04
 
     def __post_init__(self) -> None:
-        _coerce_fields(self, [("embed_hidden", 1), ("head_hidden", 1)])
+        coerce_fields(self, [("embed_hidden", 1), ("head_hidden", 1)])
         if not isinstance(self.num_motions, int) or self.num_motions < 1 or (self.num_motions - 1) % 2:
             raise ValueError(f"num_motions must be 1 + 2k (up, k tilted, k horizontal), got {self.num_motions!r}")
         if not self.length_scale > 0:
@@ -276,7 +276,7 @@ class SafePicking(nn.Module):
     def motion_directions(self) -> Tensor:
         """``(M, 3)`` float32 unit directions of the motions, ``hemisphere_directions(M)`` order."""
         # Imported lazily so that the models package does not depend on the data generator.
-        from ..datagen.probe import hemisphere_directions
+        from ..common.directions import hemisphere_directions
 
         return torch.as_tensor(hemisphere_directions(self.config.num_motions), dtype=torch.float32)
 

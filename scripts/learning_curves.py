@@ -92,7 +92,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     from clutterbench.cli import _parse_overrides
     from clutterbench.datasets.manifest import write_json_atomic, write_text_atomic
-    from clutterbench.eval.stats import wilson
+    from clutterbench.common.stats import wilson
     from clutterbench.models import create_model
     from clutterbench.models.roles import role_of
 

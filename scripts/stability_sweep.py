@@ -112,7 +112,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     from clutterbench.cli import _parse_overrides
     from clutterbench.datasets.manifest import write_text_atomic
-    from clutterbench.eval.stats import wilson
+    from clutterbench.common.stats import wilson
 
     overrides = _parse_overrides(a.set)
     out = Path(a.out) / a.arch

@@ -98,9 +98,10 @@ def test_train_bad_device_leaves_the_folder_alone(tiny, tmp_path, capsys):
     bad = {"tpu": "device must be 'cpu' or 'cuda', got 'tpu'"}
     if not torch.cuda.is_available():
         bad["cuda"] = "device 'cuda': this machine has no CUDA device"
-    for device, message in bad.items():
-        code = main(["train", "ldp-particle", "--data", str(tiny["dynamics"].dir), "--out", str(out), "--force", "--device", device, "--quiet"])
-        assert code == 2 and message in capsys.readouterr().err
+    for device, message in bad.items():  # refused by the flag's check (TrainConfig's), before anything runs
+        with pytest.raises(SystemExit) as e:
+            main(["train", "ldp-particle", "--data", str(tiny["dynamics"].dir), "--out", str(out), "--force", "--device", device, "--quiet"])
+        assert e.value.code == 2 and message in capsys.readouterr().err
         assert (out / "keep").read_text() == "x"
 
 

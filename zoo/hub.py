@@ -99,31 +99,22 @@ def pull(name: str, base_url: str | None = None, progress: bool = True, retries:
     """Fetch zoo model ``name`` into the cache (a committed one is only verified)."""
     from tqdm import tqdm
 
-    from ..datasets.store import _Source, _download_shard, _file_ok
+    from ..datasets.download import Source, download_files
+    from ..datasets.manifest import DatasetError
 
     e = _entry(_check_name(name))
     if e["url"].startswith("repo:") and base_url is None:
         return resolve(name)
-    source = _Source(base_url or e["url"], 30.0)
+    source = Source(base_url or e["url"], 30.0, retries)
     dest = cache_dir() / name
     dest.mkdir(parents=True, exist_ok=True)
-    total = sum(i["bytes"] for i in e["files"].values())
-    with tqdm(total=total, unit="B", unit_scale=True, desc=name, disable=not progress) as bar:
-        for f, info in sorted(e["files"].items()):
-            final = dest / f
-            if _file_ok(final, info["bytes"], info["sha256"]):
-                bar.update(info["bytes"])
-                continue
-            if final.exists():
-                final.unlink()
-            part = dest / (f + ".partial")
-            _download_shard(source, source.location(name, f), part, info["bytes"], bar, retries)
-            got = sha256_file(part)
-            if got != info["sha256"]:
-                part.unlink()
-                raise CheckpointError(f"{f} of zoo model {name} from {source.location(name, f)} has sha256 {got}, "
-                                      f"the index says {info['sha256']}; the copy was deleted")
-            os.replace(part, final)
+    files = [{"file": f, **info} for f, info in sorted(e["files"].items())]
+    with tqdm(total=sum(i["bytes"] for i in files), unit="B", unit_scale=True, desc=name, disable=not progress) as bar:
+        try:
+            download_files(source, (name,), files, dest, bar, retries, what=f"file of zoo model {name}:",
+                           expected_by="the zoo index")
+        except DatasetError as err:
+            raise CheckpointError(str(err)) from None
     return resolve(name)
 
 

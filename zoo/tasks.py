@@ -14,6 +14,7 @@ import hashlib
 import numpy as np
 import torch
 
+from ..common.directions import DIRECTION_TOLERANCE
 from ..datasets.loaders import load_pairs
 from ..datasets.registry import Dataset
 
@@ -34,7 +35,7 @@ def relation_metrics(prob: np.ndarray, label: np.ndarray, groups: np.ndarray, th
     """:func:`classification_metrics` plus ``accuracy_ci``, the 95% bootstrap interval of the
     accuracy over whole clutters (``groups``: each sample's clutter; a clutter's pairs are not
     independent), and ``clutters``, how many there are."""
-    from ..eval.stats import cluster_bootstrap
+    from ..common.stats import cluster_bootstrap
 
     out = classification_metrics(prob, label, threshold)
     iv = cluster_bootstrap((prob > threshold) == (label > 0.5), groups)
@@ -256,11 +257,8 @@ class GraphTask(_SceneTask):
         return classification_metrics(*self.relation_probabilities(model, data), threshold)
 
 
-# Direction success (DESIGN.md section 5): the chosen direction's true disturbance is within a
-# tolerance of the best probed one. Disturbance is the score's exponent, -log(score) (summed
-# translation above the floor / 5 cm + rotation above the floor / 30 deg); the tolerance 0.2 is
-# 1 cm of extra summed translation. The chosen direction is scored by its nearest probed direction.
-DIRECTION_TOLERANCE = 0.2
+# Direction success (DESIGN.md section 5): the chosen direction's true disturbance is within
+# DIRECTION_TOLERANCE of the best probed one. The chosen direction is scored by its nearest probed direction.
 
 
 def direction_success(chosen: np.ndarray, directions: np.ndarray, scores: np.ndarray, tol: float = DIRECTION_TOLERANCE) -> np.ndarray:
@@ -326,7 +324,7 @@ class DirectionTask(_SceneTask):
                     "direction_success": float(np.concatenate(ok).mean()) if ok else 0.0,
                     "up_direction_success": float(np.mean(up)) if len(up) else 0.0, "samples": self.size(data)})
         if ok:  # 95% intervals over whole clutters (an object's directions share its pile), and the paired gain over "up"
-            from ..eval.stats import cluster_bootstrap
+            from ..common.stats import cluster_bootstrap
 
             chosen_ok, up_ok = np.concatenate(ok).astype(float), np.asarray(up, float)
             gain = chosen_ok - up_ok

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from ..common.configs import check_options, fraction, nonnegative_int, optional, option, positive_int, positive_number
 from ..datasets.manifest import write_json_atomic
 from ..datasets.registry import Dataset, open_dataset
 from ..models import create_model
@@ -46,6 +47,14 @@ def default_lr(model) -> float:
     return float(getattr(type(model), "DEFAULT_LR", DEFAULT_LR))
 
 
+def _check_device(label: str, v) -> None:
+    if not isinstance(v, str) or (v != "cpu" and not v.startswith("cuda")):
+        raise ValueError(f"{label} must be 'cpu' or 'cuda', got {v!r}")
+    if v.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device {v!r}: this machine has no CUDA device (torch.cuda.is_available() is False); "
+                         "train with --device cpu")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """``epochs`` passes over the training pairs in batches of ``batch_size`` (global, over all DDP
@@ -55,38 +64,25 @@ class TrainConfig:
     ``train_clutters`` keeps the first N of the remaining training clutters (the validation
     clutters stay the same whatever N, so runs of a learning curve are scored alike)."""
 
-    epochs: int = 10
-    batch_size: int = 32
-    lr: float | None = None  # None: the architecture's DEFAULT_LR
+    epochs: int = option(10, "passes over the training split", check=positive_int)
+    batch_size: int = option(32, "samples per step, over all DDP ranks", check=positive_int)
+    lr: float | None = option(None, "Adam learning rate", check=optional(positive_number),
+                              default_text="the architecture's: 3e-4 for ldp-particle, 1e-3 for the others")
     weight_decay: float = 0.0
-    seed: int = 0
+    seed: int = option(0, "seed for init and batches", check=nonnegative_int)
     balance: bool = True
     schedule: str = "cosine"  # or "constant"
-    val_fraction: float = 0.1
-    max_steps: int | None = None
-    train_clutters: int | None = None  # train on the first N training clutters (by key) only: learning curves
-    device: str = "cpu"  # or "cuda" (each DDP rank takes cuda:<LOCAL_RANK>); the final metrics are computed on the CPU
+    val_fraction: float = option(0.1, "share of training clutters held out for validation", check=fraction)
+    max_steps: int | None = option(None, "stop after this many optimiser steps", check=optional(positive_int),
+                                   default_text="no cap")
+    train_clutters: int | None = option(None, "train on the first N training clutters only, the validation clutters "
+                                        "unchanged (learning curves)", check=optional(positive_int), default_text="all")
+    device: str = option("cpu", "cpu or cuda (under torchrun each rank takes cuda:LOCAL_RANK)", check=_check_device)
 
-    def validate(self) -> None:
-        for name in ("epochs", "batch_size"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
-        for name in ("max_steps", "train_clutters"):
-            v = getattr(self, name)
-            if v is not None and (not isinstance(v, int) or v < 1):
-                raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {v!r}")
-        if self.lr is not None and not self.lr > 0:
-            raise ValueError(f"lr must be positive, got {self.lr!r}")
-        if not 0 <= self.val_fraction < 1:
-            raise ValueError(f"val-fraction must be in [0, 1), got {self.val_fraction!r}")
+    def __post_init__(self) -> None:
+        check_options(self)
         if self.schedule not in ("cosine", "constant"):
             raise ValueError(f"schedule must be 'cosine' or 'constant', got {self.schedule!r}")
-        if self.device != "cpu" and not self.device.startswith("cuda"):
-            raise ValueError(f"device must be 'cpu' or 'cuda', got {self.device!r}")
-        if self.device.startswith("cuda") and not torch.cuda.is_available():
-            raise ValueError(f"device {self.device!r}: this machine has no CUDA device (torch.cuda.is_available() is "
-                             "False); train with --device cpu")
 
 
 def _dist(device: str = "cpu") -> tuple[int, int]:
@@ -188,7 +184,6 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
           progress: bool = True, store: str | Path | None = None, resume: bool = False) -> dict:
     """Train ``arch`` on ``data`` (``NAME@VERSION``, a directory or a Dataset); the best epoch is
     written to the checkpoint folder ``out``. ``resume`` continues ``<out>.train/last``."""
-    cfg.validate()
     out = Path(out)
     state_dir = out.with_name(out.name + STATE_SUFFIX)
     rank, world = _dist(cfg.device)

@@ -8,7 +8,8 @@ import pytest
 from clutterbench.datagen.certify import CertifyConfig, certify, mutual_support_cycles
 from clutterbench.datagen.episode import Action, RetrievalEnv
 from clutterbench.datagen.pipeline import GenConfig, generate_stage
-from clutterbench.datagen.probe import hemisphere_directions, sweep
+from clutterbench.common.directions import hemisphere_directions
+from clutterbench.datagen.probe import sweep
 from clutterbench.datasets.reader import read_samples
 
 from scenes import book_tent, settled_spec, stack_of_boxes

@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from clutterbench.datagen.probe import hemisphere_directions, sweep
+from clutterbench.common.directions import hemisphere_directions
+from clutterbench.datagen.probe import sweep
 
 from scenes import board_bridging_two_boxes, book_leaning_on_box, plate_in_bowl, settled_spec, side_by_side
 

@@ -3,7 +3,8 @@
 import numpy as np
 
 from clutterbench.datagen.objects import ObjectSpec, build_geometry
-from clutterbench.datagen.probe import hemisphere_directions, probe, sweep
+from clutterbench.common.directions import hemisphere_directions
+from clutterbench.datagen.probe import probe, sweep
 from clutterbench.datagen.sim import Thresholds
 
 from scenes import box, settled_spec, stack_of_boxes

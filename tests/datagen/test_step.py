@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from clutterbench.datagen.episode import Action, RetrievalEnv
-from clutterbench.datagen.probe import best_index, direction_score, hemisphere_directions, probe, sweep
+from clutterbench.common.directions import hemisphere_directions
+from clutterbench.datagen.probe import best_index, direction_score, probe, sweep
 from clutterbench.datagen.sim import RULE1_PULL, PullConfig, Sim, Thresholds
 from clutterbench.datagen.step import pull_config, retrieve
 

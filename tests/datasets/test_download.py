@@ -1,6 +1,6 @@
 """Dataset downloads: verified, resumable, never leave a corrupt file under a final name.
 
-Real HTTP servers on 127.0.0.1 (``clutterbench.datasets.store.serve`` and subclasses of its handler that
+Real HTTP servers on 127.0.0.1 (``clutterbench.datasets.serve.serve`` and subclasses of its handler that
 drop connections, ignore ranges or tamper with bytes on the fly), real files, no mocks.
 """
 
@@ -26,13 +26,10 @@ import pytest
 
 from clutterbench.datasets.manifest import DatasetError, write_json_atomic
 from clutterbench.datasets.shards import ShardSetWriter, sha256_file
-from clutterbench.datasets.store import (
-    RangeRequestHandler,
-    default_store,
-    download_dataset,
-    manifest_sha256,
-    serve,
-)
+from clutterbench.datasets.download import download_dataset
+from clutterbench.datasets.manifest import manifest_sha256
+from clutterbench.datasets.registry import default_store
+from clutterbench.datasets.serve import RangeRequestHandler, serve
 
 NAME, VERSION = "toyset", "1.2.0"
 
@@ -432,6 +429,33 @@ def test_missing_dataset_is_a_clear_404(remote, start_server, tmp_path):
         download_dataset(base, NAME, "0.0.1", tmp_path / "store", progress=False)
     assert f"{base}/{NAME}/0.0.1/manifest.json" in str(err.value)
     assert not (tmp_path / "store").exists()
+
+
+class Busy(Recording):
+    """Answers ``503 Service Unavailable`` to the first ``server.busy`` requests, then serves normally."""
+
+    def do_GET(self) -> None:
+        with self.server.lock:
+            busy = self.server.busy > 0
+            self.server.busy -= 1
+            self.server.requests.append((urllib.parse.unquote(self.path), self.headers.get("Range")))
+        if busy:
+            self._plain(503, "Service Unavailable")
+            return
+        RangeRequestHandler.do_GET(self)
+
+
+def test_a_busy_server_is_retried_then_named(tiny, start_server, tmp_path):
+    srv, base = start_server(tiny.root, Busy)
+    srv.busy = 2
+    dest = download_dataset(base, NAME, VERSION, tmp_path / "store", progress=False, retries=2)
+    assert_complete(dest, tiny)
+    assert [p for p, _ in srv.requests[:3]] == [f"/{NAME}/{VERSION}/manifest.json"] * 3  # two 503s, then the answer
+    srv.busy = 10**6
+    with pytest.raises(DatasetError, match=r"after 2 retries: the server answered HTTP 503") as err:
+        download_dataset(base, NAME, VERSION, tmp_path / "store2", progress=False, retries=2)
+    assert f"{base}/{NAME}/{VERSION}/manifest.json" in str(err.value)
+    assert not (tmp_path / "store2" / NAME / VERSION / "manifest.json").exists()
 
 
 def test_unreachable_server_fails_after_retries(tmp_path):

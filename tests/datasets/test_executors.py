@@ -2,7 +2,8 @@
 
 import pytest
 
-from clutterbench.datagen.pipeline import generate_all, make_executor
+from clutterbench.common.executors import make_executor
+from clutterbench.datagen.pipeline import generate_all
 
 
 def test_ray_executor_same_bytes_as_local(tiny, tiny_cfg, tmp_path):
@@ -35,12 +36,13 @@ def test_evaluator_runs_episodes_on_ray_like_locally(tiny, tmp_path):
     """The evaluator's episode jobs on Ray give the same episodes as in-process (recordings travel back as bytes)."""
     import ray
 
-    from clutterbench.eval.runner import ChecksConfig, evaluate
+    from clutterbench.eval.runner import ChecksConfig, EvalConfig, evaluate
 
     kw = dict(progress=False, checks=ChecksConfig(relation_sources=1, direction_q=3))
-    local = evaluate(tiny["directions"], ["naive", "oracle-up"], tmp_path / "local", **kw)
+    local = evaluate(tiny["directions"], ["naive", "oracle-up"], tmp_path / "local", config=EvalConfig(**kw))
     try:
-        remote = evaluate(tiny["directions"], ["naive", "oracle-up"], tmp_path / "ray", executor="ray", workers=2, **kw)
+        remote = evaluate(tiny["directions"], ["naive", "oracle-up"], tmp_path / "ray",
+                          config=EvalConfig(executor="ray", workers=2, **kw))
     finally:
         ray.shutdown()
     assert _outcome(remote["records"]) == _outcome(local["records"])

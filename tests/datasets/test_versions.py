@@ -9,7 +9,7 @@ import pytest
 from clutterbench.cli import main
 from clutterbench.datasets.manifest import DatasetError, write_json_atomic
 from clutterbench.datasets.registry import committed, open_dataset, parse_ref
-from clutterbench.datasets.store import serve
+from clutterbench.datasets.serve import serve
 
 
 @pytest.fixture
@@ -145,8 +145,8 @@ def test_regenerate_from_a_manifest_byte_for_byte(tiny, tmp_path, capsys):
 def test_the_committed_registry_is_consistent(real_registry):
     """Every committed manifest reads with this format, names itself, and its lineage points at
     committed parents whose manifest bytes hash to what the child recorded."""
-    from clutterbench.datasets.manifest import load_manifest
-    from clutterbench.datasets.registry import committed_manifest_path, manifest_sha256
+    from clutterbench.datasets.manifest import load_manifest, manifest_sha256
+    from clutterbench.datasets.registry import committed_manifest_path
 
     names = committed()
     assert ("demo-dynamics", "0.1.0") in names

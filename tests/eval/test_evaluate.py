@@ -5,14 +5,14 @@ import json
 import numpy as np
 import pytest
 
-from clutterbench.eval.runner import evaluate
+from clutterbench.eval.runner import EvalConfig, evaluate
 from clutterbench.eval.methods import create_method, list_methods
 from clutterbench.eval.rerun_log import recording_entities
 
 
 def test_evaluate_two_methods_with_recordings_and_resume(tiny, tmp_path):
     out = tmp_path / "run"
-    r = evaluate(tiny["directions"], ["naive", "oracle-up"], out, progress=False)
+    r = evaluate(tiny["directions"], ["naive", "oracle-up"], out, config=EvalConfig(progress=False))
     assert set(r["metrics"]) == {"naive", "oracle-up"}
     rrds = sorted(out.glob("recordings/*/*.rrd"))
     assert len(rrds) == 2 and all(p.stat().st_size > 1000 for p in rrds)
@@ -35,7 +35,7 @@ def test_evaluate_two_methods_with_recordings_and_resume(tiny, tmp_path):
     assert res["config"]["methods"] == ["naive", "oracle-up"]
     # resume: finished episodes are read back, not rerun
     mtimes = {p: p.stat().st_mtime_ns for p in out.glob("episodes/*/*.json")}
-    evaluate(tiny["directions"], ["naive", "oracle-up"], out, progress=False)
+    evaluate(tiny["directions"], ["naive", "oracle-up"], out, config=EvalConfig(progress=False))
     assert {p: p.stat().st_mtime_ns for p in out.glob("episodes/*/*.json")} == mtimes
 
 
@@ -81,8 +81,8 @@ def test_a_certified_plan_longer_than_the_step_limit_gets_its_steps(tiny, tiny_s
     certs = generate_stage("certificates", GenConfig(certify_rollouts=60, split="test"), d.version, store, parents, progress=False)
     (cert,) = [r["json"] for r in read_samples(certs.shards("certificates", "test"))]
     assert cert["certified"] and cert["plan_length"] >= 2, cert
-    r = evaluate(f"{d.name}@{d.version}", ["oracle"], tmp_path / "run", cfg=EpisodeConfig(max_steps=1), store=store,
-                 progress=False, rerun=False)
+    r = evaluate(f"{d.name}@{d.version}", ["oracle"], tmp_path / "run",
+                 config=EvalConfig(episode=EpisodeConfig(max_steps=1), store=store, progress=False, rerun=False))
     (rec,) = r["records"]
     assert rec["certificate"]["plan_length"] == cert["plan_length"] and rec["max_steps"] == cert["plan_length"]
     assert rec["success"], "the oracle replays a safe plan within the certificate's length"
@@ -97,6 +97,7 @@ def test_a_certified_plan_longer_than_the_step_limit_gets_its_steps(tiny, tiny_s
     # and none of them certifies episodes that start otherwise: refused, nothing written
     with pytest.raises(ValueError, match=r"demo-certificates@0.2.0 certified episodes that settle 60 steps .* but these "
                                          r"episodes settle 30; regenerate the certificates"):
-        evaluate(f"{d.name}@{d.version}", ["oracle"], tmp_path / "run60", cfg=EpisodeConfig(settle_steps=30), store=store,
-                 progress=False, rerun=False, track="standard")
+        evaluate(f"{d.name}@{d.version}", ["oracle"], tmp_path / "run60",
+                 config=EvalConfig(episode=EpisodeConfig(settle_steps=30), store=store, progress=False, rerun=False,
+                                   track="standard"))
     assert not (tmp_path / "run60").exists()

@@ -2,6 +2,7 @@
 gripper executes real grasps in the live scene; scenario runs write tables, CSV and charts."""
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -13,7 +14,8 @@ from clutterbench.datagen.episode import Action, EpisodeConfig, RetrievalEnv
 from clutterbench.eval.grasping import TopGrasp
 from clutterbench.eval.methods import PAPER_METHODS, create_method, method_needs, register_method
 from clutterbench.eval.rerun_log import recording_entities
-from clutterbench.eval.runner import ChecksConfig, _load_model, evaluate, evaluate_scenarios, resolve_checkpoints, run_episode
+from clutterbench.eval.runner import (ChecksConfig, EvalConfig, _load_model, evaluate, evaluate_scenarios, resolve_checkpoints,
+                                     run_episode)
 
 from scenes import settled_spec, stack_of_boxes
 
@@ -117,8 +119,8 @@ def test_gripper_episode_with_affordance_grasps_is_recorded(zoo_models, tiny, tm
     refs, _ = zoo_models
     out = tmp_path / "grip"
     cfg = EpisodeConfig(execution="gripper", max_steps=3)
-    r = evaluate(tiny["directions"], ["oracle-up"], out, cfg=cfg, checkpoints={"affordance": refs["affordance"]},
-                 progress=False, checks=ChecksConfig(relation_sources=1, direction_q=3))
+    r = evaluate(tiny["directions"], ["oracle-up"], out, checkpoints={"affordance": refs["affordance"]},
+                 config=EvalConfig(episode=cfg, progress=False, checks=ChecksConfig(relation_sources=1, direction_q=3)))
     rec = r["records"][0]
     assert r["config"]["grasp_planner"] == "affordance" and rec["grasp_planner"] == "affordance"
     assert all(s["grasp"] is not None and "reason" in s["grasp"] for s in rec["step_records"])
@@ -131,8 +133,8 @@ def test_scenario_run_writes_tables_csv_charts_and_resumes(zoo_models, tiny_stor
     refs, _ = zoo_models
     out = tmp_path / "run"
     methods = ["naive", "ours", "oracle"]
-    kw = dict(store=tiny_store, progress=False, checks=ChecksConfig(relation_sources=1, direction_q=3), workers=2,
-              checkpoint_overrides={a: refs[a] for a in method_needs(methods)})
+    config = EvalConfig(store=tiny_store, progress=False, checks=ChecksConfig(relation_sources=1, direction_q=3), workers=2)
+    kw = dict(checkpoint_overrides={a: refs[a] for a in method_needs(methods)}, config=config)
     r = evaluate_scenarios(["demo"], methods, out, **kw)
     md = (out / "results.md").read_text()
     assert "### demo (demo-directions@0.1.0, 1 test clutters)" in md and "| ours |" in md and "relation success" in md
@@ -150,7 +152,8 @@ def test_scenario_run_writes_tables_csv_charts_and_resumes(zoo_models, tiny_stor
     evaluate_scenarios(["demo"], methods, out, **kw)
     assert {p: p.stat().st_mtime_ns for p in out.glob("demo/episodes/*/*.json")} == mtimes
     with pytest.raises(ValueError, match="made from a different checks"):
-        evaluate_scenarios(["demo"], methods, out, **{**kw, "checks": ChecksConfig(relation_sources=2, direction_q=3)})
+        evaluate_scenarios(["demo"], methods, out, **{**kw, "config": dataclasses.replace(
+            config, checks=ChecksConfig(relation_sources=2, direction_q=3))})
     # the report reads the run folder: CIs, paired differences, the paper's tables, the failure attribution
     from clutterbench.cli import main
 
@@ -231,8 +234,8 @@ def test_an_unseen_target_and_a_raising_method_end_their_episode_only(zoo_models
 
     register_method("broken", group="diagnostic")(lambda models, solver: Broken())
     try:
-        r = evaluate_spec(spec, 2, ["broken", "naive"], tmp_path / "run", progress=False, rerun=False,
-                          checks=ChecksConfig(relation_sources=0, direction_q=0))
+        r = evaluate_spec(spec, 2, ["broken", "naive"], tmp_path / "run",
+                          config=EvalConfig(progress=False, rerun=False, checks=ChecksConfig(relation_sources=0, direction_q=0)))
         from clutterbench.cli import main
 
         code = main(["eval", "--spec", "examples/cube-under-tray.json", "--target", "2", "--methods", "broken,naive",
@@ -248,7 +251,7 @@ def test_an_unseen_target_and_a_raising_method_end_their_episode_only(zoo_models
     assert (tmp_path / "cli" / "episodes" / "naive" / "cube-under-tray.json").is_file()
     # every registered method ends the unseen-target episode as a failure with a reason, none raises
     every = [m for m in M.list_methods() if all(a in models for a in M.METHODS[m].needs)]
-    r = evaluate_spec(spec, 0, every, tmp_path / "all", progress=False, rerun=False, checkpoints=zoo_models[0],
-                      checks=ChecksConfig(relation_sources=0, direction_q=0))
+    r = evaluate_spec(spec, 0, every, tmp_path / "all", checkpoints=zoo_models[0],
+                      config=EvalConfig(progress=False, rerun=False, checks=ChecksConfig(relation_sources=0, direction_q=0)))
     assert len(every) >= 13 and r["errors"] == []
     assert all(x["success"] or x["failure"] for x in r["records"])

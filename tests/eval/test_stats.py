@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from clutterbench.eval.report import build_report, markdown, write_report
-from clutterbench.eval.stats import bootstrap_mean, mcnemar_exact, paired
+from clutterbench.common.stats import bootstrap_mean, mcnemar_exact, paired
 
 
 def test_bootstrap_interval_covers_the_mean_and_is_seeded():

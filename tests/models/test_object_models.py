@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 from dataclasses import asdict
 
-import clutterbench.models._zoo_models  # noqa: F401  registers the three architectures
 import pytest
 import torch
 import torch.nn.functional as F

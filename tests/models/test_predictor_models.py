@@ -8,10 +8,7 @@ import math
 
 import pytest
 import torch
-from clutterbench.models import (
-    _policy_models,  # noqa: F401  (registers the three architectures)
-    create_model,
-)
+from clutterbench.models import create_model
 from clutterbench.models.affordance import (
     Affordance,
     combine_affordance,
@@ -82,7 +79,7 @@ def make_scene(b: int = 2, n_points: int = 64, n_objects: int = 4, seed: int = 0
 
 
 def hemisphere(q: int) -> torch.Tensor:
-    from clutterbench.datagen.probe import hemisphere_directions
+    from clutterbench.common.directions import hemisphere_directions
 
     return torch.as_tensor(hemisphere_directions(q), dtype=torch.float32)
 
@@ -256,7 +253,7 @@ def test_direction_listwise_score_loss_ranks_and_grid_candidates_are_scored():
         pred = model.score(batch["points"], batch["mask"], batch["directions"])
     assert torch.equal(pred.argmax(1), batch["scores"].argmax(1))
     # the choice is among the proposals and the 9 grid directions, as if they were passed as extra
-    from clutterbench.datagen.probe import hemisphere_directions
+    from clutterbench.common.directions import hemisphere_directions
 
     grid = torch.from_numpy(hemisphere_directions(9)).float()
     torch.manual_seed(0)
@@ -273,7 +270,7 @@ def test_direction_listwise_score_loss_ranks_and_grid_candidates_are_scored():
 def _blocked_scenes(b: int, g: torch.Generator):
     """A target blob at the origin and a blocker blob 6 cm away at a random azimuth; of 9 hemisphere
     directions those pointing at the blocker score low, the rest high."""
-    from clutterbench.datagen.probe import hemisphere_directions
+    from clutterbench.common.directions import hemisphere_directions
 
     dirs = torch.from_numpy(hemisphere_directions(9)).float()
     az = torch.rand(b, generator=g) * 2 * math.pi

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from clutterbench.cli import main
-from clutterbench.datasets.store import serve
+from clutterbench.datasets.serve import serve
 from clutterbench.zoo import hub
 from clutterbench.zoo.checkpoint import CheckpointError, load_checkpoint
 from clutterbench.zoo.train import TrainConfig, train

@@ -203,7 +203,7 @@ def test_relation_metrics_interval_is_over_clutters():
 
 
 def test_cluster_bootstrap_resamples_whole_groups():
-    from clutterbench.eval.stats import bootstrap_mean, cluster_bootstrap
+    from clutterbench.common.stats import bootstrap_mean, cluster_bootstrap
 
     # two clutters, one all right and one all wrong: per-sample resampling is falsely narrow
     v, g = [1] * 50 + [0] * 50, ["a"] * 50 + ["b"] * 50
