@@ -6,29 +6,12 @@
 >>> model = create_model("ldp-particle", num_particles=128)  # doctest: +SKIP
 """
 
-from .registry import (
-    UnknownModelError,
-    create_model,
-    get_config_class,
-    get_model_config,
-    is_model,
-    list_models,
-    register_model,
-    split_model_name,
-)
+from . import registry
+from .registry import *  # noqa: F401,F403  (the public API: create_model, list_models, register_model, ...)
 
 # Every architecture module registers itself with @register_model when imported: the paper's LDP, its
 # object-level ablation (w/o PR), the all-pairs ablation (w/o RB), the RD-GNN and SafePicking baselines,
 # and the direction and affordance predictors.
 from . import affordance, allpairs, direction, ldp, ldp_object, rd_gnn, safepicking  # noqa: E402,F401  isort: skip
 
-__all__ = [
-    "UnknownModelError",
-    "create_model",
-    "get_config_class",
-    "get_model_config",
-    "is_model",
-    "list_models",
-    "register_model",
-    "split_model_name",
-]
+__all__ = [n for n in registry.__all__ if n != "ModelEntry"]

@@ -227,10 +227,7 @@ class Affordance(nn.Module):
     def __init__(self, config: AffordanceConfig | None = None) -> None:
         super().__init__()
         self.config = config = config if config is not None else AffordanceConfig()
-        self.backbone = PointNet2Seg(
-            in_channels=1, sa_centers=config.sa_centers, sa_radii=config.sa_radii, sa_neighbors=config.sa_neighbors,
-            sa_mlps=config.sa_mlps, global_mlp=config.global_mlp, fp_mlps=config.fp_mlps, norm=config.norm,
-        )
+        self.backbone = PointNet2Seg.from_config(config, 1)
         width = self.backbone.out_channels
         self.m1 = mlp(width, config.m1_hidden, 1)
         self.m2 = mlp(width, config.m2_hidden, 1)

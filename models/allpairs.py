@@ -34,8 +34,8 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .layers import coerce_fields, mlp
-from .ldp import DynamicsPredictor
-from .pointnet2 import GROUPINGS, NORMS, PointNet2Seg
+from .ldp import PAIR_TUPLE_FIELDS, DynamicsPredictor
+from .pointnet2 import PointNet2Seg, check_pair_config
 from .registry import register_model
 
 __all__ = ["IN_CHANNELS", "AllPairs", "AllPairsConfig", "allpairs"]
@@ -86,30 +86,10 @@ class AllPairsConfig:
     grouping: str = "nearest"
 
     def __post_init__(self) -> None:
-        coerce_fields(self, [
-            ("sa_centers", 1),
-            ("sa_radii", 1),
-            ("sa_neighbors", 1),
-            ("sa_mlps", 2),
-            ("global_mlp", 1),
-            ("fp_mlps", 2),
-            ("head_hidden", 1),
-        ])
-        n = len(self.sa_centers)
-        if not (n == len(self.sa_radii) == len(self.sa_neighbors) == len(self.sa_mlps)) or n == 0:
-            raise ValueError("sa_centers, sa_radii, sa_neighbors and sa_mlps must have the same non-zero length")
-        if len(self.fp_mlps) != n + 1:
-            raise ValueError(f"fp_mlps needs len(sa_centers) + 1 = {n + 1} entries, got {len(self.fp_mlps)}")
-        if self.num_particles < 1:
-            raise ValueError(f"num_particles must be positive, got {self.num_particles}")
+        coerce_fields(self, PAIR_TUPLE_FIELDS)
+        check_pair_config(self)
         if not (self.offset_scale > 0 and self.length_scale > 0):
             raise ValueError(f"offset_scale and length_scale must be positive (metres), got {self.offset_scale}, {self.length_scale}")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
-        if self.grouping not in GROUPINGS:
-            raise ValueError(f"grouping must be one of {', '.join(GROUPINGS)}, got {self.grouping!r}")
-        if self.norm not in NORMS:
-            raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
 
 
 class AllPairs(DynamicsPredictor):
@@ -131,17 +111,7 @@ class AllPairs(DynamicsPredictor):
     def __init__(self, config: AllPairsConfig | None = None) -> None:
         super().__init__()
         self.config = config = config if config is not None else AllPairsConfig()
-        self.backbone = PointNet2Seg(
-            in_channels=IN_CHANNELS,
-            sa_centers=config.sa_centers,
-            sa_radii=config.sa_radii,
-            sa_neighbors=config.sa_neighbors,
-            sa_mlps=config.sa_mlps,
-            global_mlp=config.global_mlp,
-            fp_mlps=config.fp_mlps,
-            norm=config.norm,
-            grouping=config.grouping,
-        )
+        self.backbone = PointNet2Seg.from_config(config, IN_CHANNELS)
         self.head = mlp(self.backbone.out_channels, config.head_hidden, 1, config.dropout)
 
     def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:

@@ -275,18 +275,11 @@ class DirectionCVAE(nn.Module):
     def __init__(self, config: DirectionCVAEConfig | None = None) -> None:
         super().__init__()
         self.config = config = config if config is not None else DirectionCVAEConfig()
-        self.scene_encoder = PointNet2Cls(
-            in_channels=1, sa_centers=config.sa_centers, sa_radii=config.sa_radii,
-            sa_neighbors=config.sa_neighbors, sa_mlps=config.sa_mlps, global_mlp=config.global_mlp, norm=config.norm,
-        )
+        self.scene_encoder = PointNet2Cls.from_config(config, 1)
         self.cond_dim = self.scene_encoder.out_channels
         self.object_encoder: PointNet2Cls | None = None
         if config.object_points:
-            self.object_encoder = PointNet2Cls(
-                in_channels=0, sa_centers=config.object_sa_centers, sa_radii=config.object_sa_radii,
-                sa_neighbors=config.object_sa_neighbors, sa_mlps=config.object_sa_mlps,
-                global_mlp=config.object_global_mlp, norm=config.norm,
-            )
+            self.object_encoder = PointNet2Cls.from_config(config, 0, prefix="object_")
             self.cond_dim += self.object_encoder.out_channels
         self.encoder = mlp(3 + self.cond_dim, config.encoder_hidden, 2 * config.latent_dim)
         self.decoder = mlp(config.latent_dim + self.cond_dim, config.decoder_hidden, 3)

@@ -20,13 +20,16 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .layers import coerce_fields, mlp
-from .pointnet2 import GROUPINGS, NORMS, PointNet2Seg, farthest_point_sample, index_points
+from .pointnet2 import PointNet2Seg, check_pair_config, farthest_point_sample, index_points
 from .registry import register_model
 
 __all__ = ["DynamicsPredictor", "LDPParticle", "LDPParticleConfig", "ldp_loss", "ldp_particle"]
 
 # direction (3) + one-hot source flag (is O_i, is O_j)
 IN_CHANNELS = 5
+# the list-valued fields of the pair models' configs, with their nesting depth (JSON gives lists back)
+PAIR_TUPLE_FIELDS = (("sa_centers", 1), ("sa_radii", 1), ("sa_neighbors", 1), ("sa_mlps", 2), ("global_mlp", 1),
+                     ("fp_mlps", 2), ("head_hidden", 1))
 
 
 @dataclass(frozen=True)
@@ -70,28 +73,8 @@ class LDPParticleConfig:
 
     def __post_init__(self) -> None:
         # frozen=True forbids normal assignment; coercion happens once, here.
-        coerce_fields(self, [
-            ("sa_centers", 1),
-            ("sa_radii", 1),
-            ("sa_neighbors", 1),
-            ("sa_mlps", 2),
-            ("global_mlp", 1),
-            ("fp_mlps", 2),
-            ("head_hidden", 1),
-        ])
-        n = len(self.sa_centers)
-        if not (n == len(self.sa_radii) == len(self.sa_neighbors) == len(self.sa_mlps)) or n == 0:
-            raise ValueError("sa_centers, sa_radii, sa_neighbors and sa_mlps must have the same non-zero length")
-        if len(self.fp_mlps) != n + 1:
-            raise ValueError(f"fp_mlps needs len(sa_centers) + 1 = {n + 1} entries, got {len(self.fp_mlps)}")
-        if self.num_particles < 1:
-            raise ValueError(f"num_particles must be positive, got {self.num_particles}")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
-        if self.grouping not in GROUPINGS:
-            raise ValueError(f"grouping must be one of {', '.join(GROUPINGS)}, got {self.grouping!r}")
-        if self.norm not in NORMS:
-            raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
+        coerce_fields(self, PAIR_TUPLE_FIELDS)
+        check_pair_config(self)
 
 
 def ldp_loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
@@ -171,17 +154,7 @@ class LDPParticle(DynamicsPredictor):
     def __init__(self, config: LDPParticleConfig | None = None) -> None:
         super().__init__()
         self.config = config = config if config is not None else LDPParticleConfig()
-        self.backbone = PointNet2Seg(
-            in_channels=IN_CHANNELS,
-            sa_centers=config.sa_centers,
-            sa_radii=config.sa_radii,
-            sa_neighbors=config.sa_neighbors,
-            sa_mlps=config.sa_mlps,
-            global_mlp=config.global_mlp,
-            fp_mlps=config.fp_mlps,
-            norm=config.norm,
-            grouping=config.grouping,
-        )
+        self.backbone = PointNet2Seg.from_config(config, IN_CHANNELS)
         self.head = mlp(self.backbone.out_channels, config.head_hidden, 1, config.dropout)
 
     def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:

@@ -182,6 +182,23 @@ def check_set_abstraction(prefix: str, centers, radii, neighbors, mlps, global_m
         raise ValueError(f"{prefix}sa_mlps entries and {prefix}global_mlp must be non-empty, got {mlps}, {global_mlp}")
 
 
+def check_pair_config(config) -> None:
+    """Validate what the pair models' configs (``ldp-particle``, ``allpairs``) share: the segmentation
+    backbone's levels, the head's dropout and the particle count."""
+    check_set_abstraction("", config.sa_centers, config.sa_radii, config.sa_neighbors, config.sa_mlps, config.global_mlp)
+    n = len(config.sa_centers)
+    if len(config.fp_mlps) != n + 1:
+        raise ValueError(f"fp_mlps needs len(sa_centers) + 1 = {n + 1} entries, got {len(config.fp_mlps)}")
+    if config.num_particles < 1:
+        raise ValueError(f"num_particles must be positive, got {config.num_particles}")
+    if not 0.0 <= config.dropout < 1.0:
+        raise ValueError(f"dropout must be in [0, 1), got {config.dropout}")
+    if config.grouping not in GROUPINGS:
+        raise ValueError(f"grouping must be one of {', '.join(GROUPINGS)}, got {config.grouping!r}")
+    if config.norm not in NORMS:
+        raise ValueError(f"norm must be one of {NORMS}, got {config.norm!r}")
+
+
 def shared_mlp(channels: Sequence[int], norm: str = "layer") -> nn.Sequential:
     """Per-point MLP applied on the last (channel) dimension.
 
@@ -400,6 +417,18 @@ class PointNet2Encoder(nn.Module):
         return levels
 
 
+def _spec(config, prefix: str, fp: bool) -> dict:
+    """The backbone arguments a model config holds, as ``{prefix}sa_centers`` ... (``grouping`` and the
+    FP levels only where the config has them)."""
+    out = {k: getattr(config, prefix + k) for k in ("sa_centers", "sa_radii", "sa_neighbors", "sa_mlps", "global_mlp")}
+    out["norm"] = config.norm
+    if hasattr(config, "grouping"):
+        out["grouping"] = config.grouping
+    if fp:
+        out["fp_mlps"] = getattr(config, prefix + "fp_mlps")
+    return out
+
+
 class PointNet2Seg(nn.Module):
     """Segmentation-style PointNet++: per-point features for every input point.
 
@@ -442,6 +471,11 @@ class PointNet2Seg(nn.Module):
         self.in_channels = self.encoder.in_channels
         self.out_channels = coarse_ch
 
+    @classmethod
+    def from_config(cls, config, in_channels: int, prefix: str = "") -> "PointNet2Seg":
+        """The backbone a model config describes (its ``{prefix}sa_*``, ``global_mlp``, ``fp_mlps`` fields)."""
+        return cls(in_channels, **_spec(config, prefix, fp=True))
+
     def forward(self, xyz: Tensor, feats: Tensor | None = None) -> Tensor:
         levels = self.encoder(xyz, feats)
         coarse_xyz, h = levels[-1]
@@ -475,6 +509,11 @@ class PointNet2Cls(nn.Module):
         self.encoder = PointNet2Encoder(in_channels, sa_centers, sa_radii, sa_neighbors, sa_mlps, global_mlp, norm, grouping)
         self.in_channels = self.encoder.in_channels
         self.out_channels = self.encoder.out_channels
+
+    @classmethod
+    def from_config(cls, config, in_channels: int, prefix: str = "") -> "PointNet2Cls":
+        """The encoder a model config describes (its ``{prefix}sa_*`` and ``{prefix}global_mlp`` fields)."""
+        return cls(in_channels, **_spec(config, prefix, fp=False))
 
     def forward(self, xyz: Tensor, feats: Tensor | None = None) -> Tensor:
         return self.encoder(xyz, feats)[-1][1].squeeze(1)

@@ -60,6 +60,18 @@ def is_validation_clutter(clutter_key: str, fraction: float) -> bool:
     return h % 10_000 < round(fraction * 10_000)
 
 
+def _loss_batches(task, model, data: dict, parts: dict, size: int = 32):
+    """Yield ``(indices, batch)`` over ``data`` in order, adding each batch's loss terms (times its
+    size) to ``parts[name]``."""
+    for start in range(0, task.size(data), size):
+        idx = np.arange(start, min(start + size, task.size(data)))
+        b = task.batch(data, idx)
+        _, p = model.loss(b)
+        for name, v in p.items():
+            parts.setdefault(name, []).append(float(v) * len(idx))
+        yield idx, b
+
+
 class TaskLoss(torch.nn.Module):
     """``forward(batch) -> loss`` around a model, so that DDP wraps the whole loss computation."""
 
@@ -305,12 +317,7 @@ class DirectionTask(_SceneTask):
     def evaluate(self, model, data: dict, k: int = 16) -> dict:
         parts, l1, ok = {}, [], []
         torch.manual_seed(0)
-        for s in range(0, self.size(data), 32):
-            idx = np.arange(s, min(s + 32, self.size(data)))
-            b = self.batch(data, idx)
-            _, p = model.loss(b)
-            for name, v in p.items():
-                parts.setdefault(name, []).append(float(v) * len(idx))
+        for idx, b in _loss_batches(self, model, data, parts):
             pred = model.score(b["points"], b["mask"], b["directions"])
             l1.append(torch.abs(pred - b["scores"]).mean(1).cpu().numpy())
             chosen = model.select(b["points"], b["mask"], k)
@@ -363,12 +370,7 @@ class AffordanceTask(_SceneTask):
     @torch.no_grad()
     def evaluate(self, model, data: dict) -> dict:
         parts, probs = {}, []
-        for s in range(0, self.size(data), 32):
-            idx = np.arange(s, min(s + 32, self.size(data)))
-            b = self.batch(data, idx)
-            _, p = model.loss(b)
-            for name, v in p.items():
-                parts.setdefault(name, []).append(float(v) * len(idx))
+        for idx, b in _loss_batches(self, model, data, parts):
             probs.append(model.score_grasps(b["points"], b["mask"], b["point"], b["rotation"][:, None]).reshape(-1).cpu().numpy())
         n = max(1, self.size(data))
         out = {name: sum(v) / n for name, v in parts.items()}
