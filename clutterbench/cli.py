@@ -692,7 +692,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-affordance", action="store_true", help="gripper execution with the top-down heuristic grasp")
     add_options(e, EpisodeConfig, ["observation"])
     add_options(e, ChecksConfig)
-    add_options(e, SolverConfig, ["threshold"])
+    add_options(e, SolverConfig, ["relation_threshold"])
     add_options(e, EvalConfig, ["workers", "executor"])
     e.add_argument("--no-rerun", action="store_true", help="do not write .rrd recordings")
     e.add_argument("--quiet", action="store_true", help="no progress bars")

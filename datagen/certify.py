@@ -34,7 +34,7 @@ import numpy as np
 from .clutter import ClutterSpec
 from .episode import Action, EpisodeConfig, RetrievalEnv
 from .probe import direction_rank, probe, transitive_closure
-from .sim import Thresholds
+from .sim import MovementThresholds
 
 TRACKS = ("standard", "hard")
 
@@ -71,7 +71,7 @@ class _Search:
         self.spec, self.target, self.episode, self.cfg, self.seed = spec, int(target), episode, cfg, int(seed)
         self.support = np.asarray(support, bool)
         self.dirs = np.asarray(directions, np.float64)
-        self.th: Thresholds = episode.thresholds
+        self.th: MovementThresholds = episode.thresholds
         self.n = len(self.support)
         self.needed = transitive_closure(self.support)[self.target]  # objects that must go before the target
         # each object's probe directions in the sweep's order (fewest moved, then least disturbance)

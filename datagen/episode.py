@@ -12,7 +12,7 @@ from .clutter import ClutterSpec
 from .gripper import GraspConfig, execute_grasp, pregrasp_in_collision
 from .observe import BACKENDS, Camera, Observation, adjacency, observe
 from .probe import ProbeResult, probe
-from .sim import FALLEN_Z, PullConfig, Sim, Thresholds
+from .sim import FALLEN_Z, PullConfig, Sim, MovementThresholds
 from .step import retrieve, settle_after
 
 EXECUTIONS = ("kinematic", "gripper")
@@ -59,7 +59,7 @@ class EpisodeConfig:
     depth_noise: float = 0.0  # m
     views: int = 1
     pull: PullConfig = PullConfig()
-    thresholds: Thresholds = Thresholds()
+    thresholds: MovementThresholds = MovementThresholds()
     camera: Camera = Camera()
     fresh_steps: bool = True
 

@@ -16,7 +16,7 @@ import sapien.physx as physx
 from transforms3d.euler import mat2euler
 
 from .objects import ObjectGeometry
-from .sim import PullConfig, Sim, Thresholds, pose_change
+from .sim import PullConfig, Sim, MovementThresholds, pose_change
 
 PALM_HALF = (0.012, 0.045, 0.01)  # m
 FINGER_HALF = (0.01, 0.006, 0.025)
@@ -207,7 +207,7 @@ def pregrasp_in_collision(geoms: list[ObjectGeometry], poses: np.ndarray, presen
 
 def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, point: np.ndarray, rot: np.ndarray,
                   direction: np.ndarray = np.array([0.0, 0.0, 1.0]), cfg: GraspConfig = GraspConfig(),
-                  th: Thresholds = Thresholds(), opening: float = MAX_OPENING) -> GraspResult:
+                  th: MovementThresholds = MovementThresholds(), opening: float = MAX_OPENING) -> GraspResult:
     """Approach along rot's z axis to ``point`` on object ``obj`` with the fingers ``opening`` apart
     (see :func:`pre_opening`), close, retrieve along ``direction``, in a scene rebuilt from ``poses``
     (every object present: the grasps stage rolls grasps out on whole piles)."""

@@ -27,7 +27,7 @@ import trimesh
 from .objects import ObjectGeometry
 
 MESH_SUFFIXES = (".obj", ".glb", ".gltf", ".ply")
-COACD_THRESHOLD = 0.05
+COACD_CONCAVITY = 0.05  # CoACD's concavity threshold
 CONVEX_TOLERANCE = 0.02
 
 
@@ -109,7 +109,7 @@ def normalise(mesh: trimesh.Trimesh, size: float) -> trimesh.Trimesh:
     return m
 
 
-def convex_parts(mesh: trimesh.Trimesh, threshold: float = COACD_THRESHOLD) -> list[np.ndarray]:
+def convex_parts(mesh: trimesh.Trimesh, concavity: float = COACD_CONCAVITY) -> list[np.ndarray]:
     """Convex decomposition of a watertight mesh, cached by mesh hash (vertex arrays per part)."""
     hull = mesh.convex_hull
     if mesh.volume >= (1 - CONVEX_TOLERANCE) * hull.volume:
@@ -117,7 +117,7 @@ def convex_parts(mesh: trimesh.Trimesh, threshold: float = COACD_THRESHOLD) -> l
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(mesh.vertices, np.float64).tobytes())
     h.update(np.ascontiguousarray(mesh.faces, np.int64).tobytes())
-    h.update(f"coacd-1.0.14:{threshold}:seed0".encode())
+    h.update(f"coacd-1.0.14:{concavity}:seed0".encode())
     path = cache_dir() / f"{h.hexdigest()[:24]}.npz"
     if path.is_file():
         with np.load(path) as z:
@@ -125,7 +125,7 @@ def convex_parts(mesh: trimesh.Trimesh, threshold: float = COACD_THRESHOLD) -> l
     import coacd
 
     coacd.set_log_level("error")
-    parts = [np.asarray(v, np.float64) for v, _ in coacd.run_coacd(coacd.Mesh(mesh.vertices, mesh.faces), threshold=threshold, seed=0)]
+    parts = [np.asarray(v, np.float64) for v, _ in coacd.run_coacd(coacd.Mesh(mesh.vertices, mesh.faces), threshold=concavity, seed=0)]
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".partial.npz")
     np.savez(tmp, **{f"p{i}": p for i, p in enumerate(parts)})

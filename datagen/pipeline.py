@@ -62,7 +62,7 @@ from ..datasets.shards import ShardSetWriter, encode_tar
 from .clutter import SCENARIOS, ClutterSpec, UnstableClutter, generate_clutter, get_scenario
 from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe, visible_points
 from .probe import choose_target, graph_hops, longest_chain, null_probe, sweep, transitive_closure
-from .sim import Sim, Thresholds
+from .sim import Sim, MovementThresholds
 from .step import LABEL_RULE, LABEL_RULES, pull_config
 
 SPLIT_OFFSET = {"train": 0, "test": 500_000}
@@ -206,7 +206,7 @@ def clutters_unit(cfg: GenConfig, seed: int) -> dict:
         return {"status": "rejected", "reason": str(e)}
     geoms = spec.geometries()
     n = len(geoms)
-    th, pull = Thresholds(), pull_config(cfg.labels)
+    th, pull = MovementThresholds(), pull_config(cfg.labels)
     # Noise floor: two null rollouts per clutter (an object held still for a pull's length). Holding
     # an object makes it immovable, and in rare piles that alone topples a neighbour; such a pile's
     # labels would not be about retrieval, so it is rejected.
@@ -244,7 +244,7 @@ def directions_unit(cfg: GenConfig, clutter: dict) -> dict:
     seed, n, key = meta["seed"], meta["n"], clutter["__key__"]
     geoms = spec.geometries()
     dirs = hemisphere_directions(cfg.directions)
-    sw = sweep(geoms, spec.poses, dirs, Thresholds(), pull_config(cfg.labels), rule=cfg.labels)
+    sw = sweep(geoms, spec.poses, dirs, MovementThresholds(), pull_config(cfg.labels), rule=cfg.labels)
     support = sw.support_graph()
     visible = np.zeros(n, bool)
     visible[meta["visible"]] = True
@@ -329,7 +329,7 @@ def grasps_unit(cfg: GenConfig, clutter: dict) -> dict:
     spec = ClutterSpec.from_json(meta["clutter"])
     geoms = spec.geometries()
     obs = Observation(clutter["points.npy"], clutter["labels.npy"])
-    th = Thresholds()
+    th = MovementThresholds()
     rng = np.random.default_rng([seed, 7])
     recs = []
     for i in meta["visible"]:
@@ -643,7 +643,7 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
         os.replace(shard_dir / s.file, out / s.file)
     manifest = {"format_version": dataset_format(stage, cfg), "name": name, "version": version, "kind": stage, "scenario": cfg.scenario,
                 "generator": generator, "lineage": lineage, "code_version": __version__, "sapien_version": _sapien_version(),
-                "thresholds": dataclasses.asdict(Thresholds()), "pull": pull_config(cfg.labels).to_json(),
+                "thresholds": dataclasses.asdict(MovementThresholds()), "pull": pull_config(cfg.labels).to_json(),
                 "splits": splits, "shards": [s.to_json() for s in shards]}
     if stage == "clutters":
         manifest["camera"] = dataclasses.asdict(Camera())

@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 
 from .objects import ObjectGeometry
-from .sim import PullConfig, Sim, Thresholds, pose_change
+from .sim import PullConfig, Sim, MovementThresholds, pose_change
 from .step import LABEL_RULE, retrieve
 
 SCORE_SCALE = 0.05  # m of summed displacement at which the direction score falls to 1/e
@@ -55,7 +55,7 @@ def null_probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, pull: Pul
     return ProbeResult(dt, dr)
 
 
-def disturbance(translation: np.ndarray, th: Thresholds, rotation: np.ndarray | None = None) -> np.ndarray:
+def disturbance(translation: np.ndarray, th: MovementThresholds, rotation: np.ndarray | None = None) -> np.ndarray:
     """-log of the direction score: summed translation above the noise floor / 5 cm + summed
     rotation above the rotation floor / 30 deg. translation, rotation: (..., n) (m, rad)."""
     excess = np.clip(np.asarray(translation) - th.floor, 0.0, None).sum(-1) / SCORE_SCALE
@@ -64,18 +64,18 @@ def disturbance(translation: np.ndarray, th: Thresholds, rotation: np.ndarray | 
     return excess
 
 
-def direction_score(translation: np.ndarray, th: Thresholds, rotation: np.ndarray | None = None) -> np.ndarray:
+def direction_score(translation: np.ndarray, th: MovementThresholds, rotation: np.ndarray | None = None) -> np.ndarray:
     """Score in (0, 1], higher is safer: exp(-disturbance)."""
     return np.exp(-disturbance(translation, th, rotation))
 
 
-def direction_rank(translation: np.ndarray, rotation: np.ndarray, th: Thresholds) -> tuple[np.ndarray, np.ndarray]:
+def direction_rank(translation: np.ndarray, rotation: np.ndarray, th: MovementThresholds) -> tuple[np.ndarray, np.ndarray]:
     """The order of directions (label rule 2): (objects moved, disturbance), lower is better, compared
     lexicographically, so one object moved a lot beats two moved a little. (..., n) -> (...), (...)."""
     return th.moved(translation, rotation).sum(-1), disturbance(translation, th, rotation)
 
 
-def best_index(translation: np.ndarray, rotation: np.ndarray, th: Thresholds, rule: int = LABEL_RULE) -> np.ndarray:
+def best_index(translation: np.ndarray, rotation: np.ndarray, th: MovementThresholds, rule: int = LABEL_RULE) -> np.ndarray:
     """Index of the best direction along the second-to-last axis of (..., q, n) changes; ties go to
     the first direction ("up"). Rule 1 took the highest score; rule 2 ranks by :func:`direction_rank`."""
     if rule == 1:
@@ -93,7 +93,7 @@ class SweepResult:
     directions: np.ndarray  # (q,3)
     translation: np.ndarray
     rotation: np.ndarray
-    thresholds: Thresholds
+    thresholds: MovementThresholds
     rule: int = LABEL_RULE
 
     @property
@@ -117,7 +117,7 @@ class SweepResult:
 
 
 def sweep(geoms: list[ObjectGeometry], poses: np.ndarray, directions: np.ndarray,
-          th: Thresholds = Thresholds(), pull: PullConfig = PullConfig(), progress=None, rule: int = LABEL_RULE) -> SweepResult:
+          th: MovementThresholds = MovementThresholds(), pull: PullConfig = PullConfig(), progress=None, rule: int = LABEL_RULE) -> SweepResult:
     n, q = len(geoms), len(directions)
     tr = np.zeros((n, q, n))
     ro = np.zeros((n, q, n))

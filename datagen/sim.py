@@ -76,8 +76,8 @@ RULE1_PULL = PullConfig(settle=0, max_distance=0.20)
 
 
 @dataclasses.dataclass(frozen=True)
-class Thresholds:
-    """An object 'moved' when it translated more than ``translation`` m or rotated more than
+class MovementThresholds:
+    """When an object counts as moved (every label, check and success): an object 'moved' when it translated more than ``translation`` m or rotated more than
     ``rotation`` rad. ``floor`` m and ``rotation_floor`` rad bound the null-rollout noise: smaller
     changes count as 0 in accumulated displacement and in direction scores."""
 

@@ -212,7 +212,7 @@ class SolverPolicy(Policy):
         """``SolverConfig.fallback == "least-disturbance"``: keep leaf k unless it is predicted to move a
         neighbour (parents included); then the graph's (object, direction) with the fewest predicted
         movers, then the least summed P(moved)."""
-        th = self.cfg.threshold
+        th = self.cfg.relation_threshold
         own = [(k, int(j), d) for j in neighbours(k)]
         if not own:
             return k, d
@@ -260,7 +260,7 @@ class SolverPolicy(Policy):
             return False
         probs = np.asarray(dynamics(queries), float).reshape(-1)
         self.graph.queries += len(queries)
-        stale = [p for p, pk in zip(parents, probs) if pk <= self.cfg.threshold]
+        stale = [p for p, pk in zip(parents, probs) if pk <= self.cfg.relation_threshold]
         for p in stale:
             self.graph.remove_edge(p, k)
         if not stale:
@@ -280,7 +280,7 @@ class SolverPolicy(Policy):
 
         def dynamics(queries):
             p = np.asarray(self.dynamics(queries), dtype=np.float64).reshape(-1)
-            self.relations.extend((i, j, np.asarray(d, float), bool(pk > self.cfg.threshold)) for (i, j, d), pk in zip(queries, p))
+            self.relations.extend((i, j, np.asarray(d, float), bool(pk > self.cfg.relation_threshold)) for (i, j, d), pk in zip(queries, p))
             return p
 
         def run(start):
@@ -378,7 +378,7 @@ class AllPairsPolicy(Policy):
             p = np.asarray(self.dynamics(queries)).reshape(-1)
             self._queries += len(queries)
             for (i, j, _), pk in zip(queries, p):
-                moves[i, j] = pk > self.cfg.threshold
+                moves[i, j] = pk > self.cfg.relation_threshold
         self.relations = [(i, j, d, bool(moves[i, j])) for i, j, d in queries]
         k, edges = plan_from_relations(moves, env.target, np.array(vis), _heights(obs))
         d = dirs.get(k, UP)
@@ -408,7 +408,7 @@ class GraphModelPolicy(Policy):
         for i in vis:
             for j in vis:
                 if i != j and i < m and j < m:
-                    moves[i, j] = p[i, j] > self.cfg.threshold
+                    moves[i, j] = p[i, j] > self.cfg.relation_threshold
         self.relations = [(i, j, UP.copy(), bool(moves[i, j])) for i in vis for j in vis if i != j]
         k, edges = plan_from_relations(moves, env.target, np.array(vis), _heights(obs))
         graph = {"target": env.target, "edges": [list(e) for e in edges], "queries": self.queries}
@@ -534,7 +534,7 @@ def _wo_pr(m, solver):
     return SolverPolicy("wo-pr", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-object"]), cfg=solver)
 
 
-@register_method("wo-rb", needs=("allpairs", "direction-cvae"), group="ablation", uses=("threshold",))
+@register_method("wo-rb", needs=("allpairs", "direction-cvae"), group="ablation", uses=("relation_threshold",))
 def _wo_rb(m, solver):
     """Ours w/o RB: one model predicts every pair's relation (direct or indirect); no recursion."""
     return AllPairsPolicy("wo-rb", m["allpairs"], CVAEDirection(m["direction-cvae"]), solver)
@@ -546,7 +546,7 @@ def _wo_ga(m, solver):
     return SolverPolicy("wo-ga", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-particle"]), ga=False, cfg=solver)
 
 
-@register_method("rd-gnn", needs=("rd-gnn",), group="baseline", uses=("threshold",))
+@register_method("rd-gnn", needs=("rd-gnn",), group="baseline", uses=("relation_threshold",))
 def _rd_gnn(m, solver):
     """RD-GNN baseline: a GNN predicts the whole relation graph; plan from it; retrieve straight up."""
     return GraphModelPolicy("rd-gnn", m["rd-gnn"], solver)

@@ -558,15 +558,31 @@ def episode_inputs(method: str, episode: str, clutter: dict, target: int, cfg: E
             "checkpoints": checkpoints, "grasp_planner": grasp_planner, "code_version": __version__}
 
 
+# inputs renamed since records were first written: (part, old name) -> new name. A record whose inputs
+# equal the current ones under the new names was made from the same settings.
+RENAMED_INPUTS = {("solver", "threshold"): "relation_threshold"}
+
+
+def _renamed(inputs: dict) -> dict:
+    out = dict(inputs)
+    for (part, old), new in RENAMED_INPUTS.items():
+        if isinstance(out.get(part), dict) and old in out[part]:
+            out[part] = {(new if k == old else k): v for k, v in out[part].items()}
+    return out
+
+
 def _check_resume(path: Path, rec: dict, inputs: dict) -> None:
-    """A finished episode is read back only when it was made from the same inputs; otherwise the
-    run is refused, naming the first input that differs."""
+    """A finished episode is read back only when it was made from the same inputs (under today's names,
+    :data:`RENAMED_INPUTS`); otherwise the run is refused, naming the first input that differs."""
     if rec.get("inputs_sha256") == _sha256_json(inputs):
         return
     old = rec.get("inputs")
     if not isinstance(old, dict):
         raise ValueError(f"{path} was written by a clutterbench that did not record its inputs, so it cannot be resumed; "
                          "choose another --out")
+    old = _renamed(old)
+    if _sha256_json(old) == _sha256_json(inputs):
+        return
     key = next((k for k in inputs if old.get(k) != inputs[k]), None)
     what = f"a different {key} ({_short(old.get(key))} there, {_short(inputs[key])} now)" if key else "different inputs"
     raise ValueError(f"{path.parent.parent.parent} holds {rec.get('method')} on {rec.get('episode')} made from {what}; "

@@ -93,7 +93,7 @@ FALLBACKS = ("none", "least-disturbance")
 
 @dataclasses.dataclass(frozen=True)
 class SolverConfig:
-    """``threshold``: P(moved) above which j counts as supported by i. ``max_levels`` bounds the recursion.
+    """``relation_threshold``: P(moved) above which j counts as supported by i. ``max_levels`` bounds the recursion.
 
     ``fallback``: what happens when the leaf chosen for retrieval is predicted to move a neighbour
     (mutual support: the paper's solver skips the queries about a node's parents, so it cannot see
@@ -110,7 +110,8 @@ class SolverConfig:
     retrieving objects it no longer needed to touch, some of them mutually supported.
     """
 
-    threshold: float = option(0.5, "P(moved) above which a predicted relation counts as support", check=open_probability)
+    relation_threshold: float = option(0.5, "P(moved) above which a predicted relation counts as support",
+                                       check=open_probability)
     max_levels: int = 32
     fallback: str = "none"
     fallback_q: int = 9
@@ -163,7 +164,7 @@ def broadcast(
         graph.batches += 1
         nxt = []
         for (i, j, _), p in zip(queries, probs):
-            if p > cfg.threshold:
+            if p > cfg.relation_threshold:
                 if j not in graph.children:
                     new_nodes.add(j)
                 if graph.add_edge(i, j) and j not in expanded and j not in nxt:

@@ -25,7 +25,7 @@ Scorer ``s(d, c)``: MLP on ``[d, c]`` -> logit, ``sigmoid`` gives the predicted 
 (0, 1) (the dataset's ``scores.npy``, ``exp(-disturbance)``, in (0, 1]).
 
 Training (:meth:`DirectionCVAE.loss`): the cVAE reconstructs the *good* directions of each item,
-those with ``score >= min(good_threshold, best score of the item)`` (the paper's ``th_m``; the
+those with ``score >= min(min_good_score, best score of the item)`` (the paper's ``th_m``; the
 item's best direction is always included), with the reconstruction loss averaged over an item's
 good directions and then over the batch, plus ``kl_weight`` times the KL to the prior averaged the
 same way; the scorer is trained with L1 against the scores of all ``q`` directions.
@@ -154,7 +154,7 @@ class DirectionCVAEConfig:
         encoder_hidden: hidden widths of ``q(z | d, c)``.
         decoder_hidden: hidden widths of ``p(d | z, c)``.
         score_hidden: hidden widths of the scorer ``s(d, c)``.
-        good_threshold: ``th_m``: directions with a score at or above it (or the item's best) are
+        min_good_score: ``th_m``: directions with a score at or above it (or the item's best) are
             the cVAE's training targets.
         recon_loss: ``"cosine"`` (``1 - d'.d``, in [0, 2]) or ``"l1"`` (the paper's ``|d - d'|``
             summed over the 3 components).
@@ -202,7 +202,7 @@ class DirectionCVAEConfig:
     encoder_hidden: tuple[int, ...] = (128, 128)
     decoder_hidden: tuple[int, ...] = (128, 128)
     score_hidden: tuple[int, ...] = (128, 64)
-    good_threshold: float = 0.9
+    min_good_score: float = 0.9
     recon_loss: str = "cosine"
     recon_weight: float = 1.0
     kl_weight: float = 0.1
@@ -230,8 +230,8 @@ class DirectionCVAEConfig:
                       self.object_sa_mlps, self.object_global_mlp)
         if self.latent_dim < 1:
             raise ValueError(f"latent_dim must be positive, got {self.latent_dim}")
-        if not 0.0 < self.good_threshold <= 1.0:
-            raise ValueError(f"good_threshold must be in (0, 1], got {self.good_threshold}")
+        if not 0.0 < self.min_good_score <= 1.0:
+            raise ValueError(f"min_good_score must be in (0, 1], got {self.min_good_score}")
         if self.recon_loss not in RECON_LOSSES:
             raise ValueError(f"recon_loss must be one of {RECON_LOSSES}, got {self.recon_loss!r}")
         for name in ("recon_weight", "kl_weight", "score_weight"):
@@ -440,7 +440,7 @@ class DirectionCVAE(nn.Module):
         Returns:
             ``(total, {"recon", "kl", "score_l1", "score_loss"})``: ``total = recon_weight * recon + kl_weight * kl
             + score_weight * score_loss`` (see ``DirectionCVAEConfig.score_loss``); ``recon`` and ``kl`` (nats) are averaged over each item's good
-            directions (``score >= min(good_threshold, item's best)``) then over items; ``score_l1`` is
+            directions (``score >= min(min_good_score, item's best)``) then over items; ``score_l1`` is
             the mean ``|sigmoid(s(d, c)) - score|`` over all ``B * q`` directions. Parts are detached.
         """
         for key in ("points", "mask", "directions", "scores"):
@@ -458,8 +458,8 @@ class DirectionCVAE(nn.Module):
         cfg = self.config
 
         # cVAE on the good directions of each item.
-        threshold = torch.minimum(scores.amax(dim=1, keepdim=True), scores.new_tensor(cfg.good_threshold))
-        good = (scores >= threshold).to(cond.dtype)  # (B, q), >= 1 per item
+        good_from = torch.minimum(scores.amax(dim=1, keepdim=True), scores.new_tensor(cfg.min_good_score))
+        good = (scores >= good_from).to(cond.dtype)  # (B, q), >= 1 per item
         mu, logvar = self.encode(directions, cond)
         z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
         recon_d = self.decode(z, cond)

@@ -32,7 +32,7 @@ reached:
 
 1. Observe the remaining pile (points, labels); ``valid`` marks the objects still present
    (``k < n_objects`` and not yet removed); build ``object_features`` and ``values = forward(...)``.
-2. ``v_t = max_m values[target, m]``. If ``v_t >= retrieve_threshold`` (config, default 0.9), retrieve
+2. ``v_t = max_m values[target, m]``. If ``v_t >= min_retrieve_value`` (config, default 0.9), retrieve
    the target along ``argmax_m values[target, m]``; done.
 3. Otherwise the *blockers* are the valid, visible objects ``j != target`` whose observed points
    come within ``near_distance`` (config, default 0.04 m, the datasets' ``adjacency_eps``) of a
@@ -155,7 +155,7 @@ def near_target(points: Tensor, labels: Tensor, target: Tensor, n: int, distance
     return out <= distance
 
 
-def choose_action(values: Tensor, valid: Tensor, target: Tensor, near: Tensor, threshold: float) -> tuple[Tensor, Tensor]:
+def choose_action(values: Tensor, valid: Tensor, target: Tensor, near: Tensor, min_retrieve_value: float) -> tuple[Tensor, Tensor]:
     """One step of the multi-step retrieval rule (module docstring, steps 2-3).
 
     Args:
@@ -163,7 +163,7 @@ def choose_action(values: Tensor, valid: Tensor, target: Tensor, near: Tensor, t
         valid: ``(B, n)`` bool, objects present.
         target: ``(B,)`` target ids.
         near: ``(B, n)`` bool, visible objects near the target (:func:`near_target`).
-        threshold: the target is retrieved when its best value is at least this.
+        min_retrieve_value: the target is retrieved when its best value is at least this.
 
     Returns:
         ``(object (B,), motion (B,))`` long: which object to retrieve and along which motion index.
@@ -174,7 +174,7 @@ def choose_action(values: Tensor, valid: Tensor, target: Tensor, near: Tensor, t
     blockers[rows, target] = False
     blocker_val = torch.where(blockers, best_val, torch.full_like(best_val, float("-inf")))
     blocker = blocker_val.argmax(dim=1)
-    go_target = (best_val[rows, target] >= threshold) | ~blockers.any(dim=1)
+    go_target = (best_val[rows, target] >= min_retrieve_value) | ~blockers.any(dim=1)
     obj = torch.where(go_target, target.to(blocker), blocker)
     return obj, best_motion[rows, obj]
 
@@ -193,7 +193,7 @@ class SafePickingConfig:
         embed_hidden: hidden widths of the token embedding MLP.
         head_hidden: hidden widths of the value head.
         loss: ``"l1"`` or ``"mse"``.
-        retrieve_threshold: step 2 of the multi-step rule (module docstring).
+        min_retrieve_value: step 2 of the multi-step rule (module docstring).
         near_distance: metres, step 3 of the multi-step rule.
     """
 
@@ -206,7 +206,7 @@ class SafePickingConfig:
     embed_hidden: tuple[int, ...] = (128,)
     head_hidden: tuple[int, ...] = (128,)
     loss: str = "l1"
-    retrieve_threshold: float = 0.9
+    min_retrieve_value: float = 0.9
     near_distance: float = 0.04
 
     def __post_init__(self) -> None:
@@ -258,7 +258,7 @@ class SafePicking(nn.Module):
     arch: str = "safepicking"
     ROLE = "policy"
     CARD = {"intended_use": "SafePicking baseline adapted to multi-step retrieval: learned values of extracting each "
-                            "object along each discrete motion; retrieve the target when its value clears the threshold, "
+                            "object along each discrete motion; retrieve the target when its value clears min_retrieve_value, "
                             "else the best-valued neighbour of the target (module docstring).",
             "limits": "Object-level inputs (pose map from the observed points), no physics reasoning between objects "
                       "beyond attention; its motions are the dataset's probed directions. Simulated piles of one scenario only."}
@@ -361,7 +361,7 @@ class SafePicking(nn.Module):
             values = self(self.object_features(points, labels, n), valid, target)
             near = near_target(points, labels, target, n, self.config.near_distance)
             near = near & valid.to(near.device)
-            return choose_action(values, valid, target, near, self.config.retrieve_threshold)
+            return choose_action(values, valid, target, near, self.config.min_retrieve_value)
 
 
 @register_model("safepicking", config_cls=SafePickingConfig)

@@ -58,7 +58,7 @@ def test_every_config_flag_takes_its_default_from_the_dataclass():
     (TrainConfig, {"val_fraction": 1.0}, "val-fraction must be in"),
     (EpisodeConfig, {"execution": "hover"}, "execution must be one of kinematic, gripper"),
     (ChecksConfig, {"direction_q": -1}, "direction-q must be a non-negative integer"),
-    (SolverConfig, {"threshold": 1.0}, "threshold 1.0 must be a probability strictly between 0 and 1"),
+    (SolverConfig, {"relation_threshold": 1.0}, "relation-threshold 1.0 must be a probability strictly between 0 and 1"),
     (EvalConfig, {"workers": 0}, "workers must be a positive integer"),
     (EvalConfig, {"track": "easy"}, "track must be one of all, standard, hard"),
 ])
@@ -70,13 +70,13 @@ def test_a_bad_value_is_refused_when_the_config_is_made(cls, kw, message):
 def test_eval_flags_build_the_same_config_as_python():
     from clutterbench.common.configs import options_from
 
-    a = build_parser().parse_args(["eval", "--scenarios", "demo", "--out", "x", "--threshold", "0.7", "--max-steps", "5",
+    a = build_parser().parse_args(["eval", "--scenarios", "demo", "--out", "x", "--relation-threshold", "0.7", "--max-steps", "5",
                                    "--direction-q", "3", "--workers", "2"])
     config = options_from(a, EvalConfig, episode=options_from(a, EpisodeConfig, ["max_steps", "observation", "execution"]),
                           checks=options_from(a, ChecksConfig), solver=options_from(a, SolverConfig))
     assert config == EvalConfig(episode=EpisodeConfig(max_steps=5), checks=ChecksConfig(direction_q=3),
-                                solver=SolverConfig(threshold=0.7), workers=2)
-    assert dataclasses.asdict(config)["solver"]["threshold"] == 0.7
+                                solver=SolverConfig(relation_threshold=0.7), workers=2)
+    assert dataclasses.asdict(config)["solver"]["relation_threshold"] == 0.7
 
 
 def test_no_function_takes_more_than_about_eight_parameters():

@@ -91,7 +91,7 @@ COMMANDS = [
     ["eval", "--spec", "{spec}", "--target", "{v}", "--methods", "naive", "--no-rerun", "--out", "{out}"],
     ["eval", "--spec", "{spec}", "--target", "0", "--methods", "{v}", "--out", "{out}"],
     ["eval", "--scenarios", "demo", "--episodes", "{v}", "--out", "{out}"],
-    ["eval", "--scenarios", "demo", "--threshold", "{v}", "--out", "{out}"],
+    ["eval", "--scenarios", "demo", "--relation-threshold", "{v}", "--out", "{out}"],
     ["data", "info", "{v}"],
     ["data", "verify", "{v}"],
     ["datagen", "clutters", "--scenario", "{v}", "--store", "{out}"],

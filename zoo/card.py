@@ -72,7 +72,8 @@ def model_card(model, config: dict, metrics: dict) -> str:
     lines += _metrics_table(metrics)
     cal = metrics.get("calibration")
     if cal:
-        lines += ["", f"Decision threshold calibrated on the validation clutters: **{cal['threshold']:.2f}** (validation "
+        t = cal.get("relation_threshold", cal.get("threshold"))  # metrics.json before the rename say "threshold"
+        lines += ["", f"Relation threshold calibrated on the validation clutters: **{t:.2f}** (validation "
                       f"accuracy {cal['accuracy']:.3f} there, {cal['accuracy_at_0.5']:.3f} at 0.5; n={cal['samples']}); "
                       "`test_calibrated` is the held-out split at that threshold."]
     lines += ["", "## Intended use", "", card.get("intended_use", ROLE_USE.get(role, "")),

@@ -23,6 +23,8 @@ CHECKPOINT_FORMAT = "0.1.0"
 # Model-config fields added after checkpoints were released, with the value that rebuilds those
 # checkpoints as they were trained (a field's default is what new models get).
 LEGACY_FIELDS = {"grouping": "index"}
+# Model-config fields renamed since checkpoints were released: old name -> new name (the value is kept).
+RENAMED_FIELDS = {"good_threshold": "min_good_score", "retrieve_threshold": "min_retrieve_value"}
 
 
 class CheckpointError(RuntimeError):
@@ -51,13 +53,16 @@ def save_checkpoint(model: torch.nn.Module, directory: str | os.PathLike, traini
 
 
 def legacy_fields(arch: str, model_config: dict) -> dict:
-    """``model_config`` with each :data:`LEGACY_FIELDS` entry the architecture has but the config lacks."""
+    """``model_config`` under today's field names (:data:`RENAMED_FIELDS`), with each :data:`LEGACY_FIELDS`
+    entry the architecture has but the config lacks."""
     import dataclasses
 
     from ..models.registry import get_config_class
 
     cls = get_config_class(arch)
     known = {f.name for f in dataclasses.fields(cls)} if cls is not None and dataclasses.is_dataclass(cls) else set()
+    model_config = {(RENAMED_FIELDS[k] if k in RENAMED_FIELDS and RENAMED_FIELDS[k] in known else k): v
+                    for k, v in model_config.items()}
     return {**{k: v for k, v in LEGACY_FIELDS.items() if k in known and k not in model_config}, **model_config}
 
 

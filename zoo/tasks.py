@@ -19,8 +19,9 @@ from ..datasets.loaders import load_pairs
 from ..datasets.registry import Dataset
 
 
-def classification_metrics(prob: np.ndarray, label: np.ndarray, threshold: float = 0.5) -> dict:
-    pred = prob > threshold
+def classification_metrics(prob: np.ndarray, label: np.ndarray, cutoff: float = 0.5) -> dict:
+    """Accuracy, precision, recall and F1 of ``prob > cutoff`` against ``label > 0.5``."""
+    pred = prob > cutoff
     lab = label > 0.5
     tp, fp, fn = int(np.sum(pred & lab)), int(np.sum(pred & ~lab)), int(np.sum(~pred & lab))
     prec = tp / (tp + fp) if tp + fp else 0.0
@@ -31,27 +32,27 @@ def classification_metrics(prob: np.ndarray, label: np.ndarray, threshold: float
             "predicted_positive_rate": float(np.mean(pred)) if len(lab) else 0.0}
 
 
-def relation_metrics(prob: np.ndarray, label: np.ndarray, groups: np.ndarray, threshold: float = 0.5) -> dict:
+def relation_metrics(prob: np.ndarray, label: np.ndarray, groups: np.ndarray, relation_threshold: float = 0.5) -> dict:
     """:func:`classification_metrics` plus ``accuracy_ci``, the 95% bootstrap interval of the
     accuracy over whole clutters (``groups``: each sample's clutter; a clutter's pairs are not
     independent), and ``clutters``, how many there are."""
     from ..common.stats import cluster_bootstrap
 
-    out = classification_metrics(prob, label, threshold)
-    iv = cluster_bootstrap((prob > threshold) == (label > 0.5), groups)
+    out = classification_metrics(prob, label, relation_threshold)
+    iv = cluster_bootstrap((prob > relation_threshold) == (label > 0.5), groups)
     return {**out, "accuracy_ci": iv.bounds(), "clutters": iv.n}
 
 
-def calibrate_threshold(prob: np.ndarray, label: np.ndarray) -> dict:
-    """The decision threshold in [0.05, 0.95] (steps of 0.01) with the highest accuracy on these
-    validation predictions; ties go to the one nearest 0.5. Returns the threshold and the accuracy
-    at it and at 0.5, with the sample count."""
+def calibrate_relation_threshold(prob: np.ndarray, label: np.ndarray) -> dict:
+    """The relation threshold (P(moved) above which a relation counts) in [0.05, 0.95] (steps of 0.01)
+    with the highest accuracy on these validation predictions; ties go to the one nearest 0.5. Returns
+    it and the accuracy at it and at 0.5, with the sample count."""
     grid = np.round(np.arange(0.05, 0.951, 0.01), 2)
     lab = label > 0.5
     acc = np.array([np.mean((prob > t) == lab) for t in grid]) if len(lab) else np.zeros(len(grid))
     best = np.flatnonzero(acc == acc.max())
     t = float(grid[best[np.argmin(np.abs(grid[best] - 0.5))]])
-    return {"threshold": t, "accuracy": float(acc.max()), "accuracy_at_0.5": float(np.mean((prob > 0.5) == lab)) if len(lab) else 0.0,
+    return {"relation_threshold": t, "accuracy": float(acc.max()), "accuracy_at_0.5": float(np.mean((prob > 0.5) == lab)) if len(lab) else 0.0,
             "samples": int(len(lab))}
 
 
@@ -181,8 +182,8 @@ class DynamicsTask(Task):
         return np.concatenate(out) if out else np.zeros(0, np.float32)
 
     @torch.no_grad()
-    def evaluate(self, model, data: dict, threshold: float = 0.5) -> dict:
-        return classification_metrics(self.predict(model, data), data["moved"], threshold)
+    def evaluate(self, model, data: dict, cutoff: float = 0.5) -> dict:
+        return classification_metrics(self.predict(model, data), data["moved"], cutoff)
 
     def relation_probabilities(self, model, data: dict) -> tuple[np.ndarray, np.ndarray]:
         return self.predict(model, data), data["moved"]
@@ -265,8 +266,8 @@ class GraphTask(_SceneTask):
         return np.repeat(np.asarray(data["keys"]).astype(str), [int(n) * (int(n) - 1) for n in data["n_objects"]])
 
     @torch.no_grad()
-    def evaluate(self, model, data: dict, threshold: float = 0.5) -> dict:
-        return classification_metrics(*self.relation_probabilities(model, data), threshold)
+    def evaluate(self, model, data: dict, cutoff: float = 0.5) -> dict:
+        return classification_metrics(*self.relation_probabilities(model, data), cutoff)
 
 
 # Direction success (DESIGN.md section 5): the chosen direction's true disturbance is within

@@ -34,7 +34,7 @@ from ..datasets.manifest import write_json_atomic
 from ..datasets.registry import Dataset, open_dataset
 from ..models import create_model
 from .checkpoint import CONFIG, save_checkpoint
-from .tasks import TaskLoss, calibrate_threshold, classification_metrics, relation_metrics, task_for  # noqa: F401  (re-exported)
+from .tasks import TaskLoss, calibrate_relation_threshold, classification_metrics, relation_metrics, task_for  # noqa: F401  (re-exported)
 
 STATE_SUFFIX = ".train"
 DEFAULT_LR = 1e-3
@@ -329,7 +329,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
             metrics["val"] = task.evaluate(best_model, val_set)
         else:  # one prediction pass: the metrics at 0.5 and the threshold that fits the validation clutters best
             metrics["val"] = relation_metrics(*rel, task.relation_groups(val_set))
-            metrics["calibration"] = calibrate_threshold(*rel)
+            metrics["calibration"] = calibrate_relation_threshold(*rel)
     if has_test:
         test_set = task.load(ds, "test")
         rel = task.relation_probabilities(best_model, test_set)
@@ -339,7 +339,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
             groups = task.relation_groups(test_set)
             metrics["test"] = relation_metrics(*rel, groups)
             if "calibration" in metrics:
-                metrics["test_calibrated"] = relation_metrics(*rel, groups, metrics["calibration"]["threshold"])
+                metrics["test_calibrated"] = relation_metrics(*rel, groups, metrics["calibration"]["relation_threshold"])
     training = {**{k: v for k, v in run.items() if k not in ("arch", "model")}}
     save_checkpoint(best_model, out, training, metrics)
     _barrier(world)

@@ -3,7 +3,7 @@
 import numpy as np
 
 from clutterbench.datagen.probe import best_index, choose_target, direction_rank, graph_hops, longest_chain, transitive_closure
-from clutterbench.datagen.sim import Thresholds
+from clutterbench.datagen.sim import MovementThresholds
 from clutterbench.datasets.loaders import load_clutters, load_pairs
 from clutterbench.datasets.reader import read_samples
 
@@ -58,8 +58,8 @@ def test_records_carry_labels(tiny):
             i, b = d["json"]["object"], d["json"]["best"]
             assert (d["moved.npy"][b].astype(bool) == sup[i]).all()
             # rule 2: fewest objects moved first, then the least disturbance
-            assert b == int(best_index(d["translation.npy"].astype(np.float64), d["rotation.npy"].astype(np.float64), Thresholds()))
-            count, _ = direction_rank(d["translation.npy"], d["rotation.npy"], Thresholds())
+            assert b == int(best_index(d["translation.npy"].astype(np.float64), d["rotation.npy"].astype(np.float64), MovementThresholds()))
+            count, _ = direction_rank(d["translation.npy"], d["rotation.npy"], MovementThresholds())
             assert count[b] == count.min()
             assert d["json"]["visible_points"] == meta["visible_points"][i]
         assert g["json"]["hidden_support"] == [k for k in g["json"]["support_set"] if meta["visible_points"][k] == 0]

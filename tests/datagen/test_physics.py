@@ -5,11 +5,11 @@ import numpy as np
 from clutterbench.datagen.objects import ObjectSpec, build_geometry
 from clutterbench.common.directions import hemisphere_directions
 from clutterbench.datagen.probe import probe, sweep
-from clutterbench.datagen.sim import Thresholds
+from clutterbench.datagen.sim import MovementThresholds
 
 from scenes import box, settled_spec, stack_of_boxes
 
-TH = Thresholds()
+TH = MovementThresholds()
 UP = np.array([0.0, 0.0, 1.0])
 SIDE = np.array([1.0, 0.0, 0.0])
 

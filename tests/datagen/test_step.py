@@ -7,12 +7,12 @@ import pytest
 from clutterbench.datagen.episode import Action, RetrievalEnv
 from clutterbench.common.directions import hemisphere_directions
 from clutterbench.datagen.probe import best_index, direction_score, probe, sweep
-from clutterbench.datagen.sim import RULE1_PULL, PullConfig, Sim, Thresholds
+from clutterbench.datagen.sim import RULE1_PULL, PullConfig, Sim, MovementThresholds
 from clutterbench.datagen.step import pull_config, retrieve
 
 from scenes import book_leaning_on_wide_box, settled_spec
 
-TH = Thresholds()
+TH = MovementThresholds()
 TILTED_Y = hemisphere_directions(9)[2]  # 45 deg up, towards +y: along the box's long face
 
 

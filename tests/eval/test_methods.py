@@ -208,8 +208,8 @@ def test_mutual_support_fallback_looks_for_the_least_disturbing_removal(stack):
     assert a["success"] and [s["obj"] for s in a["step_records"]] == [s["obj"] for s in b["step_records"]]
     with pytest.raises(ValueError, match="fallback 'random' must be one of none, least-disturbance"):
         SolverConfig(fallback="random")
-    with pytest.raises(ValueError, match="threshold 1.5 must be a probability"):
-        SolverConfig(threshold=1.5)
+    with pytest.raises(ValueError, match="relation-threshold 1.5 must be a probability"):
+        SolverConfig(relation_threshold=1.5)
 
 
 def test_an_unseen_target_and_a_raising_method_end_their_episode_only(zoo_models, tmp_path):

@@ -104,3 +104,24 @@ def test_a_spec_run_explains_its_table_and_records_hold_the_ground_truth(tmp_pat
     assert rec["categories"] == ["box", "box", "box"]
     gt = rec["ground_truth"]
     assert gt["support_edges"] == [[0, 1]] and gt["source"].startswith("sweep of 17 directions"), gt  # pulling the cube moves the tray
+
+
+def test_records_under_the_old_name_of_a_setting_still_resume(tmp_path, capsys):
+    """`solver.threshold` became `solver.relation_threshold`: a record made before the rename, with the same
+    value, is read back; with another value it is refused."""
+    from clutterbench.eval.runner import _sha256_json
+
+    out = tmp_path / "run"
+    assert _eval(out, "--target", "0", "--methods", "naive") == 0
+    path = out / "episodes" / "naive" / "cube-under-tray.json"
+    rec = json.loads(path.read_text())
+    solver = rec["inputs"]["solver"]
+    solver["threshold"] = solver.pop("relation_threshold")  # as an older clutterbench wrote it
+    rec["inputs_sha256"] = _sha256_json(rec["inputs"])
+    path.write_text(json.dumps(rec))
+    before = path.read_bytes()
+    assert _eval(out, "--target", "0", "--methods", "naive") == 0
+    assert path.read_bytes() == before, "read back, not rerun"
+    capsys.readouterr()
+    assert _eval(out, "--target", "0", "--methods", "naive", "--relation-threshold", "0.7") == 2
+    assert "made from a different solver" in capsys.readouterr().err

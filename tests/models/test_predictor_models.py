@@ -187,8 +187,8 @@ def test_direction_invalid_inputs_raise():
         model.propose(points, mask[:, :10], 3)
     with pytest.raises(ValueError, match="recon_loss"):
         DirectionCVAEConfig(recon_loss="l2")
-    with pytest.raises(ValueError, match="good_threshold"):
-        DirectionCVAEConfig(good_threshold=0.0)
+    with pytest.raises(ValueError, match="min_good_score"):
+        DirectionCVAEConfig(min_good_score=0.0)
 
 
 def test_to_upper_hemisphere():
@@ -612,10 +612,10 @@ def test_multi_step_rule():
     # item 0: target 0 is good enough -> target, motion 0
     # item 1: target 1 below threshold -> best near blocker (3 beats 0? 0: 0.95, 3: 0.4) -> object 0
     # item 2: target 2, near only contains 0 and 3 -> object 0 (2's own 0.99 >= threshold -> target)
-    obj, motion = choose_action(values, valid, torch.tensor([0, 1, 2]), near, threshold=0.9)
+    obj, motion = choose_action(values, valid, torch.tensor([0, 1, 2]), near, min_retrieve_value=0.9)
     assert obj.tolist() == [0, 0, 2] and motion.tolist() == [0, 0, 1]
     # no blockers near -> retrieve the target anyway
-    obj, motion = choose_action(values, valid, torch.tensor([1, 1, 1]), torch.zeros_like(near), threshold=0.9)
+    obj, motion = choose_action(values, valid, torch.tensor([1, 1, 1]), torch.zeros_like(near), min_retrieve_value=0.9)
     assert obj.tolist() == [1, 1, 1] and motion.tolist() == [1, 1, 1]
 
 

@@ -117,3 +117,15 @@ def test_checkpoints_from_before_a_config_field_load_as_they_were_trained(tmp_pa
     d = torch.tensor([[1.0, 0, 0], [0, 0, 1.0]])
     fresh.eval(), legacy.eval()
     assert not torch.allclose(fresh(a, b, d), legacy(a, b, d))
+
+
+def test_checkpoints_with_a_renamed_config_field_load_under_the_new_name():
+    """``good_threshold`` is now ``min_good_score`` and ``retrieve_threshold`` ``min_retrieve_value``: the
+    committed checkpoints still say the old names and load with their values."""
+    import json
+
+    for name, old, new in (("direction-cvae.demo", "good_threshold", "min_good_score"),
+                           ("safepicking.demo", "retrieve_threshold", "min_retrieve_value")):
+        saved = json.loads((hub.resolve(name) / "config.json").read_text())["model"]
+        assert old in saved and new not in saved
+        assert getattr(load_checkpoint(name).config, new) == saved[old]

@@ -43,9 +43,9 @@ def test_train_writes_checkpoint_that_round_trips(tiny, tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["arch"] == "ldp-particle" and cfg["training"]["manifest_sha256"]
     assert "test" in m and 0.0 <= m["test"]["accuracy"] <= 1.0
-    cal = m["calibration"]  # the decision threshold chosen on the validation clutters, and the test split at it
-    assert 0.05 <= cal["threshold"] <= 0.95 and cal["accuracy"] >= cal["accuracy_at_0.5"] and cal["samples"] == m["val"]["samples"]
-    assert m["test_calibrated"]["samples"] == m["test"]["samples"] and "Decision threshold calibrated" in card
+    cal = m["calibration"]  # the relation threshold chosen on the validation clutters, and the test split at it
+    assert 0.05 <= cal["relation_threshold"] <= 0.95 and cal["accuracy"] >= cal["accuracy_at_0.5"] and cal["samples"] == m["val"]["samples"]
+    assert m["test_calibrated"]["samples"] == m["test"]["samples"] and "Relation threshold calibrated" in card
     assert json.loads((out / "metrics.json").read_text())["calibration"] == cal
     model = load_checkpoint(out)
     pairs = load_pairs(tiny["dynamics"], "test")
@@ -139,15 +139,15 @@ def test_ddp_two_processes_match_one(tiny, tmp_path):
 
 
 def test_threshold_calibration_picks_the_most_accurate_cut():
-    from clutterbench.zoo.tasks import calibrate_threshold
+    from clutterbench.zoo.tasks import calibrate_relation_threshold
 
     prob = np.array([0.1, 0.2, 0.3, 0.35, 0.6, 0.7, 0.8, 0.9])
     label = np.array([0, 0, 0, 1, 1, 1, 1, 1])
-    c = calibrate_threshold(prob, label)
-    assert c["accuracy"] == 1.0 and 0.3 <= c["threshold"] < 0.35 and c["accuracy_at_0.5"] == 7 / 8
+    c = calibrate_relation_threshold(prob, label)
+    assert c["accuracy"] == 1.0 and 0.3 <= c["relation_threshold"] < 0.35 and c["accuracy_at_0.5"] == 7 / 8
     # separable anywhere between 0.3 and 0.6: the tie goes to the cut nearest 0.5
-    assert calibrate_threshold(np.array([0.3, 0.6]), np.array([0, 1]))["threshold"] == 0.5
-    assert calibrate_threshold(np.array([0.1, 0.2]), np.array([0, 0]))["accuracy"] == 1.0
+    assert calibrate_relation_threshold(np.array([0.3, 0.6]), np.array([0, 1]))["relation_threshold"] == 0.5
+    assert calibrate_relation_threshold(np.array([0.1, 0.2]), np.array([0, 0]))["accuracy"] == 1.0
 
 
 def test_lr_defaults_to_the_architecture_s_own(tiny, tmp_path):
