@@ -18,7 +18,6 @@ it checks that the parents at hand are the ones it was made from.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import re
 from pathlib import Path
@@ -112,10 +111,15 @@ def in_store(store: str | os.PathLike | None = None) -> list[tuple[str, str]]:
 
 @dataclasses.dataclass
 class Dataset:
-    """An opened dataset: its directory and manifest."""
+    """An opened dataset: its directory and manifest. ``store`` is the store it was found in (the folder
+    holding ``<name>/<version>/``): its parents are looked up there first."""
 
     dir: Path
     manifest: dict
+
+    @property
+    def store(self) -> Path:
+        return self.dir.parent.parent
 
     @property
     def name(self) -> str:
@@ -147,24 +151,27 @@ class Dataset:
         return verify(self.dir)
 
     def parent(self, kind: str, store: str | os.PathLike | None = None) -> "Dataset":
+        """The parent dataset of this ``kind``: from this dataset's own store, else from ``store``."""
         for p in self.manifest.get("lineage", []):
             if p.get("kind") == kind or p["name"].endswith(f"-{kind}"):
-                return open_dataset(f"{p['name']}@{p['version']}", store=store, _near=self.dir)
+                return open_dataset(f"{p['name']}@{p['version']}", store=store, near=self)
         raise DatasetError(f"dataset {self.ref} has no {kind} parent in its lineage")
 
 
-def _locate(name: str, version: str, store, near: Path | None) -> Path:
-    """Store directory of name@version; a sibling of ``near`` (same store) is preferred."""
+def _locate(name: str, version: str, store, near: "Dataset | Path | None") -> Path:
+    """Store directory of name@version: in the store of ``near`` (a dataset, or a dataset directory)
+    when it is there, else in ``store`` (default: :func:`default_store`)."""
     if near is not None:
-        sibling = near.parent.parent / name / version
-        if (sibling / MANIFEST).is_file():
-            return sibling
+        own = (near.store if isinstance(near, Dataset) else Path(near).parent.parent) / name / version
+        if (own / MANIFEST).is_file():
+            return own
     return store_dir(store, name, version)
 
 
 def open_dataset(ref_or_dir: str | os.PathLike, store: str | os.PathLike | None = None, check_lineage: bool = True,
-                 _near: Path | None = None) -> Dataset:
-    """Open ``NAME@VERSION`` (from the store) or a dataset directory, checking format and lineage.
+                 near: "Dataset | None" = None) -> Dataset:
+    """Open ``NAME@VERSION`` (from the store of ``near``, a related dataset, when it is there, else from
+    ``store``) or a dataset directory, checking format and lineage.
 
     Errors name the fix: generate or download a missing dataset, regenerate one whose parents
     changed, or regenerate one written by an incompatible format version.
@@ -172,7 +179,7 @@ def open_dataset(ref_or_dir: str | os.PathLike, store: str | os.PathLike | None 
     s = str(ref_or_dir)
     if is_ref(s):
         name, version = parse_ref(s)
-        d = _locate(name, version, store, _near)
+        d = _locate(name, version, store, near)
         if not (d / MANIFEST).is_file():
             how = (f"`clutterbench data download {s}`" if committed_manifest_path(name, version).is_file()
                    else f"`clutterbench datagen {name.rsplit('-', 1)[-1]} ... --version {version}`")
@@ -201,10 +208,6 @@ def open_dataset(ref_or_dir: str | os.PathLike, store: str | os.PathLike | None 
 
 def lineage_entry(parent: Dataset) -> dict:
     return {"name": parent.name, "version": parent.version, "kind": parent.kind, "manifest_sha256": parent.manifest_sha256}
-
-
-def canonical_json(obj) -> bytes:
-    return (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode()
 
 
 __all__ = ["FORMAT_VERSION", "KINDS", "Dataset", "DatasetError", "open_dataset", "parse_ref", "default_store", "committed",

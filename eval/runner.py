@@ -741,7 +741,7 @@ def load_certificates(ds, split: str, store=None, required: bool = False,
     found = []
     for v in sorted(versions, key=version_key, reverse=True):
         try:
-            found.append(open_dataset(f"{name}@{v}", store=store, _near=ds.dir))
+            found.append(open_dataset(f"{name}@{v}", store=store, near=ds))
         except (DatasetError, FileNotFoundError, ValueError):
             continue
     mine = [c for c in found if lineage_entry(ds) in c.manifest.get("lineage", [])]

@@ -57,7 +57,6 @@ __all__ = [
 RECON_LOSSES = ("cosine", "l1")
 SCORE_LOSSES = ("log_l1", "l1", "listwise")
 SCORERS = ("mlp", "swept")
-TRAIN_OBJECTS = ("all", "leaves")
 SWEPT_FEATURES = 9  # offset (3), along d, across d, on-target flag, d (3)
 SCORE_FLOOR = 1e-6  # scores below count as equally bad in the log_l1 score loss (disturbance 13.8)
 
@@ -178,12 +177,6 @@ class DirectionCVAEConfig:
             through the centroid along ``d``, on-target flag), through a shared MLP
             (``swept_hidden``), max-pooled, then an MLP on ``[pooled, d]``. It sees directly which
             points lie in the path of a retrieval along ``d``; the cVAE still uses ``c``.
-        train_objects: which objects of a directions dataset the trainer fits and validates on:
-            ``"all"`` visible ones (the paper), or ``"leaves"``: those that support nothing in the
-            pile's support graph (retrieving them along their best probed direction moves no other
-            object). The solver only ever retrieves objects it believes to be leaves, and for a
-            leaf the question is which direction is safe; for an object under others no direction
-            is, and its scores mostly say what sits on it.
         norm: ``"layer"`` or ``"none"`` in the PointNet++ MLPs.
     """
 
@@ -210,7 +203,6 @@ class DirectionCVAEConfig:
     score_loss: str = "log_l1"
     grid_candidates: int = 0
     scorer: str = "mlp"
-    train_objects: str = "all"
     swept_points: int = 768
     swept_hidden: tuple[int, ...] = (64, 128)
     norm: str = "layer"
@@ -241,8 +233,6 @@ class DirectionCVAEConfig:
             raise ValueError(f"score_loss must be one of {SCORE_LOSSES}, got {self.score_loss!r}")
         if self.grid_candidates < 0 or (self.grid_candidates and (self.grid_candidates - 1) % 2):
             raise ValueError(f"grid_candidates must be 0 or 1 + 2k (up, k tilted, k horizontal), got {self.grid_candidates}")
-        if self.train_objects not in TRAIN_OBJECTS:
-            raise ValueError(f"train_objects must be one of {TRAIN_OBJECTS}, got {self.train_objects!r}")
         if self.scorer not in SCORERS:
             raise ValueError(f"scorer must be one of {SCORERS}, got {self.scorer!r}")
         if self.swept_points < 1 or not self.swept_hidden:

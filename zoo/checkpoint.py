@@ -25,6 +25,8 @@ CHECKPOINT_FORMAT = "0.1.0"
 LEGACY_FIELDS = {"grouping": "index"}
 # Model-config fields renamed since checkpoints were released: old name -> new name (the value is kept).
 RENAMED_FIELDS = {"good_threshold": "min_good_score", "retrieve_threshold": "min_retrieve_value"}
+# Model-config fields that moved to the training config (they chose the data, not the network).
+MOVED_FIELDS = {"train_objects": "TrainConfig.train_objects"}
 
 
 class CheckpointError(RuntimeError):
@@ -53,8 +55,8 @@ def save_checkpoint(model: torch.nn.Module, directory: str | os.PathLike, traini
 
 
 def legacy_fields(arch: str, model_config: dict) -> dict:
-    """``model_config`` under today's field names (:data:`RENAMED_FIELDS`), with each :data:`LEGACY_FIELDS`
-    entry the architecture has but the config lacks."""
+    """``model_config`` under today's field names (:data:`RENAMED_FIELDS`, without :data:`MOVED_FIELDS`),
+    with each :data:`LEGACY_FIELDS` entry the architecture has but the config lacks."""
     import dataclasses
 
     from ..models.registry import get_config_class
@@ -62,7 +64,7 @@ def legacy_fields(arch: str, model_config: dict) -> dict:
     cls = get_config_class(arch)
     known = {f.name for f in dataclasses.fields(cls)} if cls is not None and dataclasses.is_dataclass(cls) else set()
     model_config = {(RENAMED_FIELDS[k] if k in RENAMED_FIELDS and RENAMED_FIELDS[k] in known else k): v
-                    for k, v in model_config.items()}
+                    for k, v in model_config.items() if not (k in MOVED_FIELDS and k not in known)}
     return {**{k: v for k, v in LEGACY_FIELDS.items() if k in known and k not in model_config}, **model_config}
 
 

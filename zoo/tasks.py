@@ -289,7 +289,7 @@ class DirectionTask(_SceneTask):
 
     def __init__(self, arch: str, objects: str = "all"):
         super().__init__(arch)
-        self.objects = objects  # "all" visible objects, or "leaves" (DirectionCVAEConfig.train_objects)
+        self.objects = objects  # "all" visible objects, or "leaves" (TrainConfig.train_objects)
 
     def load(self, ds: Dataset, split: str) -> dict:
         from ..datasets.reader import read_samples
@@ -442,12 +442,20 @@ TASKS: dict[str, type[Task]] = {"dynamics": DynamicsTask, "graph": GraphTask, "d
                                 "affordance": AffordanceTask, "policy": PolicyTask}
 
 
-def task_for(model) -> Task:
+TRAIN_OBJECTS = ("all", "leaves")
+
+
+def task_for(model, train_objects: str = "all") -> Task:
+    """The training task of ``model``'s role; ``train_objects`` (direction predictors only): fit on
+    ``"all"`` visible objects or only the ``"leaves"`` (:class:`~clutterbench.zoo.train.TrainConfig`)."""
     from ..models.roles import role_of
 
     role = role_of(model)
     if role not in TASKS:
         raise ValueError(f"training for role {role!r} ({model.arch}) is not available yet; trainable roles: {', '.join(sorted(TASKS))}")
     if role == "direction":
-        return TASKS[role](model.arch, getattr(model.config, "train_objects", "all"))
+        return TASKS[role](model.arch, train_objects)
+    if train_objects != "all":
+        raise ValueError(f"train-objects {train_objects!r} selects the objects a direction predictor fits; "
+                         f"{model.arch} ({role}) trains on whole records")
     return TASKS[role](model.arch)

@@ -34,7 +34,7 @@ from ..datasets.manifest import write_json_atomic
 from ..datasets.registry import Dataset, open_dataset
 from ..models import create_model
 from .checkpoint import CONFIG, save_checkpoint
-from .tasks import TaskLoss, calibrate_relation_threshold, classification_metrics, relation_metrics, task_for  # noqa: F401  (re-exported)
+from .tasks import TRAIN_OBJECTS, TaskLoss, calibrate_relation_threshold, classification_metrics, relation_metrics, task_for  # noqa: F401  (re-exported)
 
 STATE_SUFFIX = ".train"
 DEFAULT_LR = 1e-3
@@ -78,6 +78,9 @@ class TrainConfig:
     train_clutters: int | None = option(None, "train on the first N training clutters only, the validation clutters "
                                         "unchanged (learning curves)", check=optional(positive_int), default_text="all")
     device: str = option("cpu", "cpu or cuda (under torchrun each rank takes cuda:LOCAL_RANK)", check=_check_device)
+    train_objects: str = option("all", "direction predictors: fit and validate on all visible objects (the paper) or "
+                                "only the leaves, which support nothing in the pile's support graph (the solver only "
+                                "retrieves objects it believes to be leaves)", choices=TRAIN_OBJECTS)
 
     def __post_init__(self) -> None:
         check_options(self)
@@ -193,7 +196,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
     ds = data if isinstance(data, Dataset) else open_dataset(data, store=store)
     overrides = dict(overrides or {})
     first = create_model(arch, **overrides)  # bad names fail before any data is read
-    task = task_for(first)
+    task = task_for(first, cfg.train_objects)
     if ds.kind != task.kind:
         raise ValueError(f"{arch} ({task.role}) trains on a {task.kind} dataset, got {ds.ref} ({ds.kind})")
     for k, v in task.model_overrides(ds).items():

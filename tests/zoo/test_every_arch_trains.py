@@ -47,7 +47,7 @@ def test_direction_task_on_leaves_keeps_the_objects_that_support_nothing(tiny):
 
     ds = tiny["directions"]
     every = task_for(create_model("direction-cvae")).load(ds, "train")
-    leaves_task = task_for(create_model("direction-cvae", train_objects="leaves"))
+    leaves_task = task_for(create_model("direction-cvae"), "leaves")
     assert leaves_task.objects == "leaves"
     leaves = leaves_task.load(ds, "train")
     support = {g["__key__"]: g["support.npy"].astype(bool) for g in read_samples(ds.shards("graphs", "train"))}

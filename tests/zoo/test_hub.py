@@ -129,3 +129,16 @@ def test_checkpoints_with_a_renamed_config_field_load_under_the_new_name():
         saved = json.loads((hub.resolve(name) / "config.json").read_text())["model"]
         assert old in saved and new not in saved
         assert getattr(load_checkpoint(name).config, new) == saved[old]
+
+
+def test_a_config_field_that_moved_to_training_is_left_out_of_the_model():
+    """``train_objects`` chose the direction predictor's training data; it is TrainConfig's now, so an old
+    checkpoint's model config that still holds it builds the model without it."""
+    from clutterbench.models import create_model
+    from clutterbench.zoo.checkpoint import legacy_fields
+
+    cfg = legacy_fields("direction-cvae", {"train_objects": "leaves", "good_threshold": 0.8})
+    assert cfg == {"min_good_score": 0.8}
+    assert create_model("direction-cvae", **cfg).config.min_good_score == 0.8
+    with pytest.raises(ValueError, match="unknown config key.*train_objects"):
+        create_model("direction-cvae", train_objects="leaves")
