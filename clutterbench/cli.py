@@ -17,53 +17,30 @@ class UsageError(Exception):
     """Bad input: printed as one sentence, exit status 2."""
 
 
-def _int_arg(name: str, minimum: int):
-    """argparse type: an integer >= ``minimum``, with a one-sentence error naming the option."""
-    kind = "a positive integer" if minimum == 1 else "a non-negative integer"
-
-    def conv(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be {kind}, got {s!r}") from None
-        if v < minimum:
-            raise argparse.ArgumentTypeError(f"{name} must be {kind}, got {v}")
-        return v
-
-    return conv
-
-
 def _positive(name):
-    return _int_arg(name, 1)
+    from .common.configs import flag_type, positive_int
 
-
-def _port(name):
-    base = _int_arg(name, 1)
-
-    def conv(s: str) -> int:
-        v = base(s)
-        if v > 65535:
-            raise argparse.ArgumentTypeError(f"{name} must be a TCP port 1..65535, got {v}")
-        return v
-
-    return conv
+    return flag_type(name, positive_int)
 
 
 def _nonnegative(name):
-    return _int_arg(name, 0)
+    from .common.configs import flag_type, nonnegative_int
+
+    return flag_type(name, nonnegative_int)
 
 
-def _positive_float(name):
-    def conv(s: str) -> float:
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a positive number, got {s!r}") from None
-        if not v > 0:
-            raise argparse.ArgumentTypeError(f"{name} must be a positive number, got {v}")
-        return v
+def _tcp_port(label: str, v) -> None:
+    from .common.configs import positive_int
 
-    return conv
+    positive_int(label, v)
+    if v > 65535:
+        raise ValueError(f"{label} must be a TCP port 1..65535, got {v}")
+
+
+def _port(name):
+    from .common.configs import flag_type
+
+    return flag_type(name, _tcp_port)
 
 
 # ----------------------------------------------------------------------------- commands

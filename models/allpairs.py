@@ -33,9 +33,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .layers import coerce_fields, mlp
-from .ldp import PAIR_TUPLE_FIELDS, DynamicsPredictor
-from .pointnet2 import PointNet2Seg, check_pair_config
+from .layers import coerce_fields
+from .ldp import PAIR_TUPLE_FIELDS, PairCloudPredictor
+from .pointnet2 import check_pair_config
 from .registry import register_model
 
 __all__ = ["IN_CHANNELS", "AllPairs", "AllPairsConfig", "allpairs"]
@@ -92,7 +92,7 @@ class AllPairsConfig:
             raise ValueError(f"offset_scale and length_scale must be positive (metres), got {self.offset_scale}, {self.length_scale}")
 
 
-class AllPairs(DynamicsPredictor):
+class AllPairs(PairCloudPredictor):
     """Any-pair dynamics predictor (architecture ``"allpairs"``, role ``dynamics``).
 
     Attributes:
@@ -107,12 +107,8 @@ class AllPairs(DynamicsPredictor):
             "limits": "Far-apart pairs are mostly negatives, so its positives are rarer than the LDP's; indirect "
                       "motion through a chain of objects must be read from two partial point sets. Simulated piles "
                       "of one scenario only."}
-
-    def __init__(self, config: AllPairsConfig | None = None) -> None:
-        super().__init__()
-        self.config = config = config if config is not None else AllPairsConfig()
-        self.backbone = PointNet2Seg.from_config(config, IN_CHANNELS)
-        self.head = mlp(self.backbone.out_channels, config.head_hidden, 1, config.dropout)
+    CONFIG = AllPairsConfig
+    IN_CHANNELS = IN_CHANNELS
 
     def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:
         """Merge the two objects into the network's input cloud (encoding in the module docstring).
@@ -154,21 +150,6 @@ class AllPairs(DynamicsPredictor):
         local = torch.cat([pts_i - c_i, pts_j - c_j], dim=1) / cfg.length_scale
         per_object = torch.cat([per_i.expand(-1, r_i, -1), per_j.expand(-1, r_j, -1)], dim=1)
         return xyz, torch.cat([per_object, local], dim=-1)
-
-    def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
-        """Logit that ``O_j`` moves (directly or through others) when ``O_i`` is retrieved along ``direction``.
-
-        Args:
-            pts_i: ``(B, r, 3)`` float particles of ``O_i``, metres.
-            pts_j: ``(B, r, 3)`` float particles of ``O_j``, metres, same frame; need not touch ``O_i``.
-            direction: ``(B, 3)`` unit retrieval direction of ``O_i``.
-
-        Returns:
-            ``(B,)`` logits (apply ``sigmoid`` for probabilities).
-        """
-        xyz, feats = self.build_cloud(pts_i, pts_j, direction)
-        per_point = self.backbone(xyz, feats)  # (B, r_i + r_j, C)
-        return self.head(per_point.mean(dim=1)).squeeze(-1)
 
 
 

@@ -131,7 +131,40 @@ class DynamicsPredictor(nn.Module):
         return out.squeeze(0) if squeeze else out
 
 
-class LDPParticle(DynamicsPredictor):
+class PairCloudPredictor(DynamicsPredictor):
+    """What the two point-cloud pair models share (``ldp-particle`` and ``allpairs``): the pair merged into
+    one cloud by ``build_cloud`` (each model's own encoding, ``IN_CHANNELS`` per point), a PointNet++
+    segmentation backbone, and an MLP head on the mean point feature."""
+
+    CONFIG: type = None  # the model's config dataclass
+    IN_CHANNELS: int = 0
+
+    def __init__(self, config=None) -> None:
+        super().__init__()
+        self.config = config = config if config is not None else self.CONFIG()
+        self.backbone = PointNet2Seg.from_config(config, self.IN_CHANNELS)
+        self.head = mlp(self.backbone.out_channels, config.head_hidden, 1, config.dropout)
+
+    def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:
+        raise NotImplementedError
+
+    def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
+        """Logit that ``O_j`` moves when ``O_i`` is retrieved along ``direction``.
+
+        Args:
+            pts_i: ``(B, r, 3)`` float32 particles of ``O_i``, metres.
+            pts_j: ``(B, r, 3)`` float32 particles of ``O_j``, metres, same frame.
+            direction: ``(B, 3)`` unit retrieval direction of ``O_i``.
+
+        Returns:
+            ``(B,)`` logits (apply ``sigmoid`` for probabilities).
+        """
+        xyz, feats = self.build_cloud(pts_i, pts_j, direction)
+        per_point = self.backbone(xyz, feats)  # (B, r_i + r_j, C)
+        return self.head(per_point.mean(dim=1)).squeeze(-1)
+
+
+class LDPParticle(PairCloudPredictor):
     """Particle-based Local Dynamics Predictor (architecture ``"ldp-particle"``).
 
     Attributes:
@@ -150,12 +183,8 @@ class LDPParticle(DynamicsPredictor):
             "limits": "Trained on adjacent pairs only (observed points within 4 cm); its answers for far-apart pairs are "
                       "not meaningful. Particles come from a single partial view: hidden contacts are invisible to it. "
                       "Trained on simulated piles of one scenario."}
-
-    def __init__(self, config: LDPParticleConfig | None = None) -> None:
-        super().__init__()
-        self.config = config = config if config is not None else LDPParticleConfig()
-        self.backbone = PointNet2Seg.from_config(config, IN_CHANNELS)
-        self.head = mlp(self.backbone.out_channels, config.head_hidden, 1, config.dropout)
+    CONFIG = LDPParticleConfig
+    IN_CHANNELS = IN_CHANNELS
 
     def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:
         """Merge the two objects into the network's input cloud.
@@ -190,21 +219,6 @@ class LDPParticle(DynamicsPredictor):
         feat_j[:, 4] = 1.0
         feats = torch.cat([feat_i.unsqueeze(1).expand(-1, r_i, -1), feat_j.unsqueeze(1).expand(-1, r_j, -1)], dim=1)
         return xyz, feats
-
-    def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
-        """Logit that ``O_j`` moves when ``O_i`` is retrieved along ``direction``.
-
-        Args:
-            pts_i: ``(B, r, 3)`` float32 particles of ``O_i``, metres.
-            pts_j: ``(B, r, 3)`` float32 particles of ``O_j``, metres, same frame.
-            direction: ``(B, 3)`` unit retrieval direction of ``O_i``.
-
-        Returns:
-            ``(B,)`` logits (apply ``sigmoid`` for probabilities).
-        """
-        xyz, feats = self.build_cloud(pts_i, pts_j, direction)
-        per_point = self.backbone(xyz, feats)  # (B, 2r, C)
-        return self.head(per_point.mean(dim=1)).squeeze(-1)
 
 
 

@@ -95,15 +95,19 @@ def check_options(obj) -> None:
 
 # ----------------------------------------------------------------------------- the command line
 
-def _parser_type(f: dataclasses.Field):
-    """argparse ``type``: parse the text like the default's type, then run the field's check."""
-    default, check, label = f.default, f.metadata.get("check"), flag_name(f)
-    kind = type(default) if default is not None else (int if check and "int" in check.__name__ else float)
+def flag_type(label: str, check: Check | None, kind: type = int):
+    """argparse ``type``: parse the text as ``kind``, then run ``check``; a refusal is the check's sentence
+    (for text that does not parse, the check's sentence about the text itself)."""
 
     def conv(text: str):
         try:
             v = kind(text)
         except ValueError:
+            if check is not None:
+                try:
+                    check(label, text)
+                except ValueError as e:
+                    raise argparse.ArgumentTypeError(str(e)) from None
             what = "an integer" if kind is int else "a number"
             raise argparse.ArgumentTypeError(f"{label} must be {what}, got {text!r}") from None
         if check is not None:
@@ -114,6 +118,13 @@ def _parser_type(f: dataclasses.Field):
         return v
 
     return conv
+
+
+def _parser_type(f: dataclasses.Field):
+    """The ``flag_type`` of a field: parsed like its default's type, checked by its check."""
+    default, check = f.default, f.metadata.get("check")
+    kind = type(default) if default is not None else (int if check and "int" in check.__name__ else float)
+    return flag_type(flag_name(f), check, kind)
 
 
 def fields_of(cls, names: Iterable[str] | None = None) -> list[dataclasses.Field]:
@@ -139,9 +150,10 @@ def add_options(parser: argparse.ArgumentParser, cls, names: Iterable[str] | Non
             kw["action"] = "store_true"
         else:
             kw["type"] = _parser_type(f)
-            kw["metavar"] = flag_name(f).upper().replace("-", "_")
             if f.metadata.get("choices") is not None:
                 kw["choices"] = f.metadata["choices"]
+            else:
+                kw["metavar"] = flag_name(f).upper().replace("-", "_")
         kw.update(overrides.get(f.name, {}))
         parser.add_argument("--" + flag_name(f), **kw)
 
