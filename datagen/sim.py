@@ -99,6 +99,11 @@ def vec_to_pose(v) -> sapien.Pose:
     return sapien.Pose(p=v[:3].astype(np.float32), q=v[3:7].astype(np.float32))
 
 
+# The two quaternion helpers below stay hand-written on purpose: every committed dataset's bytes
+# (observed points, null-rollout maxima in the manifests) come from these exact formulas. scipy's
+# Rotation normalises the float32-stored quaternions first, which changes the results in the last
+# bits (on 2,000 random poses: 0 matrices bit-identical, max difference 1.4e-7; angles up to 4.5e-7 rad),
+# so the datasets would no longer regenerate byte for byte.
 def quat_angle(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     """Rotation angle (rad) between wxyz quaternions, broadcasting over leading axes."""
     d = np.abs(np.sum(np.asarray(q0) * np.asarray(q1), axis=-1))
