@@ -361,11 +361,11 @@ def cmd_eval(a) -> int:
 
 
 def cmd_report(a) -> int:
-    from .eval.report import write_report
+    from .common.configs import options_from
+    from .eval.report import ReportConfig, write_report
 
     try:
-        md, pngs = write_report(a.run, a.out, paper=a.paper, failures=a.failures, track=a.track, seed=a.seed,
-                                with_plots=not a.no_plots, reference=a.reference)
+        md, pngs = write_report(a.run, a.out, options_from(a, ReportConfig, plots=not a.no_plots))
     except ValueError as e:
         raise UsageError(str(e)) from None
     print(md)
@@ -681,13 +681,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and ours against every other method on the same episodes (paired bootstrap, McNemar's "
                                    "exact test for success). Split by certificate track when the episodes carry one.")
     r.add_argument("run", help="a `clutterbench eval` run folder")
-    r.add_argument("--paper", action="store_true", help="put the paper's Tables I-III beside success, displacement and steps")
-    r.add_argument("--failures", action="store_true", help="add the failure attribution (the first disturbing step's cause)")
-    r.add_argument("--track", default="auto", choices=["auto", "all", "standard", "hard"],
-                   help="which episodes (auto: all, plus each certificate track present; default: auto)")
+    from .eval.report import ReportConfig
+
+    add_options(r, ReportConfig, ["paper", "failures", "track"])
     r.add_argument("--out", help="where to write the report (default: the run folder)")
-    r.add_argument("--seed", type=_nonnegative("seed"), default=0, help="bootstrap seed (default: 0)")
-    r.add_argument("--reference", default="ours", help="the method every other is paired against (default: ours)")
+    add_options(r, ReportConfig, ["seed", "reference"])
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.set_defaults(fn=cmd_report)
 

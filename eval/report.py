@@ -11,12 +11,14 @@ single-dataset run) and writes ``report.md``, ``report.csv``, ``report.json`` an
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 from pathlib import Path
 
 import numpy as np
 
+from ..common.configs import check_options, nonnegative_int, option
 from ..datagen.certify import TRACKS
 from ..datasets.manifest import write_json_atomic, write_text_atomic
 from .failures import FAILURE_KINDS, failure_cell, failure_counts
@@ -300,12 +302,29 @@ def report_json(report: dict) -> dict:
     return conv(report)
 
 
-def write_report(run: str | Path, out: str | Path | None = None, paper: bool = False, failures: bool = False,
-                 track: str = "auto", seed: int = 0, with_plots: bool = True, reference: str = REFERENCE) -> tuple[str, list[Path]]:
+@dataclasses.dataclass(frozen=True)
+class ReportConfig:
+    """What `clutterbench report` shows (the flags are generated from these fields)."""
+
+    paper: bool = option(False, "put the paper's Tables I-III beside success, displacement and steps")
+    failures: bool = option(False, "add the failure attribution (the first disturbing step's cause)")
+    track: str = option("auto", "which episodes (auto: all, plus each certificate track present)",
+                        choices=("auto", "all", *TRACKS))
+    seed: int = option(0, "bootstrap seed", check=nonnegative_int)
+    reference: str = option(REFERENCE, "the method every other is paired against")
+    plots: bool = True
+
+    def __post_init__(self) -> None:
+        check_options(self)
+
+
+def write_report(run: str | Path, out: str | Path | None = None, config: ReportConfig | None = None) -> tuple[str, list[Path]]:
     """Build the report and write ``report.md``, ``report.csv``, ``report.json`` and plots (each atomically)."""
-    rep = build_report(run, track, seed, failures, reference)
+    c = config or ReportConfig()
+    rep = build_report(run, c.track, c.seed, c.failures, c.reference)
     out = Path(out) if out is not None else Path(run)
     out.mkdir(parents=True, exist_ok=True)
+    paper, failures, with_plots = c.paper, c.failures, c.plots
     md = markdown(rep, paper, failures)
     for name, text in (("report.md", md), ("report.csv", csv_text(rep))):
         write_text_atomic(out / name, text)

@@ -15,12 +15,13 @@ from clutterbench.cli import build_parser
 from clutterbench.common.configs import fields_of, flag_name
 from clutterbench.datagen.episode import EpisodeConfig
 from clutterbench.datagen.pipeline import GenConfig
+from clutterbench.eval.report import ReportConfig
 from clutterbench.eval.runner import ChecksConfig, EvalConfig
 from clutterbench.eval.solver import SolverConfig
 from clutterbench.zoo.train import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = (GenConfig, TrainConfig, EpisodeConfig, ChecksConfig, SolverConfig, EvalConfig)
+CONFIGS = (GenConfig, TrainConfig, EpisodeConfig, ChecksConfig, SolverConfig, EvalConfig, ReportConfig)
 
 
 def _subparsers(parser: argparse.ArgumentParser, path=()):
@@ -32,7 +33,7 @@ def _subparsers(parser: argparse.ArgumentParser, path=()):
 
 
 COMMAND_CONFIGS = {"datagen": (GenConfig,), "train": (TrainConfig,),
-                   "eval": (EpisodeConfig, ChecksConfig, SolverConfig, EvalConfig)}
+                   "eval": (EpisodeConfig, ChecksConfig, SolverConfig, EvalConfig), "report": (ReportConfig,)}
 
 
 def test_every_config_flag_takes_its_default_from_the_dataclass():

@@ -144,8 +144,9 @@ def add_options(parser: argparse.ArgumentParser, cls, names: Iterable[str] | Non
     ``add_argument`` keywords (e.g. a ``help`` that fits one subcommand better)."""
     for f in fields_of(cls, names):
         kw = {"dest": f.name, "default": f.default}
-        shown = f.metadata.get("default_text") or ("off" if f.default is False else f.default)
-        kw["help"] = f"{f.metadata['help']} (default: {shown})" if shown not in ("", None) else f.metadata["help"]
+        shown = f.metadata.get("default_text") or f.default
+        plain = isinstance(f.default, bool) or shown in ("", None)  # a switch says nothing of a default
+        kw["help"] = f.metadata["help"] if plain else f"{f.metadata['help']} (default: {shown})"
         if isinstance(f.default, bool):
             kw["action"] = "store_true"
         else:

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from clutterbench.eval.report import build_report, markdown, write_report
+from clutterbench.eval.report import ReportConfig, build_report, markdown, write_report
 from clutterbench.common.stats import bootstrap_mean, mcnemar_exact, paired
 
 
@@ -69,7 +69,7 @@ def test_report_splits_tracks_and_pairs_ours(tmp_path):
     assert plans["steps"].mean == 4 and plans["plan_length"].mean == 3 and plans["extra_steps"].diff.mean == 1
     md = markdown(rep, paper=True, failures=True)
     assert "## desk — standard track" in md and "| oracle | 20 |" in md and "0.84 ± 0.03" in md  # the paper's desk success for ours
-    md2, pngs = write_report(tmp_path / "run", paper=True)
+    md2, pngs = write_report(tmp_path / "run", config=ReportConfig(paper=True))
     assert (tmp_path / "run" / "report.md").read_text() == md2 and len(pngs) == 18
     assert build_report(tmp_path / "run", track="hard")["scenarios"]["desk"].keys() == {"hard"}
     vs = build_report(tmp_path / "run", reference="oracle")["scenarios"]["desk"]["standard"]["summary"]["paired"]
