@@ -134,7 +134,8 @@ class DynamicsPredictor(nn.Module):
 class PairCloudPredictor(DynamicsPredictor):
     """What the two point-cloud pair models share (``ldp-particle`` and ``allpairs``): the pair merged into
     one cloud by ``build_cloud`` (each model's own encoding, ``IN_CHANNELS`` per point), a PointNet++
-    segmentation backbone, and an MLP head on the mean point feature."""
+    segmentation backbone, and an MLP head on the mean point feature. A subclass sets ``CONFIG`` and
+    ``IN_CHANNELS`` and defines ``build_cloud(pts_i, pts_j, direction) -> (xyz, feats)``."""
 
     CONFIG: type = None  # the model's config dataclass
     IN_CHANNELS: int = 0
@@ -144,9 +145,6 @@ class PairCloudPredictor(DynamicsPredictor):
         self.config = config = config if config is not None else self.CONFIG()
         self.backbone = PointNet2Seg.from_config(config, self.IN_CHANNELS)
         self.head = mlp(self.backbone.out_channels, config.head_hidden, 1, config.dropout)
-
-    def build_cloud(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor]:
-        raise NotImplementedError
 
     def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
         """Logit that ``O_j`` moves when ``O_i`` is retrieved along ``direction``.
