@@ -548,7 +548,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "depth_noise", "observation"])
 
     def dir_opts(x):
-        add_options(x, GenConfig, ["directions"])
+        add_options(x, GenConfig, ["directions", "contact_offset", "solver_iterations"])
 
     def dyn_opts(x):
         add_options(x, GenConfig, ["particles", "dynamics_format"])

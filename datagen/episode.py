@@ -108,7 +108,7 @@ class RetrievalEnv:
         self.spec, self.target, self.cfg, self.seed = spec, int(target), cfg, int(seed)
         self.geoms = spec.geometries()
         self.n = len(self.geoms)
-        self.sim = Sim.from_poses(self.geoms, spec.poses)
+        self.sim = Sim.from_poses(self.geoms, spec.poses, physics=cfg.pull.physics)
         if cfg.settle_steps:
             self.sim.step(cfg.settle_steps)
         self.steps: list[StepResult] = []
@@ -165,7 +165,7 @@ class RetrievalEnv:
             raise ValueError(f"gripper execution needs a grasp for object {action.obj} (Action.grasp)")
         t = time.perf_counter()
         if self.cfg.fresh_steps:
-            self.sim = Sim.from_poses(self.geoms, self.poses(), self.present)
+            self.sim = Sim.from_poses(self.geoms, self.poses(), self.present, self.cfg.pull.physics)
         # The one retrieval step that probes run too (clutterbench.datagen.step): pull until clear,
         # hold, take away, settle, measure both segments as path lengths.
         before = self.poses()

@@ -197,7 +197,7 @@ def pregrasp_in_collision(geoms: list[ObjectGeometry], poses: np.ndarray, presen
                           rot: np.ndarray, cfg: GraspConfig = GraspConfig(), opening: float = MAX_OPENING) -> bool:
     """Would the gripper at the pre-grasp pose touch anything? Checked in a scene rebuilt from
     ``poses``, so a live episode is not pushed around by a gripper placed inside its objects."""
-    sim = Sim.from_poses(geoms, poses, present)
+    sim = Sim.from_poses(geoms, poses, present, cfg.retrieve.physics)
     g = Gripper(sim)
     start = g.wrist_q(np.asarray(point, float) - rot[:, 2] * (cfg.pregrasp + FINGER_HALF[2]), rot)
     g.set_wrist(start, float(min(MAX_OPENING, opening)), teleport=True)
@@ -211,7 +211,7 @@ def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, poin
     """Approach along rot's z axis to ``point`` on object ``obj`` with the fingers ``opening`` apart
     (see :func:`pre_opening`), close, retrieve along ``direction``, in a scene rebuilt from ``poses``
     (every object present: the grasps stage rolls grasps out on whole piles)."""
-    sim = Sim.from_poses(geoms, poses)
+    sim = Sim.from_poses(geoms, poses, physics=cfg.retrieve.physics)
     before = sim.poses()
     out = execute_grasp(sim, obj, point, rot, direction, cfg, opening)
     dt, dr = pose_change(before, sim.poses())

@@ -51,7 +51,7 @@ import numpy as np
 
 from .. import __version__
 from ..common.directions import hemisphere_directions
-from ..common.configs import check_options, nonnegative_int, nonnegative_number, one_of, option, positive_int
+from ..common.configs import check_options, nonnegative_int, nonnegative_number, one_of, option, positive_int, positive_number
 from ..common.executors import make_executor
 from ..datasets.manifest import (DYNAMICS_FORMAT_VERSION, FORMAT_VERSION, MANIFEST, DatasetError, load_manifest,
                                  write_bytes_atomic, write_json_atomic)
@@ -62,7 +62,7 @@ from ..datasets.shards import ShardSetWriter, encode_tar
 from .clutter import SCENARIOS, ClutterSpec, UnstableClutter, generate_clutter, get_scenario
 from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe, visible_points
 from .probe import choose_target, graph_hops, longest_chain, null_probe, sweep, transitive_closure
-from .sim import Sim, MovementThresholds
+from .sim import DEFAULT_PHYSICS, MovementThresholds, PhysicsConfig, PullConfig, Sim
 from .step import LABEL_RULE, LABEL_RULES, pull_config
 
 SPLIT_OFFSET = {"train": 0, "test": 500_000}
@@ -76,10 +76,11 @@ PARENTS = {"clutters": (), "directions": ("clutters",), "dynamics": ("clutters",
 STAGE_FIELDS = {
     "clutters": ("scenario", "train_clutters", "test_clutters", "seed", "num_points", "adjacency_eps", "observation",
                  "depth_noise", "views", "shard_size", "labels"),
-    "directions": ("directions", "first", "split", "shard_size", "labels"),
+    "directions": ("directions", "first", "split", "shard_size", "labels", "contact_offset", "solver_iterations"),
     "dynamics": ("particles", "first", "split", "shard_size", "labels", "dynamics_format"),
     "grasps": ("grasps", "first", "split", "shard_size", "labels"),
-    "certificates": ("certify_rollouts", "first", "split", "shard_size", "labels", "episode_settle"),
+    "certificates": ("certify_rollouts", "first", "split", "shard_size", "labels", "episode_settle", "contact_offset",
+                     "solver_iterations"),
 }
 # certificates made before the field was recorded certified episodes that settled this long first
 LEGACY_EPISODE_SETTLE = 60
@@ -134,12 +135,18 @@ class GenConfig:
                                    check=positive_int)
     dynamics_format: int = option(DYNAMICS_FORMAT, "record layout: 2 stores each object's particles once per clutter, "
                                   "1 puts them in every pair record (the 0.x datasets)", choices=tuple(DYNAMICS_FORMATS))
+    contact_offset: float = option(DEFAULT_PHYSICS.contact_offset, "PhysX contact offset (m) of the probes' and "
+                                   "episodes' scenes (datagen/sim.py PhysicsConfig; bench/labels.py measures a setting)",
+                                   check=positive_number)
+    solver_iterations: int = option(DEFAULT_PHYSICS.solver_iterations, "PhysX solver position iterations per object "
+                                    "in the probes' and episodes' scenes", check=positive_int)
     episode_settle: int = 0  # certificates: settle steps of the certified episodes before their first step (EpisodeConfig.settle_steps)
 
     def __post_init__(self) -> None:
         check_options(self)
         if self.labels not in LABEL_RULES:
             raise ValueError(f"labels must be a label rule, one of {', '.join(map(str, LABEL_RULES))}, got {self.labels!r}")
+        pull_config(self.labels, self.physics).validate()
         if not isinstance(self.episode_settle, int) or self.episode_settle < 0:
             raise ValueError(f"episode-settle must be zero or a positive integer, got {self.episode_settle!r}")
 
@@ -147,9 +154,21 @@ class GenConfig:
         # ``first`` and ``split`` are recorded only when set, so full derived datasets keep the same config;
         # label rule 1, dynamics format 1 and the legacy episode settle are not recorded (what manifests
         # without the fields were made with)
-        legacy = {"labels": 1, "dynamics_format": 1, "episode_settle": LEGACY_EPISODE_SETTLE}
+        legacy = {"labels": 1, "dynamics_format": 1, "episode_settle": LEGACY_EPISODE_SETTLE,
+                  **DEFAULT_PHYSICS.to_json()}  # the default physics is not recorded either
         return {f: getattr(self, f) for f in STAGE_FIELDS[stage]
                 if not (f in ("first", "split") and not getattr(self, f)) and not (f in legacy and getattr(self, f) == legacy[f])}
+
+    @property
+    def physics(self) -> PhysicsConfig:
+        """The PhysX settings of the probes and episodes of this config's stages."""
+        return PhysicsConfig(self.contact_offset, self.solver_iterations)
+
+    def pull(self, stage: str = "directions") -> PullConfig:
+        """The retrieval step of a stage: the label rule's, in this config's physics (the clutters
+        and grasps stages keep the default)."""
+        physics = DEFAULT_PHYSICS if stage in ("clutters", "grasps") else self.physics
+        return pull_config(self.labels, physics)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -206,7 +225,7 @@ def clutters_unit(cfg: GenConfig, seed: int) -> dict:
         return {"status": "rejected", "reason": str(e)}
     geoms = spec.geometries()
     n = len(geoms)
-    th, pull = MovementThresholds(), pull_config(cfg.labels)
+    th, pull = MovementThresholds(), cfg.pull("clutters")
     # Noise floor: two null rollouts per clutter (an object held still for a pull's length). Holding
     # an object makes it immovable, and in rare piles that alone topples a neighbour; such a pile's
     # labels would not be about retrieval, so it is rejected.
@@ -244,7 +263,7 @@ def directions_unit(cfg: GenConfig, clutter: dict) -> dict:
     seed, n, key = meta["seed"], meta["n"], clutter["__key__"]
     geoms = spec.geometries()
     dirs = hemisphere_directions(cfg.directions)
-    sw = sweep(geoms, spec.poses, dirs, MovementThresholds(), pull_config(cfg.labels), rule=cfg.labels)
+    sw = sweep(geoms, spec.poses, dirs, MovementThresholds(), cfg.pull("directions"), rule=cfg.labels)
     support = sw.support_graph()
     visible = np.zeros(n, bool)
     visible[meta["visible"]] = True
@@ -365,7 +384,7 @@ def certificates_unit(cfg: GenConfig, clutter: dict, directions: list[dict], gra
     tr = np.stack([by_obj[i]["translation.npy"] for i in range(n)]).astype(np.float64)
     ro = np.stack([by_obj[i]["rotation.npy"] for i in range(n)]).astype(np.float64)
     target = int(graph["json"]["target"])
-    episode = EpisodeConfig(pull=pull_config(cfg.labels), settle_steps=cfg.episode_settle)
+    episode = EpisodeConfig(pull=cfg.pull("certificates"), settle_steps=cfg.episode_settle)
     cert = certify(spec, target, graph["support.npy"].astype(bool), tr, ro, by_obj[0]["directions.npy"].astype(np.float64),
                    episode, CertifyConfig(max_rollouts=cfg.certify_rollouts), seed=seed)
     seconds = cert.pop("seconds")  # wall time is not part of the bytes
@@ -546,6 +565,10 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
             raise ValueError(f"certificates need label rule 2 parents (1.0.0 releases and later); {parents['clutters'].ref} "
                              f"was made with label rule {cfg.labels}: {LABEL_RULES[cfg.labels]}")
         if _reads_sweep(stage):
+            # pair labels and certified episodes are of the physics of the sweep they come from
+            d = parents["directions"].manifest["generator"]
+            cfg = dataclasses.replace(cfg, **{k: d.get(k, v) for k, v in DEFAULT_PHYSICS.to_json().items()})
+        if _reads_sweep(stage):
             lin = {(p["name"], p["version"], p["manifest_sha256"]) for p in parents["directions"].manifest["lineage"]}
             c = parents["clutters"]
             if (c.name, c.version, c.manifest_sha256) not in lin:
@@ -643,7 +666,7 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
         os.replace(shard_dir / s.file, out / s.file)
     manifest = {"format_version": dataset_format(stage, cfg), "name": name, "version": version, "kind": stage, "scenario": cfg.scenario,
                 "generator": generator, "lineage": lineage, "code_version": __version__, "sapien_version": _sapien_version(),
-                "thresholds": dataclasses.asdict(MovementThresholds()), "pull": pull_config(cfg.labels).to_json(),
+                "thresholds": dataclasses.asdict(MovementThresholds()), "pull": cfg.pull(stage).to_json(),
                 "splits": splits, "shards": [s.to_json() for s in shards]}
     if stage == "clutters":
         manifest["camera"] = dataclasses.asdict(Camera())

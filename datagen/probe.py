@@ -35,7 +35,7 @@ class ProbeResult:
 def probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, direction: np.ndarray,
           present: np.ndarray | None = None, pull: PullConfig = PullConfig()) -> ProbeResult:
     """The retrieval step of object i along ``direction`` in a fresh scene rebuilt from ``poses``."""
-    sim = Sim.from_poses(geoms, poses, present)
+    sim = Sim.from_poses(geoms, poses, present, pull.physics)
     r = retrieve(sim, i, direction, pull)
     dt, dr = r.change(pull.measured_held)
     dt[i] = dr[i] = 0.0
@@ -46,7 +46,7 @@ def probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, direction: np.
 
 def null_probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, pull: PullConfig = PullConfig()) -> ProbeResult:
     """Object i held still for the length of a pull: the noise floor of the measurement."""
-    sim = Sim.from_poses(geoms, poses)
+    sim = Sim.from_poses(geoms, poses, physics=pull.physics)
     before = sim.poses()
     sim.bodies[i].set_kinematic(True)
     sim.step_awake(pull.steps + pull.hold)

@@ -29,6 +29,39 @@ FALLEN_Z = -0.05  # m: below this an object has fallen off the table
 
 
 @dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    """PhysX settings of the scenes every probe and episode step runs in (``bench/labels.py``
+    measures a setting's speed and its agreement with the default).
+
+    ``contact_offset`` (m): how far apart two shapes start generating contacts (PhysX's default,
+    1 cm); ``solver_iterations``: position iterations of every object's TGS solve (SAPIEN's default,
+    10). The defaults are what every dataset before the field was recorded was made with; a scene
+    built with them makes no PhysX setter call, so those datasets regenerate byte for byte.
+    ``contact_offset`` must stay above the pull's ``clearance``: the pull asks PhysX whether a
+    neighbour is still within it, and PhysX reports only pairs within the contact offset.
+    """
+
+    contact_offset: float = 0.01
+    solver_iterations: int = 10
+
+    def validate(self) -> None:
+        if not (isinstance(self.contact_offset, (int, float)) and 0 < self.contact_offset <= 0.05):
+            raise ValueError(f"physics contact_offset must be in (0, 0.05] m, got {self.contact_offset!r}")
+        if not isinstance(self.solver_iterations, int) or not 1 <= self.solver_iterations <= 255:
+            raise ValueError(f"physics solver_iterations must be an integer in 1..255, got {self.solver_iterations!r}")
+
+    @property
+    def is_default(self) -> bool:
+        return self == PhysicsConfig()
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+DEFAULT_PHYSICS = PhysicsConfig()
+
+
+@dataclasses.dataclass(frozen=True)
 class PullConfig:
     """The kinematic retrieval of one object (:func:`clutterbench.datagen.step.retrieve`).
 
@@ -39,7 +72,8 @@ class PullConfig:
     the scene runs ``settle`` more steps before anything is measured (whatever rested on it falls).
 
     ``settle == 0`` is label rule 1 (datasets before 1.0.0): no extension, no removal, measured
-    while the object is still held (:data:`RULE1_PULL`).
+    while the object is still held (:data:`RULE1_PULL`). ``physics``: the PhysX settings of the
+    scene the step runs in (the same for a label's probe and an episode's step).
     """
 
     distance: float = 0.20
@@ -49,8 +83,13 @@ class PullConfig:
     max_distance: float = 0.40
     extend: float = 0.05
     clearance: float = 0.005
+    physics: PhysicsConfig = DEFAULT_PHYSICS
 
     def validate(self) -> None:
+        self.physics.validate()
+        if self.physics.contact_offset <= self.clearance:
+            raise ValueError(f"physics contact_offset {self.physics.contact_offset} m must exceed the pull clearance "
+                             f"{self.clearance} m (PhysX reports only neighbours within the contact offset)")
         for name in ("distance", "max_distance", "extend"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"pull {name} must be positive (m), got {getattr(self, name)!r}")
@@ -67,9 +106,21 @@ class PullConfig:
         return self.settle == 0
 
     def to_json(self) -> dict:
-        """The manifest's ``pull`` field; rule 1 manifests carry the three fields that rule had."""
+        """The manifest's ``pull`` field; rule 1 manifests carry the three fields that rule had, and
+        ``physics`` is named only when it is not the default (what manifests without it were made with)."""
         d = dataclasses.asdict(self)
+        if self.physics.is_default:
+            d.pop("physics")
         return {k: d[k] for k in ("distance", "steps", "hold")} if self == RULE1_PULL else d
+
+    @staticmethod
+    def from_json(d: dict) -> "PullConfig":
+        """Inverse of :meth:`to_json` (a manifest's ``pull``)."""
+        d = dict(d)
+        if set(d) == {"distance", "steps", "hold"}:
+            return RULE1_PULL
+        physics = PhysicsConfig(**d.pop("physics", {}))
+        return PullConfig(**d, physics=physics)
 
 
 RULE1_PULL = PullConfig(settle=0, max_distance=0.20)
@@ -136,7 +187,8 @@ class Sim:
     Removed objects stay in ``bodies`` as ``None`` so that ids never shift.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, physics: PhysicsConfig = DEFAULT_PHYSICS) -> None:
+        self.physics = physics
         self.scene = sapien.Scene([physx.PhysxCpuSystem()])
         self.scene.set_timestep(TIMESTEP)
         self.bodies: list[physx.PhysxRigidDynamicComponent | None] = []
@@ -146,7 +198,9 @@ class Sim:
     def _add_table(self) -> None:
         mat = physx.PhysxMaterial(0.6, 0.6, 0.0)
         body = physx.PhysxRigidStaticComponent()
-        body.attach(physx.PhysxCollisionShapeBox(half_size=np.array(TABLE_HALF, dtype=np.float32), material=mat))
+        shape = physx.PhysxCollisionShapeBox(half_size=np.array(TABLE_HALF, dtype=np.float32), material=mat)
+        self._configure(shape)
+        body.attach(shape)
         ent = sapien.Entity()
         ent.name = "table"
         ent.add_component(body)
@@ -161,9 +215,12 @@ class Sim:
                 vertices=np.ascontiguousarray(part, dtype=np.float32), scale=np.ones(3, dtype=np.float32), material=mat
             )
             shape.set_density(geom.density)
+            self._configure(shape)
             body.attach(shape)
         if len(body.collision_shapes) != len(geom.parts):  # PhysX silently drops shapes that fail to cook
             raise RuntimeError(f"{len(geom.parts) - len(body.collision_shapes)} convex parts of a {geom.category} failed to cook")
+        if self.physics.solver_iterations != DEFAULT_PHYSICS.solver_iterations:
+            body.set_solver_position_iterations(self.physics.solver_iterations)
         body.set_max_depenetration_velocity(1.0)
         body.set_angular_damping(0.5)
         body.set_linear_damping(0.1)
@@ -176,10 +233,16 @@ class Sim:
         self.entities.append(ent)
         return len(self.bodies) - 1
 
+    def _configure(self, shape) -> None:
+        # the default makes no call: the scenes of the datasets made before the setting existed stay bit-identical
+        if self.physics.contact_offset != DEFAULT_PHYSICS.contact_offset:
+            shape.set_contact_offset(self.physics.contact_offset)
+
     @classmethod
-    def from_poses(cls, geoms: list[ObjectGeometry], poses: np.ndarray, present: np.ndarray | None = None) -> "Sim":
+    def from_poses(cls, geoms: list[ObjectGeometry], poses: np.ndarray, present: np.ndarray | None = None,
+                   physics: PhysicsConfig = DEFAULT_PHYSICS) -> "Sim":
         """Fresh scene with every present object at its pose (velocities zero)."""
-        sim = cls()
+        sim = cls(physics)
         for k, (g, p) in enumerate(zip(geoms, poses)):
             sim.add_object(g, p)
         if present is not None:

@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from .sim import RULE1_PULL, PullConfig, Sim, pose_change
+from .sim import DEFAULT_PHYSICS, RULE1_PULL, PhysicsConfig, PullConfig, Sim, pose_change
 
 LABEL_RULES = {
     1: "measured while the pulled object is still held; best direction = highest score",
@@ -28,11 +28,15 @@ LABEL_RULES = {
 LABEL_RULE = 2  # what new datasets use
 
 
-def pull_config(rule: int) -> PullConfig:
-    """The retrieval of a label rule (:data:`LABEL_RULES`)."""
+def pull_config(rule: int, physics: PhysicsConfig = DEFAULT_PHYSICS) -> PullConfig:
+    """The retrieval of a label rule (:data:`LABEL_RULES`) in a scene of ``physics``."""
     if rule not in LABEL_RULES:
         raise ValueError(f"unknown label rule {rule!r}; expected one of {', '.join(map(str, LABEL_RULES))}")
-    return RULE1_PULL if rule == 1 else PullConfig()
+    if rule == 1:
+        if not physics.is_default:
+            raise ValueError("label rule 1 (datasets before 1.0.0) ran the default physics only")
+        return RULE1_PULL
+    return PullConfig(physics=physics)
 
 
 @dataclasses.dataclass

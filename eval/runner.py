@@ -262,7 +262,18 @@ def _failed_step(env: RetrievalEnv, action):
 
 
 def _cfg_json(cfg) -> dict:
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+    """An episode config as JSON; the default physics of its pulls is not named (what records made
+    before the setting existed hold, so their runs resume)."""
+    from ..datagen.sim import DEFAULT_PHYSICS
+
+    default = DEFAULT_PHYSICS.to_json()
+
+    def strip(v):
+        if isinstance(v, dict):
+            return {k: strip(x) for k, x in v.items() if not (k == "physics" and x == default)}
+        return v
+
+    return strip(json.loads(json.dumps(dataclasses.asdict(cfg))))
 
 
 # ----------------------------------------------------------------------------- aggregation
@@ -692,6 +703,10 @@ def evaluate(data, methods: list[str], out: str | Path, checkpoints: dict[str, s
     ds = data if not isinstance(data, (str, Path)) else open_dataset(data, store=store)
     scenario = ds.name.rsplit("-", 1)[0]
     checkpoints, models = _prepare_checkpoints(methods, cfg, config.with_affordance, checkpoints, scenario)
+    physics = _dataset_physics(ds)
+    if physics != cfg.pull.physics:  # the episodes run the physics their labels and certificates were made in
+        cfg = dataclasses.replace(cfg, pull=dataclasses.replace(cfg.pull, physics=physics))
+        config = dataclasses.replace(config, episode=cfg)
     clutters = load_episodes(ds, split, store=store)
     certs, cert_ref = load_certificates(ds, split, store, required=track != "all", cfg=cfg)
     if track != "all":
@@ -710,6 +725,14 @@ def evaluate(data, methods: list[str], out: str | Path, checkpoints: dict[str, s
                                 for k, _, _ in eps if k in certs}
     source["ground_truth_of"] = {c["__key__"]: ground_truth(c["graph"]["support.npy"], f"{ds.ref} graphs") for c in clutters}
     return _evaluate_episodes(eps, source, scenario, methods, Path(out), checkpoints, models, config)
+
+
+def _dataset_physics(ds):
+    """The PhysX settings a dataset's probes ran in (its manifest's ``pull``; the default when unnamed)."""
+    from ..datagen.sim import DEFAULT_PHYSICS, PullConfig
+
+    pull = ds.manifest.get("pull")
+    return PullConfig.from_json(pull).physics if isinstance(pull, dict) else DEFAULT_PHYSICS
 
 
 def ground_truth(support: np.ndarray, source: str) -> dict:
@@ -776,7 +799,7 @@ def visibility_warnings(spec: ClutterSpec, target: int, cfg: EpisodeConfig = Epi
     out = []
     if points[target] == 0:
         out.append(f"the target, object {target}, has no visible point in the first observation: view-based methods cannot see it")
-    sim = Sim.from_poses(env.geoms, env.poses())
+    sim = Sim.from_poses(env.geoms, env.poses(), physics=cfg.pull.physics)
     sim.step(1)
     touching = np.flatnonzero(sim.contacts()[target]).tolist()
     hidden = [k for k in touching if points[k] == 0]

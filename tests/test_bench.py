@@ -15,6 +15,9 @@ ROOT = Path(__file__).resolve().parents[1]
      ["| demo | directions |", "| demo | certificates |", "certification (demo):", "paper scale"]),
     ("models.py", ["--archs", "ldp-object", "--steps", "1", "--repeats", "1"],
      ["| ldp-object |", "| farthest point sampling |", "| ball query |"]),
+    ("labels.py", ["--scenarios", "demo", "--clutters", "1", "--directions", "3", "--candidate", "contact_offset=0.006",
+                   "--overhead", "1"],
+     ["| demo | default | ", "| demo | floor | ", "| demo | contact_offset=0.006 | ", "same final poses: True"]),
     ("loader.py", ["--num-shards", "2", "--per-shard", "20", "--repeats", "1"],
      ["raw read", "| reader.read_samples |", "reader samples equal webdataset's: True"]),
 ])
@@ -41,3 +44,14 @@ def test_models_bench_trains_through_the_real_trainer(tiny_store):
     rows = [x for x in r.stdout.splitlines() if x.startswith("| ldp-object | demo-dynamics@0.1.0 |")]
     assert len(rows) == 1 and rows[0].rstrip().endswith("% |"), r.stdout
     assert "| rd-gnn | demo-dynamics" not in r.stdout  # rd-gnn trains on directions datasets, not dynamics
+
+
+@pytest.mark.parametrize("candidate, message", [
+    ("friction=1", "expected KEY=VALUE pairs with KEY one of contact_offset, solver_iterations"),
+    ("contact_offset=abc", "contact_offset must be a number, got 'abc'"),
+    ("contact_offset=0.003", "must exceed the pull clearance 0.005 m"),
+])
+def test_labels_bench_refuses_a_bad_candidate_in_one_sentence(candidate, message):
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "labels.py"), "--scenarios", "demo", "--clutters", "1",
+                        "--candidate", candidate], capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0 and message in r.stderr and "Traceback" not in r.stderr, r.stderr

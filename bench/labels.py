@@ -1,0 +1,286 @@
+"""Label agreement of a physics setting: rollouts/s and the labels it makes, against today's default.
+
+    .venv/bin/python bench/labels.py [--scenarios kitchen,desk] [--clutters 3] [--directions 17]
+        [--candidate contact_offset=0.005] [--candidate contact_offset=0.005,solver_iterations=6] [--certificates]
+    .venv/bin/python bench/labels.py --data kitchen-clutters@1.0.0 --store runs/store --split test --clutters 4
+
+For each clutter (made by the clutters stage in a temporary store, or read from ``--data``) the full
+directions sweep (every object x every direction: one fresh-scene probe each, datagen/probe.py) runs
+under every setting, interleaved clutter by clutter so the machine's noise falls on all of them:
+
+- ``default``: the PhysX setting every dataset so far was made with (datagen/sim.py PhysicsConfig);
+- ``floor``: the default again, with every pose shifted 1 um along x. Nothing physical changes, so
+  whatever disagrees here is the simulator's own sensitivity: no setting can agree with the default
+  better than the default agrees with itself. Read each candidate's agreement against this row;
+- each ``--candidate``: PhysicsConfig fields as KEY=VALUE pairs.
+
+Agreement with ``default`` (share of equal labels; 95% CI from a bootstrap over whole clutters):
+moved labels of every (pulled, direction, other) triple and of the adjacent pairs alone (the local
+dynamics predictor's data); the ground-truth support graph's entries and whole graphs; each object's
+best direction; with ``--certificates``, the certificate's track (standard / hard / uncertified) of
+the baseline's target, searched and replayed live in each setting.
+
+The last table times the project's probe against a bare loop of the same SAPIEN calls (build, pull,
+hold, remove, settle, read poses) on the same rollouts, checks that both end in the same poses, and
+prints the ratio of their rollouts/s (the project's overhead). Every figure comes from this run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from clutterbench.common.directions import hemisphere_directions
+from clutterbench.common.stats import cluster_bootstrap
+from clutterbench.datagen.certify import CertifyConfig, certify
+from clutterbench.datagen.clutter import ClutterSpec
+from clutterbench.datagen.episode import EpisodeConfig
+from clutterbench.datagen.pipeline import GenConfig, generate_stage
+from clutterbench.datagen.probe import choose_target, probe, sweep
+from clutterbench.datagen.sim import DEFAULT_PHYSICS, TABLE_HALF, TIMESTEP, MovementThresholds, PhysicsConfig, PullConfig, Sim
+from clutterbench.datasets.loaders import load_clutters
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    import sapien
+    import sapien.physx as physx
+
+FLOOR_SHIFT = 1e-6  # m: the floor setting's shift of every pose
+
+
+def parse_candidate(text: str) -> PhysicsConfig:
+    """``contact_offset=0.005,solver_iterations=6`` -> PhysicsConfig (one clear sentence when wrong)."""
+    fields = {f.name: f.type for f in dataclasses.fields(PhysicsConfig)}
+    kw = {}
+    for part in filter(None, text.split(",")):
+        key, eq, value = part.partition("=")
+        if not eq or key not in fields:
+            raise SystemExit(f"bench/labels.py: --candidate {text!r}: expected KEY=VALUE pairs with KEY one of {', '.join(fields)}")
+        try:
+            kw[key] = int(value) if key == "solver_iterations" else float(value)
+        except ValueError:
+            raise SystemExit(f"bench/labels.py: --candidate {text!r}: {key} must be a number, got {value!r}")
+    cfg = PhysicsConfig(**kw)
+    try:
+        PullConfig(physics=cfg).validate()
+    except ValueError as e:
+        raise SystemExit(f"bench/labels.py: --candidate {text!r}: {e}")
+    return cfg
+
+
+def label(cfg: PhysicsConfig) -> str:
+    if cfg == DEFAULT_PHYSICS:
+        return "default"
+    d = DEFAULT_PHYSICS.to_json()
+    return ",".join(f"{k}={v}" for k, v in cfg.to_json().items() if v != d[k])
+
+
+def clutters_of(args) -> list[dict]:
+    if args.data:
+        return load_clutters(args.data, args.split, store=args.store)[: args.clutters]
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for s in args.scenarios.split(","):
+            cfg = GenConfig(scenario=s, train_clutters=args.clutters, test_clutters=0)
+            ds = generate_stage("clutters", cfg, "0.1.0", tmp, workers=1, progress=False)
+            out += [dict(c, scenario=s) for c in load_clutters(ds, "train")]
+    return out
+
+
+def bare_rollout(geoms, poses: np.ndarray, i: int, d: np.ndarray, pull: PullConfig) -> tuple[np.ndarray, float]:
+    """The probe's physics in plain SAPIEN calls, none of the project's: final poses (n,7) and seconds."""
+    t0 = time.perf_counter()
+    scene = sapien.Scene([physx.PhysxCpuSystem()])
+    scene.set_timestep(TIMESTEP)
+    table = physx.PhysxRigidStaticComponent()
+    table.attach(physx.PhysxCollisionShapeBox(half_size=np.array(TABLE_HALF, np.float32), material=physx.PhysxMaterial(0.6, 0.6, 0.0)))
+    e = sapien.Entity()
+    e.name = "table"
+    e.add_component(table)
+    e.set_pose(sapien.Pose(p=[0.0, 0.0, -TABLE_HALF[2]]))
+    scene.add_entity(e)
+    bodies, ents = [], []
+    for g, p in zip(geoms, poses):
+        mat = physx.PhysxMaterial(g.friction, g.friction, 0.0)
+        b = physx.PhysxRigidDynamicComponent()
+        for part in g.parts:
+            s = physx.PhysxCollisionShapeConvexMesh(vertices=np.ascontiguousarray(part, np.float32), scale=np.ones(3, np.float32), material=mat)
+            s.set_density(g.density)
+            b.attach(s)
+        b.set_max_depenetration_velocity(1.0)
+        b.set_angular_damping(0.5)
+        b.set_linear_damping(0.1)
+        e = sapien.Entity()
+        e.name = f"obj{len(bodies)}"
+        e.add_component(b)
+        e.set_pose(sapien.Pose(p=p[:3].astype(np.float32), q=p[3:7].astype(np.float32)))
+        scene.add_entity(e)
+        bodies.append(b)
+        ents.append(e)
+
+    def step():
+        for j, b in enumerate(bodies):
+            if b is not None and j != i:
+                b.wake_up()
+        scene.step()
+
+    body = bodies[i]
+    body.set_kinematic(True)
+    start = np.asarray(body.entity_pose.p, np.float64)
+    q = body.entity_pose.q
+    d = d / np.linalg.norm(d)
+
+    def target(dist):
+        body.set_kinematic_target(sapien.Pose(p=(start + d * dist).astype(np.float32), q=q))
+        step()
+
+    per = pull.distance / pull.steps
+    for s in range(1, pull.steps + 1):
+        target(pull.distance * s / pull.steps)
+    pulled, name = pull.distance, ents[i].name
+    def touching() -> bool:
+        for c in scene.get_contacts():
+            names = {c.bodies[0].entity.name, c.bodies[1].entity.name}
+            if name in names and "table" not in names and len(names) == 2 and c.points \
+                    and min(x.separation for x in c.points) < pull.clearance:
+                return True
+        return False
+
+    while pulled < pull.max_distance - 1e-9 and touching():
+        goal = min(pull.max_distance, pulled + pull.extend)
+        n = max(1, int(round((goal - pulled) / per)))
+        for s in range(1, n + 1):
+            target(pulled + (goal - pulled) * s / n)
+        pulled = goal
+    for _ in range(pull.hold):
+        step()
+    scene.remove_entity(ents[i])
+    bodies[i] = None
+    for _ in range(pull.settle):
+        step()
+    poses = np.array([np.r_[b.entity_pose.p, b.entity_pose.q] if b is not None else np.full(7, np.nan) for b in bodies])
+    return poses, time.perf_counter() - t0
+
+
+def project_rollout(geoms, poses: np.ndarray, i: int, d: np.ndarray, pull: PullConfig) -> tuple[np.ndarray, float]:
+    from clutterbench.datagen.step import retrieve
+
+    t0 = time.perf_counter()
+    sim = Sim.from_poses(geoms, poses, physics=pull.physics)
+    retrieve(sim, i, d, pull)
+    return sim.poses(), time.perf_counter() - t0
+
+
+def agreement(rows: list[dict], name: str) -> str:
+    iv = cluster_bootstrap([r[name] for r in rows], [r["clutter"] for r in rows])
+    lo = "–" if not np.isfinite(iv.low) else f"{iv.low:.3f}"
+    hi = "–" if not np.isfinite(iv.high) else f"{iv.high:.3f}"
+    return f"{iv.mean:.3f} [{lo}, {hi}]"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenarios", default="kitchen,desk", help="scenarios whose clutters are generated (without --data)")
+    p.add_argument("--clutters", type=int, default=3, help="clutters per scenario (with --data: the first N of the split)")
+    p.add_argument("--data", default="", help="read the clutters from this clutters dataset instead (NAME@VERSION or a folder)")
+    p.add_argument("--store", default=None, help="dataset store of --data")
+    p.add_argument("--split", default="test", help="split of --data")
+    p.add_argument("--directions", type=int, default=17, help="probe directions per object (1+2k)")
+    p.add_argument("--candidate", action="append", default=[], help="a PhysicsConfig to compare, e.g. contact_offset=0.005 (repeatable)")
+    p.add_argument("--certificates", action="store_true", help="also certify each clutter in each setting (slow)")
+    p.add_argument("--overhead", type=int, default=4, help="rollouts timed against the bare SAPIEN loop (0: skip)")
+    args = p.parse_args()
+    if args.clutters < 1:
+        raise SystemExit(f"bench/labels.py: --clutters must be at least 1, got {args.clutters}")
+    try:
+        dirs = hemisphere_directions(args.directions)
+    except ValueError as e:
+        raise SystemExit(f"bench/labels.py: --directions {args.directions}: {e}")
+    candidates = [parse_candidate(c) for c in args.candidate]
+    settings = [("default", DEFAULT_PHYSICS, 0.0), ("floor", DEFAULT_PHYSICS, FLOOR_SHIFT)] + [(label(c), c, 0.0) for c in candidates]
+    th = MovementThresholds()
+    clutters = clutters_of(args)
+    rows = {name: [] for name, _, _ in settings}
+    speed = {}  # (scenario, setting) -> [rollouts, seconds]
+    for c in clutters:
+        meta, key = c["json"], c["__key__"]
+        spec = ClutterSpec.from_json(meta["clutter"])
+        scenario = c.get("scenario") or spec.scenario
+        geoms, n = spec.geometries(), meta["n"]
+        adj = c["adjacency.npy"].astype(bool)
+        visible = np.zeros(n, bool)
+        visible[meta["visible"]] = True
+        base = target = None
+        for name, physics, shift in settings:
+            poses = spec.poses.copy()
+            poses[:, 0] += shift
+            pull = PullConfig(physics=physics)
+            t = time.perf_counter()
+            sw = sweep(geoms, poses, dirs, th, pull)
+            tally = speed.setdefault((scenario, name), [0, 0.0])
+            tally[0] += n * len(dirs)
+            tally[1] += time.perf_counter() - t
+            graph = sw.support_graph()
+            if base is None:
+                base, target = sw, choose_target(graph, visible, meta["seed"])
+            off = ~np.eye(n, dtype=bool)
+            moved, bmoved = sw.moved, base.moved
+            row = {"clutter": f"{scenario}/{key}", "scenario": scenario,
+                   "moved_all": float((moved == bmoved)[:, :, :][np.broadcast_to(off[:, None, :], moved.shape)].mean()),
+                   "moved_adjacent": float((moved == bmoved)[np.broadcast_to((adj & off)[:, None, :], moved.shape)].mean())
+                   if (adj & off).any() else None,
+                   "graph_entries": float((graph == base.support_graph())[off].mean()),
+                   "graph_whole": float((graph == base.support_graph()).all()),
+                   "best_direction": float((sw.best_direction == base.best_direction).mean())}
+            if args.certificates:
+                cert = certify(spec, target, graph, sw.translation, sw.rotation, dirs,
+                               EpisodeConfig(pull=pull), CertifyConfig(), seed=meta["seed"])
+                row["track"] = cert["track"] if cert["certified"] else "uncertified"
+            rows[name].append(row)
+        if args.certificates:
+            for name in rows:
+                rows[name][-1]["certificate"] = float(rows[name][-1]["track"] == rows["default"][-1]["track"])
+        print(f"  {rows['default'][-1]['clutter']}: {n} objects, {n * len(dirs)} rollouts per setting", flush=True)
+
+    cols = ["moved_all", "moved_adjacent", "graph_entries", "graph_whole", "best_direction"] + (["certificate"] if args.certificates else [])
+    scen = sorted({r["scenario"] for r in rows["default"]})
+    print(f"\nLabel agreement with the default physics ({len(clutters)} clutters, {args.directions} directions; "
+          "95% CI over clutters)\n")
+    print("| scenario | setting | rollouts/s (1 core) | speed-up | " + " | ".join(cols) + " |")
+    print("|---" * (4 + len(cols)) + "|")
+    for s in scen:
+        base_rate = speed[(s, "default")][0] / speed[(s, "default")][1]
+        for name, _, _ in settings:
+            sub = [r for r in rows[name] if r["scenario"] == s]
+            rate = speed[(s, name)][0] / speed[(s, name)][1]
+            vals = [agreement(sub, k) if any(r.get(k) is not None for r in sub) else "–" for k in cols]
+            print(f"| {s} | {name} | {rate:.1f} | {rate / base_rate:.2f}x | " + " | ".join(vals) + " |")
+    if args.certificates:
+        print("\ncertificate tracks: " + "; ".join(f"{name}: " + ", ".join(r["track"] for r in rows[name]) for name in rows))
+
+    if args.overhead:
+        pull = PullConfig()
+        c = clutters[0]
+        spec = ClutterSpec.from_json(c["json"]["clutter"])
+        geoms = spec.geometries()
+        rng = np.random.default_rng(0)
+        tp = tb = 0.0
+        same = True
+        for _ in range(args.overhead):
+            i, k = int(rng.integers(c["json"]["n"])), int(rng.integers(len(dirs)))
+            a, ta = project_rollout(geoms, spec.poses, i, dirs[k], pull)
+            b, tb_ = bare_rollout(geoms, spec.poses, i, dirs[k], pull)
+            tp, tb = tp + ta, tb + tb_
+            same &= bool(np.array_equal(np.nan_to_num(a, nan=-9.0), np.nan_to_num(b, nan=-9.0)))
+        print(f"\nOverhead against bare SAPIEN ({args.overhead} rollouts of {c['__key__']}): project {args.overhead / tp:.2f} "
+              f"rollouts/s, bare loop {args.overhead / tb:.2f} rollouts/s, ratio {tb / tp:.2f}x of bare; same final poses: {same}")
+
+
+if __name__ == "__main__":
+    main()
