@@ -12,7 +12,9 @@ under every setting, interleaved clutter by clutter so the machine's noise falls
 - ``floor``: the default again, with every pose shifted 1 um along x. Nothing physical changes, so
   whatever disagrees here is the simulator's own sensitivity: no setting can agree with the default
   better than the default agrees with itself. Read each candidate's agreement against this row;
-- each ``--candidate``: PhysicsConfig fields as KEY=VALUE pairs.
+- each ``--candidate``: KEY=VALUE pairs of PhysicsConfig fields (``contact_offset``,
+  ``solver_iterations``) and of the retrieval step's timing (``hold``, ``settle``: steps held
+  still after the pull, and steps settled after the object is taken away; PullConfig).
 
 Agreement with ``default`` (share of equal labels; 95% CI from a bootstrap over whole clutters):
 moved labels of every (pulled, direction, other) triple and of the adjacent pairs alone (the local
@@ -54,31 +56,36 @@ with warnings.catch_warnings():
 FLOOR_SHIFT = 1e-6  # m: the floor setting's shift of every pose
 
 
-def parse_candidate(text: str) -> PhysicsConfig:
-    """``contact_offset=0.005,solver_iterations=6`` -> PhysicsConfig (one clear sentence when wrong)."""
-    fields = {f.name: f.type for f in dataclasses.fields(PhysicsConfig)}
+TIMING = ("hold", "settle")  # PullConfig fields a candidate may set
+
+
+def parse_candidate(text: str) -> PullConfig:
+    """``contact_offset=0.006,hold=30`` -> the retrieval step of that setting (one clear sentence when wrong)."""
+    fields = [f.name for f in dataclasses.fields(PhysicsConfig)] + list(TIMING)
     kw = {}
     for part in filter(None, text.split(",")):
         key, eq, value = part.partition("=")
         if not eq or key not in fields:
             raise SystemExit(f"bench/labels.py: --candidate {text!r}: expected KEY=VALUE pairs with KEY one of {', '.join(fields)}")
         try:
-            kw[key] = int(value) if key == "solver_iterations" else float(value)
+            kw[key] = float(value) if key == "contact_offset" else int(value)
         except ValueError:
             raise SystemExit(f"bench/labels.py: --candidate {text!r}: {key} must be a number, got {value!r}")
-    cfg = PhysicsConfig(**kw)
+    timing = {k: kw.pop(k) for k in TIMING if k in kw}
+    cfg = PullConfig(physics=PhysicsConfig(**kw), **timing)
     try:
-        PullConfig(physics=cfg).validate()
+        cfg.validate()
     except ValueError as e:
         raise SystemExit(f"bench/labels.py: --candidate {text!r}: {e}")
+    if cfg.measured_held:
+        raise SystemExit(f"bench/labels.py: --candidate {text!r}: settle must be at least 1 step (0 is label rule 1)")
     return cfg
 
 
-def label(cfg: PhysicsConfig) -> str:
-    if cfg == DEFAULT_PHYSICS:
-        return "default"
-    d = DEFAULT_PHYSICS.to_json()
-    return ",".join(f"{k}={v}" for k, v in cfg.to_json().items() if v != d[k])
+def label(cfg: PullConfig) -> str:
+    ref = {**DEFAULT_PHYSICS.to_json(), **{k: getattr(PullConfig(), k) for k in TIMING}}
+    now = {**cfg.physics.to_json(), **{k: getattr(cfg, k) for k in TIMING}}
+    return ",".join(f"{k}={v}" for k, v in now.items() if v != ref[k]) or "default"
 
 
 def clutters_of(args) -> list[dict]:
@@ -192,7 +199,9 @@ def main() -> None:
     p.add_argument("--store", default=None, help="dataset store of --data")
     p.add_argument("--split", default="test", help="split of --data")
     p.add_argument("--directions", type=int, default=17, help="probe directions per object (1+2k)")
-    p.add_argument("--candidate", action="append", default=[], help="a PhysicsConfig to compare, e.g. contact_offset=0.005 (repeatable)")
+    p.add_argument("--candidate", action="append", default=[],
+                   help="a setting to compare: KEY=VALUE pairs of contact_offset, solver_iterations, hold, settle, "
+                        "e.g. contact_offset=0.006,hold=30 (repeatable)")
     p.add_argument("--certificates", action="store_true", help="also certify each clutter in each setting (slow)")
     p.add_argument("--overhead", type=int, default=4, help="rollouts timed against the bare SAPIEN loop (0: skip)")
     args = p.parse_args()
@@ -203,7 +212,7 @@ def main() -> None:
     except ValueError as e:
         raise SystemExit(f"bench/labels.py: --directions {args.directions}: {e}")
     candidates = [parse_candidate(c) for c in args.candidate]
-    settings = [("default", DEFAULT_PHYSICS, 0.0), ("floor", DEFAULT_PHYSICS, FLOOR_SHIFT)] + [(label(c), c, 0.0) for c in candidates]
+    settings = [("default", PullConfig(), 0.0), ("floor", PullConfig(), FLOOR_SHIFT)] + [(label(c), c, 0.0) for c in candidates]
     th = MovementThresholds()
     clutters = clutters_of(args)
     rows = {name: [] for name, _, _ in settings}
@@ -217,10 +226,9 @@ def main() -> None:
         visible = np.zeros(n, bool)
         visible[meta["visible"]] = True
         base = target = None
-        for name, physics, shift in settings:
+        for name, pull, shift in settings:
             poses = spec.poses.copy()
             poses[:, 0] += shift
-            pull = PullConfig(physics=physics)
             t = time.perf_counter()
             sw = sweep(geoms, poses, dirs, th, pull)
             tally = speed.setdefault((scenario, name), [0, 0.0])
@@ -272,10 +280,14 @@ def main() -> None:
         rng = np.random.default_rng(0)
         tp = tb = 0.0
         same = True
-        for _ in range(args.overhead):
+        for r in range(args.overhead):  # alternate which runs first, so neither gets the warmer caches
             i, k = int(rng.integers(c["json"]["n"])), int(rng.integers(len(dirs)))
-            a, ta = project_rollout(geoms, spec.poses, i, dirs[k], pull)
-            b, tb_ = bare_rollout(geoms, spec.poses, i, dirs[k], pull)
+            if r % 2:
+                b, tb_ = bare_rollout(geoms, spec.poses, i, dirs[k], pull)
+                a, ta = project_rollout(geoms, spec.poses, i, dirs[k], pull)
+            else:
+                a, ta = project_rollout(geoms, spec.poses, i, dirs[k], pull)
+                b, tb_ = bare_rollout(geoms, spec.poses, i, dirs[k], pull)
             tp, tb = tp + ta, tb + tb_
             same &= bool(np.array_equal(np.nan_to_num(a, nan=-9.0), np.nan_to_num(b, nan=-9.0)))
         print(f"\nOverhead against bare SAPIEN ({args.overhead} rollouts of {c['__key__']}): project {args.overhead / tp:.2f} "
