@@ -16,7 +16,7 @@ import numpy as np
 
 from .objects import ObjectGeometry
 from .sim import PullConfig, Sim, MovementThresholds, pose_change
-from .step import LABEL_RULE, retrieve
+from .step import LABEL_RULE, Retrieval, retrieve
 
 SCORE_SCALE = 0.05  # m of summed displacement at which the direction score falls to 1/e
 SCORE_SCALE_ROT = float(np.deg2rad(30.0))  # rad of summed rotation with the same weight
@@ -36,7 +36,11 @@ def probe(geoms: list[ObjectGeometry], poses: np.ndarray, i: int, direction: np.
           present: np.ndarray | None = None, pull: PullConfig = PullConfig()) -> ProbeResult:
     """The retrieval step of object i along ``direction`` in a fresh scene rebuilt from ``poses``."""
     sim = Sim.from_poses(geoms, poses, present, pull.physics)
-    r = retrieve(sim, i, direction, pull)
+    return probe_result(retrieve(sim, i, direction, pull), i, present, pull)
+
+
+def probe_result(r: Retrieval, i: int, present: np.ndarray | None, pull: PullConfig) -> ProbeResult:
+    """A probe's measurement of its retrieval step: every other present object's change."""
     dt, dr = r.change(pull.measured_held)
     dt[i] = dr[i] = 0.0
     if present is not None:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
+from collections.abc import Generator
+from typing import TypeVar
 
 import numpy as np
 
@@ -21,6 +23,7 @@ with warnings.catch_warnings():
 
 from .objects import ObjectGeometry
 
+T = TypeVar("T")
 TIMESTEP = 1.0 / 240.0
 TABLE_HALF = (0.4, 0.4, 0.025)  # table top at z = 0
 GRAVITY = -9.81
@@ -337,6 +340,21 @@ class Sim:
     def pull(self, k: int, direction: np.ndarray, cfg: PullConfig = PullConfig()) -> float:
         """Retrieve object k kinematically along unit ``direction`` and hold it there; returns the
         distance pulled (m): ``cfg.distance``, extended while a neighbour still touches it."""
+        return self.run(self.pull_program(k, direction, cfg))
+
+    def run(self, program: Generator[None, None, T]) -> T:
+        """Drive a step program (it yields once per physics step it needs; every step is awake)."""
+        while True:
+            try:
+                next(program)
+            except StopIteration as done:
+                return done.value
+            self.step_awake()
+
+    def pull_program(self, k: int, direction: np.ndarray, cfg: PullConfig = PullConfig()) -> Generator[None, None, float]:
+        """:meth:`pull` as a step program: it sets the kinematic target of each step, yields for the
+        step to be taken (by :meth:`run`, or in lockstep with other scenes by
+        :func:`clutterbench.datagen.batch.probe_batch`) and returns the distance pulled."""
         body = self.bodies[k]
         d = np.asarray(direction, dtype=np.float64)
         d = d / np.linalg.norm(d)
@@ -346,7 +364,7 @@ class Sim:
             target = start.copy()
             target[:3] += d * cfg.distance * s / cfg.steps
             body.set_kinematic_target(vec_to_pose(target))
-            self.step_awake()
+            yield
         pulled = cfg.distance
         per_step = cfg.distance / cfg.steps  # m: the extension keeps the pull's speed
         while pulled < cfg.max_distance - 1e-9 and self.touching(k, cfg.clearance):
@@ -356,9 +374,10 @@ class Sim:
                 target = start.copy()
                 target[:3] += d * (pulled + (goal - pulled) * s / n)
                 body.set_kinematic_target(vec_to_pose(target))
-                self.step_awake()
+                yield
             pulled = goal
-        self.step_awake(cfg.hold)
+        for _ in range(cfg.hold):
+            yield
         return pulled
 
     def touching(self, k: int, tol: float) -> bool:

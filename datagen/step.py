@@ -15,6 +15,7 @@ still held and did not take it away; it is kept so those datasets regenerate byt
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Generator
 
 import numpy as np
 
@@ -62,21 +63,32 @@ class Retrieval:
 
 def retrieve(sim: Sim, k: int, direction: np.ndarray, pull: PullConfig = PullConfig()) -> Retrieval:
     """Object k pulled kinematically along ``direction`` (until clear), held, taken away, settled."""
+    return sim.run(retrieve_program(sim, k, direction, pull))
+
+
+def retrieve_program(sim: Sim, k: int, direction: np.ndarray, pull: PullConfig = PullConfig()) -> Generator[None, None, Retrieval]:
+    """:func:`retrieve` as a step program (it yields once per physics step; see :meth:`Sim.run`)."""
     before = sim.poses()
-    distance = sim.pull(k, direction, pull)
+    distance = yield from sim.pull_program(k, direction, pull)
     if pull.measured_held:
         held = sim.poses()
         return Retrieval(before, held, held, distance)
-    return dataclasses.replace(settle_after(sim, before, k, True, pull), distance=distance)
+    after = yield from settle_program(sim, before, k, True, pull)
+    return dataclasses.replace(after, distance=distance)
 
 
 def settle_after(sim: Sim, before: np.ndarray, k: int, taken: bool, pull: PullConfig = PullConfig()) -> Retrieval:
     """The end of every step (after a kinematic pull, or the gripper's motion): object k taken away
     when ``taken``, then the scene settles."""
+    return sim.run(settle_program(sim, before, k, taken, pull))
+
+
+def settle_program(sim: Sim, before: np.ndarray, k: int, taken: bool, pull: PullConfig) -> Generator[None, None, Retrieval]:
     held = sim.poses()
     if taken:
         sim.remove(k)
-    sim.step_awake(pull.settle)
+    for _ in range(pull.settle):
+        yield
     return Retrieval(before, held, sim.poses(), 0.0)
 
 
