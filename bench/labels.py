@@ -45,7 +45,7 @@ from clutterbench.datagen.clutter import ClutterSpec
 from clutterbench.datagen.episode import EpisodeConfig
 from clutterbench.datagen.pipeline import GenConfig, generate_stage
 from clutterbench.datagen.probe import choose_target, probe, sweep
-from clutterbench.datagen.sim import DEFAULT_PHYSICS, TABLE_HALF, TIMESTEP, MovementThresholds, PhysicsConfig, PullConfig, Sim
+from clutterbench.datagen.sim import PHYSX_DEFAULTS, TABLE_HALF, TIMESTEP, MovementThresholds, PhysicsConfig, PullConfig, Sim
 from clutterbench.datasets.loaders import load_clutters
 
 with warnings.catch_warnings():
@@ -83,7 +83,7 @@ def parse_candidate(text: str) -> PullConfig:
 
 
 def label(cfg: PullConfig) -> str:
-    ref = {**DEFAULT_PHYSICS.to_json(), **{k: getattr(PullConfig(), k) for k in TIMING}}
+    ref = {**PHYSX_DEFAULTS.to_json(), **{k: getattr(PullConfig(), k) for k in TIMING}}
     now = {**cfg.physics.to_json(), **{k: getattr(cfg, k) for k in TIMING}}
     return ",".join(f"{k}={v}" for k, v in now.items() if v != ref[k]) or "default"
 

@@ -548,7 +548,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "depth_noise", "observation"])
 
     def dir_opts(x):
-        add_options(x, GenConfig, ["directions", "contact_offset", "solver_iterations"])
+        add_options(x, GenConfig, ["directions", "contact_offset", "solver_iterations", "pull_hold", "pull_settle"])
 
     def dyn_opts(x):
         add_options(x, GenConfig, ["particles", "dynamics_format"])

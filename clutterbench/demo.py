@@ -10,7 +10,8 @@ import shutil
 import time
 from pathlib import Path
 
-from .datagen.pipeline import GenConfig, generate_all
+from .datagen.pipeline import LEGACY_STEP, GenConfig, generate_all
+
 from .eval.methods import PAPER_METHODS, method_needs
 from .eval.runner import EvalConfig, evaluate, resolve_checkpoints
 from .zoo.checkpoint import CONFIG, load_checkpoint
@@ -19,7 +20,8 @@ from .zoo.train import TrainConfig, train
 # labels=1, dynamics_format=1: the committed demo release 0.1.0, which the zoo's *.demo checkpoints
 # were trained on, was made with label rule 1 (datagen/step.py) and the first dynamics layout; the
 # demo rebuilds it byte for byte
-DEMO_DATA = GenConfig(scenario="demo", train_clutters=40, test_clutters=10, seed=0, directions=9, labels=1, dynamics_format=1)
+DEMO_DATA = GenConfig(scenario="demo", train_clutters=40, test_clutters=10, seed=0, directions=9, labels=1, dynamics_format=1,
+                      **LEGACY_STEP)
 DEMO_VERSION = "0.1.0"
 DEMO_STAGES = ("clutters", "directions", "dynamics")  # the demo does not train the affordance model
 # lr: the architecture's default (3e-4 for ldp-particle). The demo's old 3e-3 is in the range where

@@ -62,7 +62,7 @@ from ..datasets.shards import ShardSetWriter, encode_tar
 from .clutter import SCENARIOS, ClutterSpec, UnstableClutter, generate_clutter, get_scenario
 from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe, visible_points
 from .probe import choose_target, graph_hops, longest_chain, null_probe, sweep, transitive_closure
-from .sim import DEFAULT_PHYSICS, MovementThresholds, PhysicsConfig, PullConfig, Sim
+from .sim import PHYSX_DEFAULTS, MovementThresholds, PhysicsConfig, PullConfig, Sim
 from .step import LABEL_RULE, LABEL_RULES, pull_config
 
 SPLIT_OFFSET = {"train": 0, "test": 500_000}
@@ -76,12 +76,21 @@ PARENTS = {"clutters": (), "directions": ("clutters",), "dynamics": ("clutters",
 STAGE_FIELDS = {
     "clutters": ("scenario", "train_clutters", "test_clutters", "seed", "num_points", "adjacency_eps", "observation",
                  "depth_noise", "views", "shard_size", "labels"),
-    "directions": ("directions", "first", "split", "shard_size", "labels", "contact_offset", "solver_iterations"),
+    "directions": ("directions", "first", "split", "shard_size", "labels", "contact_offset", "solver_iterations", "pull_hold",
+                   "pull_settle"),
     "dynamics": ("particles", "first", "split", "shard_size", "labels", "dynamics_format"),
     "grasps": ("grasps", "first", "split", "shard_size", "labels"),
     "certificates": ("certify_rollouts", "first", "split", "shard_size", "labels", "episode_settle", "contact_offset",
-                     "solver_iterations"),
+                     "solver_iterations", "pull_hold", "pull_settle"),
 }
+# The PhysX setting of new directions and certificates (and so of their dynamics and episodes):
+# the contact offset from 1 cm to 6 mm ran kitchen probes 1.8x faster with labels that agree with
+# the default's as well as the default agrees with itself under a 1 um shift (bench/labels.py;
+# README.md, "Cheaper labels"). Datasets made before record no setting and ran PhysX's defaults.
+GEN_PHYSICS = PhysicsConfig(contact_offset=0.006)
+GEN_PULL = PullConfig(hold=30, settle=30, physics=GEN_PHYSICS)
+# the step settings of datasets that do not record them
+LEGACY_STEP = {**PHYSX_DEFAULTS.to_json(), "pull_hold": PullConfig().hold, "pull_settle": PullConfig().settle}
 # certificates made before the field was recorded certified episodes that settled this long first
 LEGACY_EPISODE_SETTLE = 60
 # kept for readers of older code: the record kinds are the stage names
@@ -135,18 +144,22 @@ class GenConfig:
                                    check=positive_int)
     dynamics_format: int = option(DYNAMICS_FORMAT, "record layout: 2 stores each object's particles once per clutter, "
                                   "1 puts them in every pair record (the 0.x datasets)", choices=tuple(DYNAMICS_FORMATS))
-    contact_offset: float = option(DEFAULT_PHYSICS.contact_offset, "PhysX contact offset (m) of the probes' and "
-                                   "episodes' scenes (datagen/sim.py PhysicsConfig; bench/labels.py measures a setting)",
-                                   check=positive_number)
-    solver_iterations: int = option(DEFAULT_PHYSICS.solver_iterations, "PhysX solver position iterations per object "
+    contact_offset: float = option(GEN_PHYSICS.contact_offset, "PhysX contact offset (m) of the probes' and "
+                                   f"episodes' scenes; datasets before this option ran PhysX's {PHYSX_DEFAULTS.contact_offset} "
+                                   "(datagen/sim.py PhysicsConfig; bench/labels.py measures a setting)", check=positive_number)
+    solver_iterations: int = option(GEN_PHYSICS.solver_iterations, "PhysX solver position iterations per object "
                                     "in the probes' and episodes' scenes", check=positive_int)
+    pull_hold: int = option(GEN_PULL.hold, "physics steps the pulled object is held still after the pull, before it is "
+                            f"taken away; datasets before this option held {PullConfig().hold}", check=nonnegative_int)
+    pull_settle: int = option(GEN_PULL.settle, "physics steps the scene settles after the object is taken away, before "
+                              f"the measurement; datasets before this option settled {PullConfig().settle}", check=positive_int)
     episode_settle: int = 0  # certificates: settle steps of the certified episodes before their first step (EpisodeConfig.settle_steps)
 
     def __post_init__(self) -> None:
         check_options(self)
         if self.labels not in LABEL_RULES:
             raise ValueError(f"labels must be a label rule, one of {', '.join(map(str, LABEL_RULES))}, got {self.labels!r}")
-        pull_config(self.labels, self.physics).validate()
+        self.pull().validate()
         if not isinstance(self.episode_settle, int) or self.episode_settle < 0:
             raise ValueError(f"episode-settle must be zero or a positive integer, got {self.episode_settle!r}")
 
@@ -155,7 +168,7 @@ class GenConfig:
         # label rule 1, dynamics format 1 and the legacy episode settle are not recorded (what manifests
         # without the fields were made with)
         legacy = {"labels": 1, "dynamics_format": 1, "episode_settle": LEGACY_EPISODE_SETTLE,
-                  **DEFAULT_PHYSICS.to_json()}  # the default physics is not recorded either
+                  **LEGACY_STEP}  # nor the retrieval step of the datasets before the step's settings
         return {f: getattr(self, f) for f in STAGE_FIELDS[stage]
                 if not (f in ("first", "split") and not getattr(self, f)) and not (f in legacy and getattr(self, f) == legacy[f])}
 
@@ -167,8 +180,10 @@ class GenConfig:
     def pull(self, stage: str = "directions") -> PullConfig:
         """The retrieval step of a stage: the label rule's, in this config's physics (the clutters
         and grasps stages keep the default)."""
-        physics = DEFAULT_PHYSICS if stage in ("clutters", "grasps") else self.physics
-        return pull_config(self.labels, physics)
+        if stage in ("clutters", "grasps"):
+            return pull_config(self.labels)
+        return dataclasses.replace(pull_config(self.labels, self.physics), hold=self.pull_hold, settle=self.pull_settle) \
+            if self.labels >= 2 else pull_config(self.labels, self.physics)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -181,6 +196,8 @@ class GenConfig:
             fields.update(m["generator"])
         fields.setdefault("labels", 1)  # manifests from before label rule 2 do not name their rule
         fields.setdefault("dynamics_format", 1)  # nor those from before dynamics format 2 their layout
+        for k, v in LEGACY_STEP.items():
+            fields.setdefault(k, v)  # nor those from before the step's settings theirs (PhysX's own physics, 60 + 60 steps)
         if any(m.get("kind") == "certificates" for m in manifests):
             fields.setdefault("episode_settle", LEGACY_EPISODE_SETTLE)  # nor old certificates their episodes' start
         known = {f.name for f in dataclasses.fields(GenConfig)}
@@ -560,14 +577,16 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
         if len(scen) != 1:
             raise ValueError(f"parent datasets come from different scenarios {sorted(scen)}")
         # a derived dataset's labels follow its clutters' rule (the records of one lineage agree)
-        cfg = dataclasses.replace(cfg, scenario=scen.pop(), labels=parents["clutters"].manifest["generator"].get("labels", 1))
+        labels = parents["clutters"].manifest["generator"].get("labels", 1)
+        # (label rule 1 ran PhysX's own physics only)
+        cfg = dataclasses.replace(cfg, scenario=scen.pop(), labels=labels, **(LEGACY_STEP if labels == 1 else {}))
         if stage == "certificates" and cfg.labels < 2:
             raise ValueError(f"certificates need label rule 2 parents (1.0.0 releases and later); {parents['clutters'].ref} "
                              f"was made with label rule {cfg.labels}: {LABEL_RULES[cfg.labels]}")
         if _reads_sweep(stage):
             # pair labels and certified episodes are of the physics of the sweep they come from
             d = parents["directions"].manifest["generator"]
-            cfg = dataclasses.replace(cfg, **{k: d.get(k, v) for k, v in DEFAULT_PHYSICS.to_json().items()})
+            cfg = dataclasses.replace(cfg, **{k: d.get(k, v) for k, v in LEGACY_STEP.items()})
         if _reads_sweep(stage):
             lin = {(p["name"], p["version"], p["manifest_sha256"]) for p in parents["directions"].manifest["lineage"]}
             c = parents["clutters"]

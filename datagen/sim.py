@@ -61,7 +61,7 @@ class PhysicsConfig:
         return dataclasses.asdict(self)
 
 
-DEFAULT_PHYSICS = PhysicsConfig()
+PHYSX_DEFAULTS = PhysicsConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +86,7 @@ class PullConfig:
     max_distance: float = 0.40
     extend: float = 0.05
     clearance: float = 0.005
-    physics: PhysicsConfig = DEFAULT_PHYSICS
+    physics: PhysicsConfig = PHYSX_DEFAULTS
 
     def validate(self) -> None:
         self.physics.validate()
@@ -190,7 +190,7 @@ class Sim:
     Removed objects stay in ``bodies`` as ``None`` so that ids never shift.
     """
 
-    def __init__(self, physics: PhysicsConfig = DEFAULT_PHYSICS) -> None:
+    def __init__(self, physics: PhysicsConfig = PHYSX_DEFAULTS) -> None:
         self.physics = physics
         self.scene = sapien.Scene([physx.PhysxCpuSystem()])
         self.scene.set_timestep(TIMESTEP)
@@ -222,7 +222,7 @@ class Sim:
             body.attach(shape)
         if len(body.collision_shapes) != len(geom.parts):  # PhysX silently drops shapes that fail to cook
             raise RuntimeError(f"{len(geom.parts) - len(body.collision_shapes)} convex parts of a {geom.category} failed to cook")
-        if self.physics.solver_iterations != DEFAULT_PHYSICS.solver_iterations:
+        if self.physics.solver_iterations != PHYSX_DEFAULTS.solver_iterations:
             body.set_solver_position_iterations(self.physics.solver_iterations)
         body.set_max_depenetration_velocity(1.0)
         body.set_angular_damping(0.5)
@@ -238,12 +238,12 @@ class Sim:
 
     def _configure(self, shape) -> None:
         # the default makes no call: the scenes of the datasets made before the setting existed stay bit-identical
-        if self.physics.contact_offset != DEFAULT_PHYSICS.contact_offset:
+        if self.physics.contact_offset != PHYSX_DEFAULTS.contact_offset:
             shape.set_contact_offset(self.physics.contact_offset)
 
     @classmethod
     def from_poses(cls, geoms: list[ObjectGeometry], poses: np.ndarray, present: np.ndarray | None = None,
-                   physics: PhysicsConfig = DEFAULT_PHYSICS) -> "Sim":
+                   physics: PhysicsConfig = PHYSX_DEFAULTS) -> "Sim":
         """Fresh scene with every present object at its pose (velocities zero)."""
         sim = cls(physics)
         for k, (g, p) in enumerate(zip(geoms, poses)):

@@ -19,7 +19,7 @@ from collections.abc import Generator
 
 import numpy as np
 
-from .sim import DEFAULT_PHYSICS, RULE1_PULL, PhysicsConfig, PullConfig, Sim, pose_change
+from .sim import PHYSX_DEFAULTS, RULE1_PULL, PhysicsConfig, PullConfig, Sim, pose_change
 
 LABEL_RULES = {
     1: "measured while the pulled object is still held; best direction = highest score",
@@ -29,13 +29,15 @@ LABEL_RULES = {
 LABEL_RULE = 2  # what new datasets use
 
 
-def pull_config(rule: int, physics: PhysicsConfig = DEFAULT_PHYSICS) -> PullConfig:
+def pull_config(rule: int, physics: PhysicsConfig = PHYSX_DEFAULTS) -> PullConfig:
     """The retrieval of a label rule (:data:`LABEL_RULES`) in a scene of ``physics``."""
     if rule not in LABEL_RULES:
         raise ValueError(f"unknown label rule {rule!r}; expected one of {', '.join(map(str, LABEL_RULES))}")
     if rule == 1:
         if not physics.is_default:
-            raise ValueError("label rule 1 (datasets before 1.0.0) ran the default physics only")
+            raise ValueError(f"label rule 1 (datasets before 1.0.0) ran PhysX's default physics only "
+                             f"(contact offset {PHYSX_DEFAULTS.contact_offset} m, {PHYSX_DEFAULTS.solver_iterations} "
+                             f"solver iterations), got {physics}")
         return RULE1_PULL
     return PullConfig(physics=physics)
 

@@ -264,9 +264,9 @@ def _failed_step(env: RetrievalEnv, action):
 def _cfg_json(cfg) -> dict:
     """An episode config as JSON; the default physics of its pulls is not named (what records made
     before the setting existed hold, so their runs resume)."""
-    from ..datagen.sim import DEFAULT_PHYSICS
+    from ..datagen.sim import PHYSX_DEFAULTS
 
-    default = DEFAULT_PHYSICS.to_json()
+    default = PHYSX_DEFAULTS.to_json()
 
     def strip(v):
         if isinstance(v, dict):
@@ -703,9 +703,9 @@ def evaluate(data, methods: list[str], out: str | Path, checkpoints: dict[str, s
     ds = data if not isinstance(data, (str, Path)) else open_dataset(data, store=store)
     scenario = ds.name.rsplit("-", 1)[0]
     checkpoints, models = _prepare_checkpoints(methods, cfg, config.with_affordance, checkpoints, scenario)
-    physics = _dataset_physics(ds)
-    if physics != cfg.pull.physics:  # the episodes run the physics their labels and certificates were made in
-        cfg = dataclasses.replace(cfg, pull=dataclasses.replace(cfg.pull, physics=physics))
+    pull = _dataset_pull(ds)
+    if pull is not None and pull != cfg.pull:  # episodes run the retrieval step their labels and certificates ran
+        cfg = dataclasses.replace(cfg, pull=pull)
         config = dataclasses.replace(config, episode=cfg)
     clutters = load_episodes(ds, split, store=store)
     certs, cert_ref = load_certificates(ds, split, store, required=track != "all", cfg=cfg)
@@ -727,12 +727,13 @@ def evaluate(data, methods: list[str], out: str | Path, checkpoints: dict[str, s
     return _evaluate_episodes(eps, source, scenario, methods, Path(out), checkpoints, models, config)
 
 
-def _dataset_physics(ds):
-    """The PhysX settings a dataset's probes ran in (its manifest's ``pull``; the default when unnamed)."""
-    from ..datagen.sim import DEFAULT_PHYSICS, PullConfig
+def _dataset_pull(ds):
+    """The retrieval step (timing and PhysX setting) of a dataset's probes, from its manifest's
+    ``pull``; None for label rule 1 datasets (measured while held: an episode cannot run that step)."""
+    from ..datagen.sim import PullConfig
 
-    pull = ds.manifest.get("pull")
-    return PullConfig.from_json(pull).physics if isinstance(pull, dict) else DEFAULT_PHYSICS
+    pull = PullConfig.from_json(ds.manifest["pull"]) if isinstance(ds.manifest.get("pull"), dict) else None
+    return None if pull is None or pull.measured_held else pull
 
 
 def ground_truth(support: np.ndarray, source: str) -> dict:

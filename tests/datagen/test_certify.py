@@ -11,6 +11,7 @@ from clutterbench.datagen.pipeline import GenConfig, generate_stage
 from clutterbench.common.directions import hemisphere_directions
 from clutterbench.datagen.probe import sweep
 from clutterbench.datasets.reader import read_samples
+from clutterbench.datagen.pipeline import LEGACY_STEP
 
 from scenes import book_tent, settled_spec, stack_of_boxes
 
@@ -99,7 +100,7 @@ def test_certificates_of_settled_episodes_keep_their_manifest():
 def test_rule_1_datasets_keep_their_manifest_and_cannot_be_certified(tiny_cfg, tmp_path):
     import dataclasses
 
-    cfg = dataclasses.replace(tiny_cfg, train_clutters=1, test_clutters=0, labels=1)
+    cfg = dataclasses.replace(tiny_cfg, train_clutters=1, test_clutters=0, labels=1, **LEGACY_STEP)
     c = generate_stage("clutters", cfg, "0.1.0", tmp_path, progress=False)
     assert "labels" not in c.manifest["generator"] and set(c.manifest["pull"]) == {"distance", "steps", "hold"}
     assert "visible_points" not in next(iter(read_samples(c.shards("clutters", "train"))))["json"]

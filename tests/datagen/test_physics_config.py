@@ -1,6 +1,7 @@
 """PhysX settings (datagen/sim.py PhysicsConfig): the default changes nothing, a setting reaches every
 shape and body, is recorded where labels are made, and the evaluator's episodes run it too."""
 
+import dataclasses
 import shutil
 
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 
 from clutterbench.datagen.pipeline import GenConfig, generate_stage
 from clutterbench.datagen.probe import probe
-from clutterbench.datagen.sim import DEFAULT_PHYSICS, PhysicsConfig, PullConfig, Sim
+from clutterbench.datagen.sim import PHYSX_DEFAULTS, PhysicsConfig, PullConfig, Sim
 from clutterbench.datagen.step import pull_config
 
 from scenes import settled_spec, stack_of_boxes
@@ -59,14 +60,23 @@ def test_a_contact_offset_within_the_pull_clearance_is_refused():
 def test_a_setting_is_recorded_where_labels_are_made_and_episodes_run_it(tiny, tiny_store, tmp_path):
     from clutterbench.eval.runner import EvalConfig, evaluate
 
-    # the default is recorded nowhere: the manifests of every dataset made so far stay as they are
-    assert "contact_offset" not in tiny["directions"].manifest["generator"] and "physics" not in tiny["directions"].manifest["pull"]
+    from clutterbench.datagen.pipeline import GEN_PULL, LEGACY_STEP
+
+    # new datasets record the generator's step settings; the old ones are recorded nowhere, so the
+    # manifests of every dataset made before the settings existed stay as they are and read back so
+    gen = tiny["directions"].manifest
+    assert gen["generator"]["contact_offset"] == GEN_PULL.physics.contact_offset and gen["pull"] == GEN_PULL.to_json()
+    assert (gen["generator"]["pull_hold"], gen["generator"]["pull_settle"]) == (GEN_PULL.hold, GEN_PULL.settle)
+    legacy = GenConfig(**LEGACY_STEP)
+    assert not set(LEGACY_STEP) & set(legacy.stage_config("directions")) and legacy.pull() == PullConfig()
+    old = GenConfig.from_manifests({"generator": {"directions": 17, "labels": 2}})
+    assert old.physics == PHYSX_DEFAULTS and old.pull() == PullConfig()
     store = tmp_path / "store"
     shutil.copytree(tiny_store, store)
     cfg = GenConfig(directions=3, contact_offset=FAST.contact_offset, solver_iterations=FAST.solver_iterations)
     d = generate_stage("directions", cfg, "0.3.0", store, {"clutters": tiny["clutters"]}, progress=False)
     assert d.manifest["generator"]["contact_offset"] == 0.006 and d.manifest["generator"]["solver_iterations"] == 4
-    assert d.manifest["pull"]["physics"] == FAST.to_json()
+    assert d.manifest["pull"] == dataclasses.replace(GEN_PULL, physics=FAST).to_json()
     parents = {"clutters": tiny["clutters"], "directions": d}
     # certificates and pair labels follow their sweep's physics, whatever the config says
     certs = generate_stage("certificates", GenConfig(certify_rollouts=60, split="test"), "0.3.0", store, parents, progress=False)
@@ -75,9 +85,11 @@ def test_a_setting_is_recorded_where_labels_are_made_and_episodes_run_it(tiny, t
     assert dyn.manifest["pull"]["physics"] == FAST.to_json()
     r = evaluate(f"{d.name}@{d.version}", ["naive"], tmp_path / "run", config=EvalConfig(store=store, progress=False, rerun=False))
     (rec,) = r["records"]
-    assert rec["episode_config"]["pull"]["physics"] == FAST.to_json()
+    assert rec["episode_config"]["pull"] == d.manifest["pull"]  # the episodes ran the labels' step
     assert r["config"]["episode_config"]["pull"]["physics"] == FAST.to_json()
-    # and the default run's records do not name it (records made before the setting existed resume)
-    r0 = evaluate(tiny["directions"], ["naive"], tmp_path / "run0", config=EvalConfig(progress=False, rerun=False))
-    assert "physics" not in r0["records"][0]["episode_config"]["pull"]
-    assert DEFAULT_PHYSICS.is_default and not FAST.is_default
+    # episodes in PhysX's own setting do not name it (records made before the setting existed resume)
+    from clutterbench.eval.runner import _cfg_json
+    from clutterbench.datagen.episode import EpisodeConfig
+
+    assert "physics" not in _cfg_json(EpisodeConfig())["pull"] and "physics" not in _cfg_json(EpisodeConfig())["grasp"]["retrieve"]
+    assert PHYSX_DEFAULTS.is_default and not FAST.is_default
