@@ -215,6 +215,9 @@ def main() -> None:
     settings = [("default", PullConfig(), 0.0), ("floor", PullConfig(), FLOOR_SHIFT)] + [(label(c), c, 0.0) for c in candidates]
     th = MovementThresholds()
     clutters = clutters_of(args)
+    warm = ClutterSpec.from_json(clutters[0]["json"]["clutter"])
+    for _, pull, _ in settings:  # untimed: the first rollouts of a process pay for imports and caches
+        probe(warm.geometries(), warm.poses, 0, dirs[0], pull=pull)
     rows = {name: [] for name, _, _ in settings}
     speed = {}  # (scenario, setting) -> [rollouts, seconds]
     for c in clutters:
