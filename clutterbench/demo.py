@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 
 from .datagen.pipeline import LEGACY_STEP, GenConfig, generate_all
-
 from .eval.methods import PAPER_METHODS, method_needs
 from .eval.runner import EvalConfig, evaluate, resolve_checkpoints
 from .zoo.checkpoint import CONFIG, load_checkpoint
