@@ -18,7 +18,7 @@ from .zoo.train import TrainConfig, train
 
 # labels=1, dynamics_format=1: the committed demo release 0.1.0, which the zoo's *.demo checkpoints
 # were trained on, was made with label rule 1 (datagen/step.py) and the first dynamics layout; the
-# demo rebuilds it byte for byte
+# demo rebuilds it byte for byte (with the retrieval step of that time, LEGACY_STEP)
 DEMO_DATA = GenConfig(scenario="demo", train_clutters=40, test_clutters=10, seed=0, directions=9, labels=1, dynamics_format=1,
                       **LEGACY_STEP)
 DEMO_VERSION = "0.1.0"
