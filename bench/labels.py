@@ -90,7 +90,12 @@ def label(cfg: PullConfig) -> str:
 
 def clutters_of(args) -> list[dict]:
     if args.data:
-        return load_clutters(args.data, args.split, store=args.store)[: args.clutters]
+        from clutterbench.datasets.manifest import DatasetError
+
+        try:
+            return load_clutters(args.data, args.split, store=args.store)[: args.clutters]
+        except (DatasetError, FileNotFoundError, ValueError) as e:
+            raise SystemExit(f"bench/labels.py: --data {args.data}: {e}")
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         for s in args.scenarios.split(","):
