@@ -46,6 +46,7 @@ from clutterbench.datagen.episode import EpisodeConfig
 from clutterbench.datagen.pipeline import GenConfig, generate_stage
 from clutterbench.datagen.probe import choose_target, probe, sweep
 from clutterbench.datagen.sim import PHYSX_DEFAULTS, TABLE_HALF, TIMESTEP, MovementThresholds, PhysicsConfig, PullConfig, Sim
+from clutterbench.datagen.step import retrieve
 from clutterbench.datasets.loaders import load_clutters
 
 with warnings.catch_warnings():
@@ -181,8 +182,7 @@ def bare_rollout(geoms, poses: np.ndarray, i: int, d: np.ndarray, pull: PullConf
 
 
 def project_rollout(geoms, poses: np.ndarray, i: int, d: np.ndarray, pull: PullConfig) -> tuple[np.ndarray, float]:
-    from clutterbench.datagen.step import retrieve
-
+    """:func:`probe`'s rollout, returning the final poses (n,7) and seconds, to set beside the bare loop's."""
     t0 = time.perf_counter()
     sim = Sim.from_poses(geoms, poses, physics=pull.physics)
     retrieve(sim, i, d, pull)
@@ -233,7 +233,8 @@ def main() -> None:
         adj = c["adjacency.npy"].astype(bool)
         visible = np.zeros(n, bool)
         visible[meta["visible"]] = True
-        base = target = None
+        off = ~np.eye(n, dtype=bool)
+        base = base_graph = target = None
         for name, pull, shift in settings:
             poses = spec.poses.copy()
             poses[:, 0] += shift
@@ -244,15 +245,14 @@ def main() -> None:
             tally[1] += time.perf_counter() - t
             graph = sw.support_graph()
             if base is None:
-                base, target = sw, choose_target(graph, visible, meta["seed"])
-            off = ~np.eye(n, dtype=bool)
-            moved, bmoved = sw.moved, base.moved
+                base, base_graph, target = sw, graph, choose_target(graph, visible, meta["seed"])
+            same = sw.moved == base.moved  # (pulled, direction, other)
             row = {"clutter": f"{scenario}/{key}", "scenario": scenario,
-                   "moved_all": float((moved == bmoved)[:, :, :][np.broadcast_to(off[:, None, :], moved.shape)].mean()),
-                   "moved_adjacent": float((moved == bmoved)[np.broadcast_to((adj & off)[:, None, :], moved.shape)].mean())
+                   "moved_all": float(same[np.broadcast_to(off[:, None, :], same.shape)].mean()),
+                   "moved_adjacent": float(same[np.broadcast_to((adj & off)[:, None, :], same.shape)].mean())
                    if (adj & off).any() else None,
-                   "graph_entries": float((graph == base.support_graph())[off].mean()),
-                   "graph_whole": float((graph == base.support_graph()).all()),
+                   "graph_entries": float((graph == base_graph)[off].mean()),
+                   "graph_whole": float((graph == base_graph).all()),
                    "best_direction": float((sw.best_direction == base.best_direction).mean())}
             if args.certificates:
                 cert = certify(spec, target, graph, sw.translation, sw.rotation, dirs,

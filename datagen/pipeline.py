@@ -87,8 +87,7 @@ STAGE_FIELDS = {
 # the contact offset from 1 cm to 6 mm ran kitchen probes 1.8x faster with labels that agree with
 # the default's as well as the default agrees with itself under a 1 um shift (bench/labels.py;
 # README.md, "Cheaper labels"). Datasets made before record no setting and ran PhysX's defaults.
-GEN_PHYSICS = PhysicsConfig(contact_offset=0.006)
-GEN_PULL = PullConfig(hold=30, settle=30, physics=GEN_PHYSICS)
+GEN_PULL = PullConfig(hold=30, settle=30, physics=PhysicsConfig(contact_offset=0.006))
 # the step settings of datasets that do not record them
 LEGACY_STEP = {**PHYSX_DEFAULTS.to_json(), "pull_hold": PullConfig().hold, "pull_settle": PullConfig().settle}
 # certificates made before the field was recorded certified episodes that settled this long first
@@ -144,10 +143,10 @@ class GenConfig:
                                    check=positive_int)
     dynamics_format: int = option(DYNAMICS_FORMAT, "record layout: 2 stores each object's particles once per clutter, "
                                   "1 puts them in every pair record (the 0.x datasets)", choices=tuple(DYNAMICS_FORMATS))
-    contact_offset: float = option(GEN_PHYSICS.contact_offset, "PhysX contact offset (m) of the probes' and "
+    contact_offset: float = option(GEN_PULL.physics.contact_offset, "PhysX contact offset (m) of the probes' and "
                                    f"episodes' scenes; datasets before this option ran PhysX's {PHYSX_DEFAULTS.contact_offset} "
                                    "(datagen/sim.py PhysicsConfig; bench/labels.py measures a setting)", check=positive_number)
-    solver_iterations: int = option(GEN_PHYSICS.solver_iterations, "PhysX solver position iterations per object "
+    solver_iterations: int = option(GEN_PULL.physics.solver_iterations, "PhysX solver position iterations per object "
                                     "in the probes' and episodes' scenes", check=positive_int)
     pull_hold: int = option(GEN_PULL.hold, "physics steps the pulled object is held still after the pull, before it is "
                             f"taken away; datasets before this option held {PullConfig().hold}", check=nonnegative_int)
@@ -182,8 +181,8 @@ class GenConfig:
         and grasps stages keep the default)."""
         if stage in ("clutters", "grasps"):
             return pull_config(self.labels)
-        return dataclasses.replace(pull_config(self.labels, self.physics), hold=self.pull_hold, settle=self.pull_settle) \
-            if self.labels >= 2 else pull_config(self.labels, self.physics)
+        pull = pull_config(self.labels, self.physics)  # rule 1 refuses any physics but PhysX's own
+        return pull if pull.measured_held else dataclasses.replace(pull, hold=self.pull_hold, settle=self.pull_settle)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -578,15 +577,14 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
             raise ValueError(f"parent datasets come from different scenarios {sorted(scen)}")
         # a derived dataset's labels follow its clutters' rule (the records of one lineage agree)
         labels = parents["clutters"].manifest["generator"].get("labels", 1)
-        # (label rule 1 ran PhysX's own physics only)
-        cfg = dataclasses.replace(cfg, scenario=scen.pop(), labels=labels, **(LEGACY_STEP if labels == 1 else {}))
+        # and their retrieval step the sweep's they come from (label rule 1 ran the legacy step only)
+        reads = _reads_sweep(stage)
+        made = parents["directions"].manifest["generator"] if reads else {}
+        step = {k: made.get(k, v) for k, v in LEGACY_STEP.items()} if reads or labels == 1 else {}
+        cfg = dataclasses.replace(cfg, scenario=scen.pop(), labels=labels, **step)
         if stage == "certificates" and cfg.labels < 2:
             raise ValueError(f"certificates need label rule 2 parents (1.0.0 releases and later); {parents['clutters'].ref} "
                              f"was made with label rule {cfg.labels}: {LABEL_RULES[cfg.labels]}")
-        if _reads_sweep(stage):
-            # pair labels and certified episodes are of the physics of the sweep they come from
-            d = parents["directions"].manifest["generator"]
-            cfg = dataclasses.replace(cfg, **{k: d.get(k, v) for k, v in LEGACY_STEP.items()})
         if _reads_sweep(stage):
             lin = {(p["name"], p["version"], p["manifest_sha256"]) for p in parents["directions"].manifest["lineage"]}
             c = parents["clutters"]
