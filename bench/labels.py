@@ -13,8 +13,9 @@ under every setting, interleaved clutter by clutter so the machine's noise falls
   whatever disagrees here is the simulator's own sensitivity: no setting can agree with the default
   better than the default agrees with itself. Read each candidate's agreement against this row;
 - each ``--candidate``: KEY=VALUE pairs of PhysicsConfig fields (``contact_offset``,
-  ``solver_iterations``) and of the retrieval step's timing (``hold``, ``settle``: steps held
-  still after the pull, and steps settled after the object is taken away; PullConfig).
+  ``solver_iterations``) and of the retrieval step's timing (``steps``: physics steps of the 20 cm
+  pull, so fewer is a faster pull; ``hold``, ``settle``: steps held still after the pull, and steps
+  settled after the object is taken away; PullConfig).
 
 Agreement with ``default`` (share of equal labels; 95% CI from a bootstrap over whole clutters):
 moved labels of every (pulled, direction, other) triple and of the adjacent pairs alone (the local
@@ -57,7 +58,7 @@ with warnings.catch_warnings():
 FLOOR_SHIFT = 1e-6  # m: the floor setting's shift of every pose
 
 
-TIMING = ("hold", "settle")  # PullConfig fields a candidate may set
+TIMING = ("steps", "hold", "settle")  # PullConfig fields a candidate may set
 
 
 def parse_candidate(text: str) -> PullConfig:

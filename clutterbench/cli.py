@@ -467,6 +467,21 @@ def cmd_scene(a) -> int:
     return 0
 
 
+def cmd_testbed(a) -> int:
+    from .common.configs import options_from
+    from .eval.testbed import TestbedConfig, run_testbed, table
+
+    cfg = options_from(a, TestbedConfig)
+    summary = run_testbed(cfg, a.out, workers=a.workers, progress=not a.quiet)
+    print(table(summary))
+    fits = [r["category"] for r in summary["rows"] if r["grasps"]]
+    print(f"bar (>= {summary['bar']:.2f} of grasps held in every category that fits the hand): "
+          f"{'met' if summary['bar_met'] else 'not met'} over {len(fits)} categories"
+          + (f"; out of reach for this hand: {', '.join(summary['out_of_reach'])}" if summary["out_of_reach"] else ""))
+    print(f"results: {Path(a.out) / 'results.json'}, results.csv, hold_rates.png")
+    return 0
+
+
 def cmd_zoo(a) -> int:
     from .zoo import hub
 
@@ -554,6 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_options(x, GenConfig, ["particles", "dynamics_format"])
 
     def grasp_opts(x, zero_ok=False):
+        add_options(x, GenConfig, ["gripper"])
         if not zero_ok:
             add_options(x, GenConfig, ["grasps"])
             return
@@ -707,6 +723,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--allow-move", action="store_true",
                    help=f"accept a spec that settling moves more than {SETTLE_TOLERANCE[0] * 100:.0f} cm / {SETTLE_TOLERANCE[1]:.0f} deg")
     s.set_defaults(fn=cmd_scene)
+
+    from .eval.testbed import TestbedConfig
+
+    tb = sub.add_parser("testbed", help="the gripper alone: every category grasped, lifted and retrieved; hold rates",
+                        description="Every object category alone on the table (--objects sizes and resting poses each): "
+                                    "the analytic planner's grasps (top-down across the narrowest axis, side grasps for "
+                                    "tall objects), each lifted 20 cm and retrieved 30 cm along every tilted and "
+                                    "horizontal probe direction. Prints the hold rate per category with 95%% CIs and "
+                                    "writes results.json, results.csv and hold_rates.png into --out (resumable).")
+    add_options(tb, TestbedConfig, ["objects", "seed", "categories", "gripper", "hand"])
+    tb.add_argument("--out", default="runs/testbed", help="output folder (default: runs/testbed)")
+    tb.add_argument("--workers", type=_positive("workers"), default=1, help="processes (default: 1)")
+    tb.add_argument("--quiet", action="store_true", help="no progress bar")
+    tb.set_defaults(fn=cmd_testbed)
 
     z = sub.add_parser("zoo", help="list, inspect, pull and publish trained checkpoints",
                        description="The zoo index (zoo/index.json) lists trained checkpoints ARCH.TAG with the sha256 of every "

@@ -176,11 +176,12 @@ class RetrievalEnv:
             step = retrieve(self.sim, action.obj, d, self.cfg.pull)
         else:
             g = action.grasp
-            point, rot, opening = np.asarray(g["point"], float), np.asarray(g["rotation"], float), float(g.get("opening", 0.09))
+            point, rot, opening = np.asarray(g["point"], float), np.asarray(g["rotation"], float), float(g.get("opening", self.cfg.grasp.hand.max_opening))
             grasp_info = {"point": point.tolist(), "rotation": rot.tolist(), "opening": opening}
-            if pregrasp_in_collision(self.geoms, before, self.present, point, rot, self.cfg.grasp, opening):
+            trace: dict = {}
+            if pregrasp_in_collision(self.geoms, before, self.present, point, rot, self.cfg.grasp, opening, trace):
                 # the hand cannot get there: nothing in the live scene is touched
-                grasp_info.update(success=False, reason="pre-grasp pose in collision", lifted_m=0.0)
+                grasp_info.update(success=False, reason="pre-grasp pose in collision", lifted_m=0.0, hand=trace)
                 res = StepResult(int(action.obj), d.tolist(), _nan_list(np.where(self.present, 0.0, np.nan)),
                                  _nan_list(np.where(self.present, 0.0, np.nan)), [], 0.0, False, grasp_info)
                 self.steps.append(res)
@@ -190,7 +191,7 @@ class RetrievalEnv:
             retrieved = out.success
             out.gripper.remove()
             step = settle_after(self.sim, before, action.obj, retrieved, self.cfg.pull)
-            grasp_info.update(success=bool(out.success), reason=out.reason, lifted_m=float(out.lifted))
+            grasp_info.update(success=bool(out.success), reason=out.reason, lifted_m=float(out.lifted), hand=out.trace)
         after = step.after
         dt, dr = step.change(self.cfg.pull.measured_held)
         others = self.present.copy()

@@ -2,8 +2,9 @@
 joints (the wrist pose), a palm and two PD-driven prismatic fingers. Its contacts are real physics.
 
 Gripper frame: fingers extend along +z (the approach axis, pointing into the object) and open along
-±y. A grasp is (point p, rotation r): the finger pads' centre goes to p with the gripper frame's
-rotation r. :func:`grasp_rollout` approaches, closes, retrieves along d and reports the outcome.
+±y. A grasp is (point p, rotation r): the finger pads' centre goes ``depth`` beyond p along the approach
+with the gripper frame's rotation r. :func:`grasp_rollout` approaches, closes, retrieves along d and
+reports the outcome; where grasps come from is :mod:`clutterbench.datagen.grasp_candidates`.
 """
 
 from __future__ import annotations
@@ -18,47 +19,81 @@ from transforms3d.euler import mat2euler
 from .objects import ObjectGeometry
 from .sim import PullConfig, Sim, MovementThresholds, pose_change
 
-PALM_HALF = (0.012, 0.045, 0.01)  # m
-FINGER_HALF = (0.01, 0.006, 0.025)
+FINGER_HALF = (0.01, 0.006, 0.025)  # m: each finger's box; its inner face is the pad, 5 cm along the approach
 FINGER_OFFSET = 0.035  # palm centre -> finger-pad centre along +z
-MAX_OPENING = 0.09  # m between the pads
 _X_TO_Y = [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]  # joint frames: PhysX joints act along/about x
 _X_TO_NEG_Y = [np.cos(-np.pi / 4), 0.0, 0.0, np.sin(-np.pi / 4)]
 _X_TO_Z = [np.cos(-np.pi / 4), 0.0, np.sin(-np.pi / 4), 0.0]
 # wrist joints root -> palm: (link name, joint type, joint-frame quaternion); z-y-x Euler for rotation
 _WRIST_CHAIN = [("x", "prismatic", [1, 0, 0, 0]), ("y", "prismatic", _X_TO_Y), ("z", "prismatic", _X_TO_Z),
                 ("rz", "revolute", _X_TO_Z), ("ry", "revolute", _X_TO_Y), ("rx", "revolute", [1, 0, 0, 0])]
+PALM_LINK = _WRIST_CHAIN[-1][0]  # the last wrist link carries the palm
+TRACE_EVERY = 10  # physics steps between the points of the palm's recorded path
+
+
+@dataclasses.dataclass(frozen=True)
+class HandConfig:
+    """The parallel-jaw hand: its stroke and how its fingers close (``bench/grasps.py`` and
+    ``clutterbench testbed`` measure what holds).
+
+    ``max_opening`` (m between the pads) and ``palm_half_width`` (m, along the opening axis);
+    ``finger_stiffness`` (N/m) of the finger drives and ``close_target`` (m, each finger's drive
+    target when closing: below 0 is past closed, so the grip force saturates at the force limit on
+    thin objects too instead of fading with the remaining gap); ``solver_iterations`` of the hand's
+    articulation (0: SAPIEN's own, no setter call); ``table_clearance`` (m): a downward approach
+    stops where the finger tips are this far above the table (None: no limit).
+    """
+
+    max_opening: float
+    palm_half_width: float
+    finger_stiffness: float
+    close_target: float
+    solver_iterations: int
+    table_clearance: float | None
+
+
+# 1: the hand of the 0.x grasps datasets (9 cm stroke, stiff fingers closing to 0, PhysX's 4 position
+#    iterations for articulations): 14% of its grasps held on the demo piles; its light (3 g) stiff
+#    fingers squeezed thin objects out and sank into the objects they held;
+# 2: a 14 cm stroke (a Robotiq 2F-140's), softer finger drives pushing 2 cm past closed, 40 solver
+#    iterations for the hand's contacts, finger tips kept 1.5 mm above the table (README.md, "Gripper").
+HANDS = {1: HandConfig(0.09, 0.045, 2e3, 0.0, 0, None), 2: HandConfig(0.14, 0.085, 300.0, -0.02, 40, 0.0015)}
+HAND = HANDS[2]
+MAX_OPENING = HAND.max_opening
 
 
 @dataclasses.dataclass(frozen=True)
 class GraspConfig:
-    """Durations in steps (1/240 s), distances in m, force in N."""
+    """Durations in steps (1/240 s), distances in m, force in N.
+
+    ``lift`` (m): straight up after closing, before the retrieval along the direction (0: the
+    retrieval starts at the grasp). ``slip_tolerance`` (m): a grasp holds when the object ends within
+    this of where it was in the hand when the fingers closed (and followed the hand at least
+    ``success_fraction`` of the retrieval); ``inf``: only the second test (the 0.x datasets').
+    """
 
     pregrasp: float = 0.03  # the finger tips start this far back from the grasp point along the approach axis
-    depth: float = 0.03  # the pads' centre goes this far beyond the grasp point (a surface point)
+    depth: float = 0.02  # the pads' centre goes this far beyond the grasp point (a surface point)
     approach_steps: int = 60
     close_steps: int = 60
     grip_force: float = 20.0
     retrieve: PullConfig = PullConfig()
     success_fraction: float = 0.75  # the object must follow the gripper this fraction of the retrieval
+    hand: HandConfig = HAND
+    lift: float = 0.0
+    lift_steps: int = 120
+    slip_tolerance: float = 0.02
 
 
-def grasp_frame(approach: np.ndarray, yaw: float) -> np.ndarray:
-    """Rotation (3,3) whose z axis is ``approach`` and whose y (opening) axis is turned by ``yaw``."""
-    z = np.asarray(approach, float) / np.linalg.norm(approach)
-    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x0 = np.cross(ref, z)
-    x0 /= np.linalg.norm(x0)
-    y0 = np.cross(z, x0)
-    x = np.cos(yaw) * x0 + np.sin(yaw) * y0
-    y = np.cross(z, x)
-    return np.stack([x, y, z], axis=1)
+# the grasp execution of each gripper version (GenConfig.gripper; datasets record theirs)
+GRASPS = {1: GraspConfig(depth=0.03, hand=HANDS[1], slip_tolerance=float("inf")), 2: GraspConfig()}
 
 
 class Gripper:
     """The articulation plus helpers to command the wrist pose and the opening."""
 
-    def __init__(self, sim: Sim):
+    def __init__(self, sim: Sim, hand: HandConfig = HAND):
+        self.hand = hand
         scene = sim.scene
         b = scene.create_articulation_builder()
         mat = physx.PhysxMaterial(1.0, 1.0, 0.0)
@@ -72,15 +107,16 @@ class Gripper:
             pose = sapien.Pose(q=np.asarray(q, np.float32))
             link.set_joint_properties(kind, limits, pose, pose)
             parent = link
-        # the last wrist link carries the palm
-        parent.add_box_collision(half_size=PALM_HALF, material=mat, density=500)
+        parent.add_box_collision(half_size=(0.012, hand.palm_half_width, 0.01), material=mat, density=500)
         for name, q, side in (("finger_l", _X_TO_Y, 1), ("finger_r", _X_TO_NEG_Y, -1)):
             f = b.create_link_builder(parent)
             f.set_name(name)
             f.add_box_collision(pose=sapien.Pose(p=[0, side * FINGER_HALF[1], 0]), half_size=FINGER_HALF, material=mat, density=500)
-            f.set_joint_properties("prismatic", [[0.0, MAX_OPENING / 2]], sapien.Pose(p=[0, 0, FINGER_OFFSET], q=q),
+            f.set_joint_properties("prismatic", [[0.0, hand.max_opening / 2]], sapien.Pose(p=[0, 0, FINGER_OFFSET], q=q),
                                    sapien.Pose(q=q))
         self.art = b.build(fix_root_link=True)
+        if hand.solver_iterations:
+            self.art.set_solver_position_iterations(hand.solver_iterations)
         for link in self.art.links:
             link.set_disable_gravity(True)
         self.joints = self.art.active_joints
@@ -89,7 +125,7 @@ class Gripper:
         for j in self.joints[3:6]:
             j.set_drive_property(stiffness=2e3, damping=2e2, force_limit=200)
         for j in self.joints[6:]:
-            j.set_drive_property(stiffness=2e3, damping=1e2, force_limit=20)
+            j.set_drive_property(stiffness=hand.finger_stiffness, damping=1e2, force_limit=20)
         self.sim = sim
 
     @staticmethod
@@ -108,9 +144,34 @@ class Gripper:
             j.set_drive_target(float(t))
 
     def close(self, force: float) -> None:
+        """Drive both fingers towards the hand's close target with at most ``force`` N each."""
         for j in self.joints[6:]:
-            j.set_drive_property(stiffness=2e3, damping=1e2, force_limit=force)
-            j.set_drive_target(0.0)
+            j.set_drive_property(stiffness=self.hand.finger_stiffness, damping=1e2, force_limit=force)
+            j.set_drive_target(self.hand.close_target)
+
+    def palm_pose(self) -> sapien.Pose:
+        return next(link for link in self.art.links if link.name == PALM_LINK).entity_pose
+
+    def boxes(self) -> list[dict]:
+        """The hand's collision boxes now, in the world frame: ``{"link", "center", "quaternion"
+        (wxyz), "half_size"}`` for the palm and each finger (what a recording draws)."""
+        out = []
+        for link in self.art.links:
+            for shape in link.collision_shapes:
+                pose = link.entity_pose * shape.local_pose
+                out.append({"link": link.name, "center": [float(x) for x in pose.p], "quaternion": [float(x) for x in pose.q],
+                            "half_size": [float(x) for x in shape.half_size]})
+        return out
+
+    def pad_contacts(self, entity_name: str) -> list[list[float]]:
+        """World points where the fingers touch the entity named ``entity_name`` now."""
+        fingers = {"finger_l", "finger_r"}
+        pts = []
+        for c in self.sim.scene.get_contacts():
+            names = {x.entity.name for x in c.bodies}
+            if entity_name in names and names & fingers:
+                pts += [[float(x) for x in p.position] for p in c.points if p.separation < 1e-3]
+        return pts
 
     def opening(self) -> float:
         return float(self.art.qpos[6] + self.art.qpos[7])
@@ -151,57 +212,121 @@ class GraspOutcome:
     opening: float
     reason: str
     gripper: "Gripper"
+    slip: float = 0.0  # m the object moved in the hand from closing to the end
+    trace: dict | None = None  # the hand's boxes per phase, the palm's path, the pad contacts (Gripper.boxes)
+
+
+def clear_of_table(pads: np.ndarray, rot: np.ndarray, opening: float, clearance: float | None) -> float:
+    """How far (m) the pads must back off along the approach so that no finger ends closer than
+    ``clearance`` to the table top (0 when they are clear, or the approach does not go down)."""
+    approach_z = rot[2, 2]
+    if clearance is None or approach_z >= 0:
+        return 0.0
+    reach = abs(rot[2, 0]) * FINGER_HALF[0] + abs(rot[2, 1]) * FINGER_HALF[1] + abs(approach_z) * FINGER_HALF[2]
+    lowest = min(pads[2] + side * rot[2, 1] * (opening / 2 + FINGER_HALF[1]) for side in (1, -1)) - reach
+    return max(0.0, (clearance - lowest) / -approach_z)
+
+
+def approach_path(point: np.ndarray, rot: np.ndarray, opening: float, cfg: GraspConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Wrist joint values of the pre-grasp pose and of the grasp (the pads ``cfg.depth`` beyond
+    ``point`` along the approach, backed off where the fingers would reach the table)."""
+    point = np.asarray(point, float)
+    approach = rot[:, 2]
+    pads = point + approach * cfg.depth
+    start_at = point - approach * (cfg.pregrasp + FINGER_HALF[2])
+    back = clear_of_table(pads, rot, opening, cfg.hand.table_clearance)
+    if back > 0:
+        pads, start_at = pads - approach * back, start_at - approach * back
+    return Gripper.wrist_q(start_at, rot), Gripper.wrist_q(pads, rot)
+
+
+def _move(step, g: Gripper, q: np.ndarray, offset: np.ndarray, steps: int) -> np.ndarray:
+    """Drive the wrist from joint values ``q`` by ``offset`` (m) in ``steps`` even physics steps
+    (``step()`` takes one); the end values."""
+    for s in range(1, steps + 1):
+        target = q.copy()
+        target[:3] += offset * s / steps
+        for j, t in zip(g.joints[:6], target):
+            j.set_drive_target(float(t))
+        step()
+    end = q.copy()
+    end[:3] += offset
+    return end
 
 
 def execute_grasp(sim: Sim, obj: int, point: np.ndarray, rot: np.ndarray, direction: np.ndarray,
                   cfg: GraspConfig = GraspConfig(), opening: float = MAX_OPENING) -> GraspOutcome:
     """Run one grasp in a live scene: a gripper is added at the pre-grasp pose, approaches along
-    rot's z axis to ``point``, closes and retrieves along ``direction``, then holds.
+    rot's z axis to ``point``, closes, lifts ``cfg.lift`` and retrieves along ``direction``, then holds.
 
     The gripper (and the object, whatever happened) stay in ``sim``; the caller measures and then
     removes them (:meth:`Gripper.remove`, :meth:`Sim.remove`)."""
-    opening = float(min(MAX_OPENING, opening))
-    g = Gripper(sim)
-    approach = rot[:, 2]
-    pads = np.asarray(point, float) + approach * cfg.depth
-    start = g.wrist_q(np.asarray(point, float) - approach * (cfg.pregrasp + FINGER_HALF[2]), rot)
-    goal = g.wrist_q(pads, rot)
+    opening = float(min(cfg.hand.max_opening, opening))
+    g = Gripper(sim, cfg.hand)
+    trace = {"phases": [], "path": []}  # the hand's boxes at each phase and the palm's path (recordings)
+
+    def snapshot(phase: str) -> None:
+        trace["phases"].append({"phase": phase, "boxes": g.boxes()})
+
+    def step(n: int = 1) -> None:
+        for _ in range(n):
+            sim.step_awake()
+            if sim_steps[0] % TRACE_EVERY == 0:
+                trace["path"].append([float(x) for x in g.palm_pose().p])
+            sim_steps[0] += 1
+
+    sim_steps = [0]
+    start, goal = approach_path(point, rot, opening, cfg)
     g.set_wrist(start, opening, teleport=True)
     sim.step_awake(2)
+    snapshot("pre-grasp")
     if g.touching():
-        return GraspOutcome(False, 0.0, opening, "pre-grasp pose in collision", g)
+        return GraspOutcome(False, 0.0, opening, "pre-grasp pose in collision", g, trace=trace)
     for s in range(1, cfg.approach_steps + 1):
         g.set_wrist(start + (goal - start) * s / cfg.approach_steps, opening)
-        sim.step_awake()
+        step()
     g.close(cfg.grip_force)
-    sim.step_awake(cfg.close_steps)
+    step(cfg.close_steps)
     held = g.opening()
+    snapshot("closed")
+    trace["pads"] = g.pad_contacts(sim.entities[obj].name)
+    in_hand = g.palm_pose().inv() * sim.bodies[obj].entity_pose
+    q = goal.copy()
+    if cfg.lift > 0:
+        q = _move(step, g, q, np.array([0.0, 0.0, cfg.lift]), cfg.lift_steps)
     obj_start = sim.poses()[obj, :3].copy()
     d = np.asarray(direction, float) / np.linalg.norm(direction)
     r = cfg.retrieve
-    wrist0 = goal.copy()
-    for s in range(1, r.steps + 1):
-        q = wrist0.copy()
-        q[:3] += d * r.distance * s / r.steps
-        for j, t in zip(g.joints[:6], q):
-            j.set_drive_target(float(t))
-        sim.step_awake()
-    sim.step_awake(r.hold)
+    _move(step, g, q, d * r.distance, r.steps)
+    step(r.hold)
+    snapshot("end")
     lifted = float(np.dot(sim.poses()[obj, :3] - obj_start, d))
-    ok = lifted >= cfg.success_fraction * r.distance and held > 0.002
-    reason = "held" if ok else ("fingers closed on nothing" if held <= 0.002 else f"object slipped (followed {lifted * 100:.1f} cm)")
-    return GraspOutcome(bool(ok), lifted, held, reason, g)
+    slip = float(np.linalg.norm((g.palm_pose().inv() * sim.bodies[obj].entity_pose).p - in_hand.p))
+    if held <= 0.002:
+        reason = "fingers closed on nothing"
+    elif lifted < cfg.success_fraction * r.distance:
+        reason = f"object slipped (followed {lifted * 100:.1f} cm)"
+    elif slip > cfg.slip_tolerance:
+        reason = f"object slipped in the hand ({slip * 100:.1f} cm)"
+    else:
+        reason = "held"
+    return GraspOutcome(reason == "held", lifted, held, reason, g, slip, trace)
 
 
 def pregrasp_in_collision(geoms: list[ObjectGeometry], poses: np.ndarray, present: np.ndarray | None, point: np.ndarray,
-                          rot: np.ndarray, cfg: GraspConfig = GraspConfig(), opening: float = MAX_OPENING) -> bool:
+                          rot: np.ndarray, cfg: GraspConfig = GraspConfig(), opening: float = MAX_OPENING,
+                          trace: dict | None = None) -> bool:
     """Would the gripper at the pre-grasp pose touch anything? Checked in a scene rebuilt from
-    ``poses``, so a live episode is not pushed around by a gripper placed inside its objects."""
+    ``poses``, so a live episode is not pushed around by a gripper placed inside its objects.
+    ``trace``: when given, receives the hand's boxes at the pre-grasp pose (as :func:`execute_grasp`'s)."""
     sim = Sim.from_poses(geoms, poses, present, cfg.retrieve.physics)
-    g = Gripper(sim)
-    start = g.wrist_q(np.asarray(point, float) - rot[:, 2] * (cfg.pregrasp + FINGER_HALF[2]), rot)
-    g.set_wrist(start, float(min(MAX_OPENING, opening)), teleport=True)
+    g = Gripper(sim, cfg.hand)
+    opening = float(min(cfg.hand.max_opening, opening))
+    start, _ = approach_path(point, rot, opening, cfg)
+    g.set_wrist(start, opening, teleport=True)
     sim.step_awake(2)
+    if trace is not None:
+        trace.update(phases=[{"phase": "pre-grasp", "boxes": g.boxes()}], path=[], pads=[])
     return bool(g.touching())
 
 
@@ -225,61 +350,5 @@ def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, poin
     return GraspResult(out.success, out.lifted, out.opening, dt, dr, moved, out.reason)
 
 
-def frame_with_opening(approach: np.ndarray, opening: np.ndarray) -> np.ndarray:
-    """Rotation (3,3) with z = ``approach`` and y (the opening axis) as close to ``opening`` as
-    orthogonality allows."""
-    z = np.asarray(approach, float) / np.linalg.norm(approach)
-    y = np.asarray(opening, float) - np.dot(opening, z) * z
-    if np.linalg.norm(y) < 1e-6:
-        return grasp_frame(z, 0.0)
-    y /= np.linalg.norm(y)
-    return np.stack([np.cross(y, z), y, z], axis=1)
-
-
-def pre_opening(points: np.ndarray, rot: np.ndarray, margin: float = 0.03) -> float:
-    """Finger opening for the approach: the object's observed extent along the opening axis plus
-    ``margin``, at most :data:`MAX_OPENING` (opening wide sweeps the neighbours)."""
-    return float(min(MAX_OPENING, np.ptp(np.asarray(points) @ rot[:, 1]) + margin))
-
-
-def sample_grasps(points: np.ndarray, count: int, rng: np.random.Generator, max_tilt: float = np.deg2rad(20.0),
-                  central_fraction: float = 0.3) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``count`` candidate grasps on an object's observed points: (surface point, rotation).
-
-    Points are spread by farthest-point sampling over the upper half of the object (a top-down hand
-    cannot reach below its widest part), among the ``central_fraction`` of those points nearest its
-    middle seen from above; approaches are straight down or tilted up to ``max_tilt``. Every
-    other candidate closes across the object's narrowest horizontal axis (principal axes of the
-    observed points, +-15 deg), the rest at a random yaw, so labels hold both likely and unlikely
-    grasps.
-    """
-    from .observe import farthest_point_sample
-
-    z = points[:, 2]
-    upper = points[z >= np.quantile(z, 0.5)]
-    # grasp points near the middle of the object seen from above: farthest-point sampling over all
-    # of the upper half lands on rims and corners, where the pads catch an edge and the object slips
-    r_xy = np.linalg.norm(upper[:, :2] - upper[:, :2].mean(0), axis=1)
-    central = upper[r_xy <= np.quantile(r_xy, central_fraction)]
-    picks = farthest_point_sample(central[rng.permutation(len(central))], count)
-    xy = points[:, :2] - points[:, :2].mean(0)
-    _, vecs = np.linalg.eigh(xy.T @ xy if len(xy) > 2 else np.eye(2))
-    minor = vecs[:, 0]  # eigh sorts ascending: the narrowest spread first
-    out = []
-    for k, p in enumerate(picks):
-        tilt = rng.uniform(0.0, max_tilt)
-        az = rng.uniform(0.0, 2 * np.pi)
-        approach = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
-        jitter = rng.normal(0.0, np.deg2rad(15.0))
-        random_yaw = rng.uniform(0.0, np.pi)
-        if k % 2 == 0:
-            c, s = np.cos(jitter), np.sin(jitter)
-            u = np.array([c * minor[0] - s * minor[1], s * minor[0] + c * minor[1], 0.0])
-            rot = frame_with_opening(approach, u)
-        else:
-            rot = grasp_frame(approach, random_yaw)
-        out.append((p.astype(np.float64), rot))
-    return out
-
-
-__all__ = ["GraspConfig", "GraspOutcome", "GraspResult", "Gripper", "execute_grasp", "frame_with_opening", "grasp_frame", "grasp_rollout", "pre_opening", "pregrasp_in_collision", "sample_grasps"]
+__all__ = ["GRASPS", "HAND", "HANDS", "GraspConfig", "GraspOutcome", "GraspResult", "Gripper", "HandConfig", "approach_path", "clear_of_table",
+           "execute_grasp", "grasp_rollout", "pregrasp_in_collision"]

@@ -79,7 +79,7 @@ STAGE_FIELDS = {
     "directions": ("directions", "first", "split", "shard_size", "labels", "contact_offset", "solver_iterations", "pull_hold",
                    "pull_settle"),
     "dynamics": ("particles", "first", "split", "shard_size", "labels", "dynamics_format"),
-    "grasps": ("grasps", "first", "split", "shard_size", "labels"),
+    "grasps": ("grasps", "first", "split", "shard_size", "labels", "gripper"),
     "certificates": ("certify_rollouts", "first", "split", "shard_size", "labels", "episode_settle", "contact_offset",
                      "solver_iterations", "pull_hold", "pull_settle"),
 }
@@ -132,7 +132,8 @@ class GenConfig:
     shard_size: int = option(500, "samples per shard", check=positive_int)
     adjacency_eps: float = 0.04
     observation: str = option("raycast", "observation backend: raycast or sapien (needs Vulkan)", check=one_of(*BACKENDS))
-    grasps: int = option(4, "candidate gripper grasps per visible object", check=positive_int)
+    grasps: int = option(4, "candidate gripper grasps per visible object (gripper 2: at most this many; none for "
+                         "an object wider than the hand)", check=positive_int)
     depth_noise: float = option(0.0, "std (m) of noise along each viewing ray", check=nonnegative_number)
     views: int = option(1, "cameras on a ring around the pile", check=positive_int)
     first: int = option(0, "only the first N clutters of each parent split", check=nonnegative_int, default_text="0 = all")
@@ -152,6 +153,9 @@ class GenConfig:
                             f"taken away; datasets before this option held {PullConfig().hold}", check=nonnegative_int)
     pull_settle: int = option(GEN_PULL.settle, "physics steps the scene settles after the object is taken away, before "
                               f"the measurement; datasets before this option settled {PullConfig().settle}", check=positive_int)
+    gripper: int = option(2, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 2, a "
+                          "14 cm stroke whose grasps hold (README.md, \"Gripper\"); 1, the 9 cm hand of the 0.x grasps datasets",
+                          choices=(1, 2))
     episode_settle: int = 0  # certificates: settle steps of the certified episodes before their first step (EpisodeConfig.settle_steps)
 
     def __post_init__(self) -> None:
@@ -166,7 +170,7 @@ class GenConfig:
         # ``first`` and ``split`` are recorded only when set, so full derived datasets keep the same config;
         # label rule 1, dynamics format 1 and the legacy episode settle are not recorded (what manifests
         # without the fields were made with)
-        legacy = {"labels": 1, "dynamics_format": 1, "episode_settle": LEGACY_EPISODE_SETTLE,
+        legacy = {"labels": 1, "dynamics_format": 1, "episode_settle": LEGACY_EPISODE_SETTLE, "gripper": 1,
                   **LEGACY_STEP}  # nor the retrieval step of the datasets before the step's settings
         return {f: getattr(self, f) for f in STAGE_FIELDS[stage]
                 if not (f in ("first", "split") and not getattr(self, f)) and not (f in legacy and getattr(self, f) == legacy[f])}
@@ -195,6 +199,7 @@ class GenConfig:
             fields.update(m["generator"])
         fields.setdefault("labels", 1)  # manifests from before label rule 2 do not name their rule
         fields.setdefault("dynamics_format", 1)  # nor those from before dynamics format 2 their layout
+        fields.setdefault("gripper", 1)  # nor grasps datasets from before gripper 2 their hand
         for k, v in LEGACY_STEP.items():
             fields.setdefault(k, v)  # nor those from before the step's settings theirs (PhysX's own physics, 60 + 60 steps)
         if any(m.get("kind") == "certificates" for m in manifests):
@@ -356,8 +361,10 @@ def dynamics_unit(cfg: GenConfig, clutter: dict, directions: list[dict]) -> dict
 
 
 def grasps_unit(cfg: GenConfig, clutter: dict) -> dict:
-    """Candidate grasps of every visible object, executed with the floating gripper."""
-    from .gripper import grasp_rollout, pre_opening, sample_grasps
+    """Candidate grasps of every visible object, executed with the floating gripper (gripper 1: the
+    0.x random candidates; gripper 2: :func:`~clutterbench.datagen.grasp_candidates.pile_grasps`)."""
+    from .grasp_candidates import pile_grasps, pre_opening, sample_grasps
+    from .gripper import GRASPS, grasp_rollout
 
     meta = clutter["json"]
     key, seed, n = clutter["__key__"], meta["seed"], meta["n"]
@@ -366,12 +373,18 @@ def grasps_unit(cfg: GenConfig, clutter: dict) -> dict:
     obs = Observation(clutter["points.npy"], clutter["labels.npy"])
     th = MovementThresholds()
     rng = np.random.default_rng([seed, 7])
+    grasp = GRASPS[cfg.gripper]
     recs = []
     for i in meta["visible"]:
         pts = obs.object_points(i).astype(np.float64)
-        for gi, (point, rot) in enumerate(sample_grasps(pts, cfg.grasps, rng)):
-            opening = pre_opening(pts, rot)
-            r = grasp_rollout(geoms, spec.poses, i, point, rot, th=th, opening=opening)
+        if cfg.gripper == 1:
+            cands = [(point, rot, pre_opening(pts, rot, max_opening=grasp.hand.max_opening), {})
+                     for point, rot in sample_grasps(pts, cfg.grasps, rng)]
+        else:
+            cands = [(c.point, c.rotation, c.opening, {"kind": c.kind, "cloud_hits": hits})
+                     for c, hits in pile_grasps(obs.points, obs.labels, i, cfg.grasps, grasp)]
+        for gi, (point, rot, opening, extra) in enumerate(cands):
+            r = grasp_rollout(geoms, spec.poses, i, point, rot, cfg=grasp, th=th, opening=opening)
             others = np.ones(n, bool)
             others[i] = False
             disturbance = float(np.clip(r.translation[others] - th.floor, 0, None).sum())
@@ -380,8 +393,8 @@ def grasps_unit(cfg: GenConfig, clutter: dict) -> dict:
                          "opening": opening,
                          "moved": np.flatnonzero(r.moved).tolist(), "disturbance": disturbance,
                          "safe": bool(r.success and not r.moved.any()),
-                         **({"visible_points": len(pts)} if cfg.labels >= 2 else {})},
-                "point.npy": point.astype(np.float32), "rotation.npy": rot.astype(np.float32)}))
+                         **({"visible_points": len(pts)} if cfg.labels >= 2 else {}), **extra},
+                "point.npy": np.asarray(point).astype(np.float32), "rotation.npy": np.asarray(rot).astype(np.float32)}))
     return {"status": "accepted", "tars": {"grasps": encode_tar(recs)},
             "stats": {"clutters": 1, "grasps": len(recs), "grasp_successes": sum(r[1]["json"]["success"] for r in recs),
                       "safe_grasps": sum(r[1]["json"]["safe"] for r in recs)}}

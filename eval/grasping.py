@@ -4,35 +4,46 @@ the methods' choices of object and direction, not between grippers.
 
 - :class:`AffordanceGrasp`: the manipulation affordance predictor (``affordance`` zoo model): the
   target point with the highest M1 - max M2, then the best-scored of ``k`` cVAE grasp poses;
-- :class:`TopGrasp`: a top-down grasp at the middle of the object's upper half, closing across
-  its narrowest horizontal axis (the heuristic used when no affordance model is given).
+- :class:`TopGrasp`: the analytic planner's first grasp (:func:`~clutterbench.datagen.grasp_candidates.analytic_grasps`:
+  top-down at the middle of the object seen from above, closing across its narrowest horizontal
+  axis), used when no affordance model is given.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..datagen.gripper import pre_opening, sample_grasps
+from ..datagen.grasp_candidates import analytic_grasps, frame_with_opening, pre_opening, principal_axes
+from ..datagen.gripper import HAND, HandConfig
 from ..datagen.observe import Observation
 
 
 class TopGrasp:
     name = "top"
 
+    def __init__(self, hand: HandConfig = HAND):
+        self.hand = hand
+
     def plan(self, obs: Observation, obj: int, seed: int) -> dict:
-        pts = obs.object_points(obj)
+        pts = obs.object_points(obj).astype(np.float64)
         if len(pts) < 3:
             raise ValueError(f"object {obj} has {len(pts)} observed points; a grasp needs at least 3")
-        rng = np.random.default_rng(seed)
-        point, rot = sample_grasps(pts, 2, rng, max_tilt=0.0)[0]  # the even candidate: across the minor axis
-        return {"point": point, "rotation": rot, "opening": pre_opening(pts, rot), "planner": self.name}
+        grasps = analytic_grasps(pts, self.hand)
+        if grasps:
+            g = grasps[0]
+            return {"point": g.point, "rotation": g.rotation, "opening": g.opening, "planner": self.name}
+        # wider than the hand across every axis: the widest top-down grasp, which will not close on it
+        middle, minor, _, _ = principal_axes(pts)
+        rot = frame_with_opening(np.array([0.0, 0.0, -1.0]), minor)
+        return {"point": np.array([middle[0], middle[1], pts[:, 2].max()]), "rotation": rot, "opening": self.hand.max_opening,
+                "planner": self.name}
 
 
 class AffordanceGrasp:
     name = "affordance"
 
-    def __init__(self, model, k: int = 32):
-        self.model, self.k = model, int(k)
+    def __init__(self, model, k: int = 32, hand: HandConfig = HAND):
+        self.model, self.k, self.hand = model, int(k), hand
 
     def plan(self, obs: Observation, obj: int, seed: int) -> dict:
         import torch
@@ -52,4 +63,5 @@ class AffordanceGrasp:
         rot = u @ vt
         if np.linalg.det(rot) < 0:
             rot[:, 0] *= -1
-        return {"point": point, "rotation": rot, "opening": pre_opening(pts, rot), "planner": self.name}
+        return {"point": point, "rotation": rot, "opening": pre_opening(pts, rot, max_opening=self.hand.max_opening),
+                "planner": self.name}

@@ -9,6 +9,11 @@ state after the last action):
 - ``world/truth``          the ground-truth support edges of the first state, teal (when known)
 - ``world/action``         the chosen retrieval direction at the manipulated object, red
 - ``world/grasp``          gripper execution: the grasp point and the approach axis (green: held)
+- ``world/hand/<phase>``   gripper execution: the hand's palm and fingers as boxes at the pre-grasp
+                           pose, where the fingers closed and at the end of the motion (green: held,
+                           orange: failed; the pre-grasp pose grey)
+- ``world/hand/path``      the palm's path through the grasp, lift and retrieval
+- ``world/hand/pads``      where the pads touched the object when they closed
 - ``graph``                the predicted support graph as graph nodes and edges
 - ``displacement/obj_<k>`` each object's translation in that step (cm), in one plot with
 - ``displacement/moved``   the movement threshold (1 cm), so that millimetre noise never fills the plot
@@ -28,6 +33,7 @@ PALETTE = np.array(
      [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255], [170, 110, 40], [128, 0, 0],
      [170, 255, 195], [128, 128, 0], [255, 215, 180], [0, 0, 128], [128, 128, 128], [255, 255, 255]], dtype=np.uint8)
 PREDICTED, TRUTH, ACTION = [255, 120, 0], [0, 150, 160], [220, 0, 0]  # readable on the viewer's light and dark themes
+HELD, FAILED, PREGRASP = [0, 200, 0], [255, 128, 0], [170, 170, 170]  # the hand's boxes
 
 
 def blueprint():
@@ -108,6 +114,8 @@ class EpisodeRecorder:
                                                labels=[f"grasp {action.obj}" + ("" if ok is None else (": held" if ok else ": failed"))]))
         else:
             rec.log("world/grasp", rr.Clear(recursive=False))
+        self._hand((result.grasp or {}).get("hand") if result is not None else None,
+                   bool(result.grasp["success"]) if result is not None and result.grasp else None)
         for line in log or []:
             rec.log("log", rr.TextLog(line))
         if result is not None:
@@ -123,11 +131,33 @@ class EpisodeRecorder:
                 rec.log("log", rr.TextLog(f"step {k}: objects {result.fell} fell off the table and were taken away",
                                           level="WARN"))
 
+    def _hand(self, trace: dict | None, held: bool | None) -> None:
+        """The gripper of this step (``GraspOutcome.trace``): its boxes per phase, the palm's path, the pads."""
+        rr, rec = self.rr, self.rec
+        rec.log("world/hand", rr.Clear(recursive=True))
+        if not trace:
+            return
+        colour = HELD if held else FAILED
+        for ph in trace.get("phases", []):
+            boxes = ph["boxes"]
+            q = [[b["quaternion"][1], b["quaternion"][2], b["quaternion"][3], b["quaternion"][0]] for b in boxes]  # xyzw
+            rec.log(f"world/hand/{ph['phase']}", rr.Boxes3D(
+                centers=[b["center"] for b in boxes], half_sizes=[b["half_size"] for b in boxes],
+                quaternions=[rr.Quaternion(xyzw=x) for x in q], colors=[PREGRASP if ph["phase"] == "pre-grasp" else colour] * len(boxes),
+                labels=[ph["phase"] if b["link"] == "rx" else "" for b in boxes], radii=0.001))
+        if len(trace.get("path", [])) >= 2:
+            rec.log("world/hand/path", rr.LineStrips3D([trace["path"]], colors=[colour], radii=0.002, labels=["palm path"],
+                                                       show_labels=False))
+        if trace.get("pads"):
+            rec.log("world/hand/pads", rr.Points3D(trace["pads"], colors=[colour], radii=0.004, show_labels=False,
+                                                    labels=["pads closed here"] * len(trace["pads"])))
+
     def final(self, obs) -> None:
         """The state after the last action: the cloud, and no arrows of a step that is over."""
         self._state(self.steps, obs)
         for entity in ("world/support", "world/action", "world/grasp"):
             self.rec.log(entity, self.rr.Clear(recursive=False))
+        self.rec.log("world/hand", self.rr.Clear(recursive=True))
 
     def close(self, summary: str) -> Path:
         self.rec.set_time("step", sequence=self.steps)

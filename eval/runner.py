@@ -263,7 +263,13 @@ def _failed_step(env: RetrievalEnv, action):
 
 def _cfg_json(cfg) -> dict:
     """An episode config as JSON; the default physics of its pulls is not named (what records made
-    before the setting existed hold, so their runs resume)."""
+    before the setting existed hold, so their runs resume), nor the grasp of a kinematic episode,
+    which grasps nothing."""
+    return _episode_config(json.loads(json.dumps(dataclasses.asdict(cfg))))
+
+
+def _episode_config(d: dict) -> dict:
+    """:func:`_cfg_json`'s rules on an episode config already in JSON (as older records hold it)."""
     from ..datagen.sim import PHYSX_DEFAULTS
 
     default = PHYSX_DEFAULTS.to_json()
@@ -273,7 +279,10 @@ def _cfg_json(cfg) -> dict:
             return {k: strip(x) for k, x in v.items() if not (k == "physics" and x == default)}
         return v
 
-    return strip(json.loads(json.dumps(dataclasses.asdict(cfg))))
+    d = strip(d)
+    if d.get("execution") == "kinematic":
+        d.pop("grasp", None)
+    return d
 
 
 # ----------------------------------------------------------------------------- aggregation
@@ -575,10 +584,14 @@ RENAMED_INPUTS = {("solver", "threshold"): "relation_threshold"}
 
 
 def _renamed(inputs: dict) -> dict:
+    """A record's inputs under today's names and today's episode-config rules (a kinematic episode's
+    config used to name the gripper's settings too)."""
     out = dict(inputs)
     for (part, old), new in RENAMED_INPUTS.items():
         if isinstance(out.get(part), dict) and old in out[part]:
             out[part] = {(new if k == old else k): v for k, v in out[part].items()}
+    if isinstance(out.get("episode_config"), dict):
+        out["episode_config"] = _episode_config(out["episode_config"])
     return out
 
 

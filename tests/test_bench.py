@@ -47,7 +47,7 @@ def test_models_bench_trains_through_the_real_trainer(tiny_store):
 
 
 @pytest.mark.parametrize("candidate, message", [
-    ("friction=1", "expected KEY=VALUE pairs with KEY one of contact_offset, solver_iterations, hold, settle"),
+    ("friction=1", "expected KEY=VALUE pairs with KEY one of contact_offset, solver_iterations, steps, hold, settle"),
     ("contact_offset=abc", "contact_offset must be a number, got 'abc'"),
     ("settle=0", "settle must be at least 1 step"),
     ("contact_offset=0.003", "must exceed the pull clearance 0.005 m"),

@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from clutterbench.datagen.gripper import grasp_frame, grasp_rollout, sample_grasps
+from clutterbench.datagen.grasp_candidates import grasp_frame, sample_grasps
+from clutterbench.datagen.gripper import grasp_rollout
 
 from scenes import box, settled_spec, stack_of_boxes
 

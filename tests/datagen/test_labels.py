@@ -1,5 +1,7 @@
 """Derived labels: chain depth, hop counts, the records' fields."""
 
+from collections import Counter
+
 import numpy as np
 
 from clutterbench.datagen.probe import best_index, choose_target, direction_rank, graph_hops, longest_chain, transitive_closure
@@ -82,8 +84,12 @@ def test_records_carry_labels(tiny):
 def test_grasp_records(tiny, tiny_cfg):
     grasps = list(read_samples(tiny["grasps"].shards("grasps", "train")))
     clutters = load_clutters(tiny["clutters"], "train")
-    assert len(grasps) == tiny_cfg.grasps * sum(len(c["json"]["visible"]) for c in clutters)
+    # gripper 2 plans at most `grasps` candidates per visible object (none for one wider than the hand)
+    per_object = Counter((g["__key__"].split("_o")[0], g["json"]["object"]) for g in grasps)
+    assert grasps and max(per_object.values()) <= tiny_cfg.grasps
+    assert set(per_object) <= {(c["__key__"], i) for c in clutters for i in c["json"]["visible"]}
     for g in grasps:
+        assert g["json"]["kind"] in ("top", "side", "top-across", "normal") and g["json"]["cloud_hits"] >= 0
         r = g["rotation.npy"].astype(np.float64)
         assert np.allclose(r.T @ r, np.eye(3), atol=1e-5)
         j = g["json"]

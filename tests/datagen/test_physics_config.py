@@ -91,5 +91,6 @@ def test_a_setting_is_recorded_where_labels_are_made_and_episodes_run_it(tiny, t
     from clutterbench.eval.runner import _cfg_json
     from clutterbench.datagen.episode import EpisodeConfig
 
-    assert "physics" not in _cfg_json(EpisodeConfig())["pull"] and "physics" not in _cfg_json(EpisodeConfig())["grasp"]["retrieve"]
+    assert "physics" not in _cfg_json(EpisodeConfig())["pull"] and "grasp" not in _cfg_json(EpisodeConfig())  # kinematic: no hand
+    assert "physics" not in _cfg_json(EpisodeConfig(execution="gripper"))["grasp"]["retrieve"]
     assert PHYSX_DEFAULTS.is_default and not FAST.is_default

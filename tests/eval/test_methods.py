@@ -108,9 +108,15 @@ def test_gripper_execution_grasps_the_top_box_and_refuses_a_covered_one(stack):
     covered = env.step(Action(0, M.UP.copy(), grasp=TopGrasp().plan(obs, 0, 0)))
     assert not covered.retrieved and covered.grasp["reason"] == "pre-grasp pose in collision"
     assert np.array_equal(env.poses(), before) and env.present.all()
+    assert [p["phase"] for p in covered.grasp["hand"]["phases"]] == ["pre-grasp"]
     top = env.step(Action(2, M.UP.copy(), grasp=TopGrasp().plan(obs, 2, 0)))
     assert top.retrieved and top.grasp["success"] and top.moved == [] and not env.present[2]
     assert len(env.sim.scene.get_all_articulations()) == 0  # the gripper left with the box
+    hand = top.grasp["hand"]  # what the recording draws: the hand per phase, the palm's path, the pads
+    assert [p["phase"] for p in hand["phases"]] == ["pre-grasp", "closed", "end"]
+    assert {b["link"] for b in hand["phases"][1]["boxes"]} == {"rx", "finger_l", "finger_r"}
+    assert len(hand["pads"]) >= 2 and len(hand["path"]) >= 10
+    assert hand["path"][-1][2] - min(p[2] for p in hand["path"]) > 0.15  # down to the box, then up with it
     with pytest.raises(ValueError, match="gripper execution needs a grasp for object 1"):
         env.step(Action(1, M.UP.copy()))
 
@@ -126,7 +132,9 @@ def test_gripper_episode_with_affordance_grasps_is_recorded(zoo_models, tiny, tm
     assert all(s["grasp"] is not None and "reason" in s["grasp"] for s in rec["step_records"])
     assert rec["grasp_failures"] == sum(not s["retrieved"] for s in rec["step_records"])
     ents = recording_entities(next(out.glob("recordings/oracle-up/*.rrd")))
-    assert "/world/grasp" in ents
+    assert "/world/grasp" in ents and "/world/hand/pre-grasp" in ents
+    if any(s["grasp"]["reason"] != "pre-grasp pose in collision" for s in rec["step_records"]):
+        assert {"/world/hand/closed", "/world/hand/path"} <= ents
 
 
 def test_scenario_run_writes_tables_csv_charts_and_resumes(zoo_models, tiny_store, tmp_path):

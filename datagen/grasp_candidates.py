@@ -1,0 +1,240 @@
+"""Where to grasp an object, from its observed points: the candidates of the grasps datasets and the
+analytic planner of the gripper testbed and of ``gripper`` episodes.
+
+Every candidate is (point, rotation) in the convention of :mod:`clutterbench.datagen.gripper`: the
+rotation's z axis is the approach, its y axis the opening between the pads.
+
+- :func:`sample_grasps`: the grasps datasets' candidates (gripper 1), spread over the object's
+  upper middle with random tilts and yaws, so that labels hold both likely and unlikely grasps;
+- :func:`analytic_grasps`: the analytic planner (gripper 2): a top-down grasp across the narrowest
+  horizontal axis at the middle of the object seen from above, and a side grasp for standing objects;
+- :func:`pile_grasps`: the grasps datasets' candidates of gripper 2 in a pile: the planner's, the
+  other axis, a tilted top face's normal, checked against the observed cloud (:func:`hand_boxes`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .gripper import FINGER_HALF, FINGER_OFFSET, GRASPS, HAND, MAX_OPENING, GraspConfig, HandConfig, clear_of_table
+
+
+def grasp_frame(approach: np.ndarray, yaw: float) -> np.ndarray:
+    """Rotation (3,3) whose z axis is ``approach`` and whose y (opening) axis is turned by ``yaw``."""
+    z = np.asarray(approach, float) / np.linalg.norm(approach)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x0 = np.cross(ref, z)
+    x0 /= np.linalg.norm(x0)
+    y0 = np.cross(z, x0)
+    x = np.cos(yaw) * x0 + np.sin(yaw) * y0
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=1)
+
+
+def frame_with_opening(approach: np.ndarray, opening: np.ndarray) -> np.ndarray:
+    """Rotation (3,3) with z = ``approach`` and y (the opening axis) as close to ``opening`` as
+    orthogonality allows."""
+    z = np.asarray(approach, float) / np.linalg.norm(approach)
+    y = np.asarray(opening, float) - np.dot(opening, z) * z
+    if np.linalg.norm(y) < 1e-6:
+        return grasp_frame(z, 0.0)
+    y /= np.linalg.norm(y)
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
+def pre_opening(points: np.ndarray, rot: np.ndarray, margin: float = 0.03, max_opening: float = MAX_OPENING) -> float:
+    """Finger opening for the approach: the object's observed extent along the opening axis plus
+    ``margin``, at most ``max_opening`` (opening wide sweeps the neighbours)."""
+    return float(min(max_opening, np.ptp(np.asarray(points) @ rot[:, 1]) + margin))
+
+
+def sample_grasps(points: np.ndarray, count: int, rng: np.random.Generator, max_tilt: float = np.deg2rad(20.0),
+                  central_fraction: float = 0.3) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``count`` candidate grasps on an object's observed points: (surface point, rotation).
+
+    Points are spread by farthest-point sampling over the upper half of the object (a top-down hand
+    cannot reach below its widest part), among the ``central_fraction`` of those points nearest its
+    middle seen from above; approaches are straight down or tilted up to ``max_tilt``. Every
+    other candidate closes across the object's narrowest horizontal axis (principal axes of the
+    observed points, +-15 deg), the rest at a random yaw, so labels hold both likely and unlikely
+    grasps.
+    """
+    from .observe import farthest_point_sample
+
+    z = points[:, 2]
+    upper = points[z >= np.quantile(z, 0.5)]
+    # grasp points near the middle of the object seen from above: farthest-point sampling over all
+    # of the upper half lands on rims and corners, where the pads catch an edge and the object slips
+    r_xy = np.linalg.norm(upper[:, :2] - upper[:, :2].mean(0), axis=1)
+    central = upper[r_xy <= np.quantile(r_xy, central_fraction)]
+    picks = farthest_point_sample(central[rng.permutation(len(central))], count)
+    xy = points[:, :2] - points[:, :2].mean(0)
+    _, vecs = np.linalg.eigh(xy.T @ xy if len(xy) > 2 else np.eye(2))
+    minor = vecs[:, 0]  # eigh sorts ascending: the narrowest spread first
+    out = []
+    for k, p in enumerate(picks):
+        tilt = rng.uniform(0.0, max_tilt)
+        az = rng.uniform(0.0, 2 * np.pi)
+        approach = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
+        jitter = rng.normal(0.0, np.deg2rad(15.0))
+        random_yaw = rng.uniform(0.0, np.pi)
+        if k % 2 == 0:
+            c, s = np.cos(jitter), np.sin(jitter)
+            u = np.array([c * minor[0] - s * minor[1], s * minor[0] + c * minor[1], 0.0])
+            rot = frame_with_opening(approach, u)
+        else:
+            rot = grasp_frame(approach, random_yaw)
+        out.append((p.astype(np.float64), rot))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    """One planned grasp: ``kind`` ("top" or "side"), the surface point, the rotation, the opening (m)
+    and the object's observed extent across the pads (m)."""
+
+    kind: str
+    point: np.ndarray
+    rotation: np.ndarray
+    opening: float
+    width: float
+
+
+SIDE_MIN_HEIGHT = 0.06  # m: objects at least this tall also get a side grasp
+SIDE_DEPTH = 0.02  # m the pads go in from the near side; the palm stays clear of the object
+SIDE_MAX_LENGTH = 2 * (SIDE_DEPTH + 0.02)  # m: longer objects are held too far from their middle from the side
+
+
+def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The observed object seen from above: the middle of its extent and its (minor, major)
+    horizontal axes as 3-vectors, with the extents (m) along each."""
+    xy = np.asarray(points, float)[:, :2]
+    c = xy.mean(0)
+    _, vecs = np.linalg.eigh((xy - c).T @ (xy - c) if len(xy) > 2 else np.eye(2))
+    axes, extents = [], []
+    middle = c.copy()
+    for v in (vecs[:, 0], vecs[:, 1]):  # eigh sorts ascending: the narrowest spread first
+        a = (xy - c) @ v
+        middle = middle + v * (a.max() + a.min()) / 2
+        axes.append(np.array([v[0], v[1], 0.0]))
+        extents.append(float(np.ptp(a)))
+    return np.array([*middle, 0.0]), axes[0], axes[1], np.array(extents)
+
+
+def _middle_slice(pts: np.ndarray, middle: np.ndarray, across: np.ndarray, along: np.ndarray, length: float):
+    """The points within 1 cm (or a tenth of ``length``) of the middle along ``along``, and their
+    width (m) and middle along ``across``."""
+    near = pts[np.abs((pts[:, :2] - middle[:2]) @ along[:2]) <= max(0.01, length / 10)]
+    near = near if len(near) >= 3 else pts
+    a = (near[:, :2] - middle[:2]) @ across[:2]
+    return near, float(np.ptp(a)), middle + across * (a.max() + a.min()) / 2
+
+
+def analytic_grasps(points: np.ndarray, hand: HandConfig = HAND, margin: float = 0.03) -> list[Candidate]:
+    """The analytic planner's grasps of one object whose observed points are ``points`` (N,3), in
+    the order it prefers them; only grasps whose width across the pads plus ``margin`` fits the hand.
+
+    The pads close across one horizontal principal axis, through the middle slice of the object
+    along the other (the points within 1 cm of its middle, or a tenth of its length): of the two
+    axes, the one whose slice is narrower. So a curved object (a banana) is grasped where its body
+    is, and a mug across its body beside the handle, even where a one-sided view makes the handle's
+    axis look the narrower.
+
+    - ``top``: straight down onto the slice's top (the hand's ``table_clearance`` keeps the finger
+      tips off the table on flat objects);
+    - ``side``: for standing objects (at least :data:`SIDE_MIN_HEIGHT` tall, taller than they are
+      long, and at most :data:`SIDE_MAX_LENGTH` long, so that the pads reach near the middle),
+      horizontally at half the height from the side whose observed surface is nearer the middle
+      (away from a handle).
+    """
+    pts = np.asarray(points, float)
+    middle, minor, major, extents = principal_axes(pts)
+    options = [(_middle_slice(pts, middle, minor, major, extents[1]), minor, major),
+               (_middle_slice(pts, middle, major, minor, extents[0]), major, minor)]
+    (mid, width, centre), across, along = min(options, key=lambda o: o[0][1])
+    if width + margin > hand.max_opening:
+        return []
+    opening = float(min(hand.max_opening, width + margin))
+    top = float(mid[:, 2].max())
+    out = [Candidate("top", np.array([centre[0], centre[1], top]), frame_with_opening(np.array([0.0, 0.0, -1.0]), across),
+                     opening, width)]
+    height = float(pts[:, 2].max())
+    if height >= max(SIDE_MIN_HEIGHT, extents[1]) and extents[1] <= SIDE_MAX_LENGTH:
+        reach = (pts[:, :2] - centre[:2]) @ along[:2]
+        toward = 1.0 if reach.max() <= -reach.min() else -1.0  # the nearer side
+        approach = -toward * along
+        z = max(height / 2, FINGER_HALF[0] + (hand.table_clearance or 0.0) + 0.002)
+        point = np.array([centre[0], centre[1], z]) - approach * float(np.max(reach * toward))
+        out.append(Candidate("side", point, frame_with_opening(approach, across), opening, width))
+    return out
+
+
+def hand_boxes(point: np.ndarray, rot: np.ndarray, opening: float, cfg: GraspConfig = GRASPS[2]) -> list[tuple]:
+    """The volume the hand sweeps from the pre-grasp pose to the grasp (as
+    :func:`~clutterbench.datagen.gripper.approach_path` moves it): ``(centre, rotation, half sizes)``
+    of the palm and of each open finger, each box stretched back along the approach over its travel."""
+    approach, across = rot[:, 2], rot[:, 1]
+    pads = np.asarray(point, float) + approach * cfg.depth
+    pads = pads - approach * clear_of_table(pads, rot, opening, cfg.hand.table_clearance)
+    travel = cfg.depth + cfg.pregrasp + FINGER_HALF[2]
+    out = []
+    for centre, half in ([pads + across * side * (opening / 2 + FINGER_HALF[1]), FINGER_HALF] for side in (1, -1)):
+        out.append((centre - approach * travel / 2, rot, np.array([half[0], half[1], half[2] + travel / 2])))
+    palm = pads - approach * FINGER_OFFSET
+    out.append((palm - approach * travel / 2, rot, np.array([0.012, cfg.hand.palm_half_width, 0.01 + travel / 2])))
+    return out
+
+
+def points_in_hand(points: np.ndarray, boxes: list[tuple], margin: float = 0.005) -> int:
+    """How many of ``points`` lie inside any of the hand's boxes grown by ``margin`` m."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    inside = np.zeros(len(pts), bool)
+    for centre, rot, half in boxes:
+        local = (pts - centre) @ rot
+        inside |= np.all(np.abs(local) <= half + margin, axis=1)
+    return int(inside.sum())
+
+
+def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cfg: GraspConfig = GRASPS[2],
+                margin: float = 0.03) -> list[tuple[Candidate, int]]:
+    """Up to ``count`` grasps of object ``obj`` in an observed pile, each with the number of observed
+    points of the other objects that the hand's swept volume would hit (0: clear of the cloud).
+
+    The candidates are the analytic planner's (:func:`analytic_grasps`: top-down across the narrower
+    slice, side for standing objects), the top-down grasp across the other horizontal axis, and one
+    approaching along the normal of the object's observed top face where that face is tilted more
+    than 15 deg (a leaning book). Clear candidates come first, in that order, then the others by how
+    little they would hit; each opening is the object's observed extent across the pads + ``margin``.
+    """
+    pts = np.asarray(points, float)
+    own, others = pts[labels == obj], pts[labels != obj]
+    if len(own) < 3:
+        return []
+    hand = cfg.hand
+    cands = analytic_grasps(own, hand, margin)
+    middle, minor, major, extents = principal_axes(own)
+    down = np.array([0.0, 0.0, -1.0])
+    top_z = float(own[:, 2].max())
+    for axis, width in ((major, extents[1]), (minor, extents[0])):
+        if width + margin <= hand.max_opening and not any(c.kind == "top" and abs(c.rotation[:, 1] @ axis) > 0.99 for c in cands):
+            cands.append(Candidate("top-across", np.array([middle[0], middle[1], top_z]), frame_with_opening(down, axis),
+                                   float(width + margin), float(width)))
+    upper = own[own[:, 2] >= top_z - 0.02]
+    if len(upper) >= 10:
+        c = upper.mean(0)
+        _, _, vt = np.linalg.svd(upper - c, full_matrices=False)
+        normal = vt[2] if vt[2][2] > 0 else -vt[2]
+        if np.degrees(np.arccos(np.clip(normal[2], -1, 1))) > 15.0:
+            rot = frame_with_opening(-normal, minor)
+            width = float(np.ptp(own @ rot[:, 1]))
+            if width + margin <= hand.max_opening:
+                cands.append(Candidate("normal", c, rot, float(width + margin), width))
+    scored = [(cand, points_in_hand(others, hand_boxes(cand.point, cand.rotation, cand.opening, cfg))) for cand in cands]
+    order = sorted(range(len(scored)), key=lambda i: (scored[i][1] > 0, scored[i][1] if scored[i][1] else i))
+    return [scored[i] for i in order[:count]]
+
+
+__all__ = ["Candidate", "analytic_grasps", "frame_with_opening", "grasp_frame", "hand_boxes", "pile_grasps", "points_in_hand",
+           "pre_opening", "principal_axes", "sample_grasps"]

@@ -1,0 +1,122 @@
+"""The gripper testbed: every category alone on the table, grasped by the analytic planner, lifted
+and retrieved along every tilted and horizontal probe direction, holds (issue 15's bar per category)."""
+
+import dataclasses
+import hashlib
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from clutterbench.cli import main
+from clutterbench.datagen.grasp_candidates import analytic_grasps
+from clutterbench.datagen.gripper import HANDS
+from clutterbench.datagen.objects import CATEGORIES
+from clutterbench.eval import testbed
+
+OUT_OF_REACH = ("bowl", "plate", "tablet")  # wider than the hand's 14 cm in every pose the testbed drew
+REACHABLE = [c for c in CATEGORIES if c not in OUT_OF_REACH + ("tray",)]  # trays: 1 of 8 fits (objects 0-1 do not)
+
+
+def _held(category: str, objects: int) -> tuple[int, int]:
+    cfg = testbed.TestbedConfig(objects=objects, categories=category)
+    grasps = [g for i in range(objects) for g in testbed.run_unit(cfg, category, i)["grasps"]]
+    return sum(g["held"] for g in grasps), len(grasps)
+
+
+@pytest.mark.parametrize("category", REACHABLE)
+def test_every_grasp_of_the_first_two_objects_holds(category):
+    held, tried = _held(category, 2)
+    assert tried and held == tried, f"{category}: {tried - held} of {tried} grasps did not hold"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("category", REACHABLE + ["tray"])
+def test_category_meets_the_bar_over_eight_objects(category):
+    held, tried = _held(category, 8)
+    assert tried and held / tried >= 0.95, f"{category}: {held} of {tried} held"
+
+
+@pytest.mark.parametrize("category", OUT_OF_REACH + ("tray",))
+def test_wider_than_the_hand_is_out_of_reach(category):
+    unit = testbed.run_unit(testbed.TestbedConfig(objects=1, categories=category), category, 0)
+    assert unit["grasps"] == [], f"a {category} got a grasp though it is wider than the opening"
+
+
+def test_planner_closes_across_the_narrow_axis_and_respects_the_stroke():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-0.03, -0.02, 0.0], [0.03, 0.02, 0.10], size=(800, 3))  # standing: 6 x 4 cm, 10 cm tall
+    top, side = analytic_grasps(pts, HANDS[2])
+    long = rng.uniform([-0.1, -0.02, 0.0], [0.1, 0.02, 0.10], size=(800, 3))
+    assert [c.kind for c in analytic_grasps(long, HANDS[2])] == ["top"]  # too long to hold from the side
+    assert abs(top.rotation[1, 1]) > 0.99 and top.rotation[2, 2] < -0.99  # opens along y, approaches down
+    assert abs(side.rotation[2, 0]) > 0.99 and abs(side.rotation[2, 2]) < 1e-9  # horizontal along x
+    assert top.opening == pytest.approx(top.width + 0.03)
+    wide = rng.uniform([-0.1, -0.08, 0.0], [0.1, 0.08, 0.02], size=(800, 3))
+    assert analytic_grasps(wide, HANDS[2]) == [] and analytic_grasps(pts, HANDS[1]) != []
+
+
+def test_cli_writes_results_and_refuses_other_settings(tmp_path, capsys):
+    out = tmp_path / "tb"
+    assert main(["testbed", "--objects", "1", "--categories", "block,tray", "--out", str(out), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "| block | 1 | 0 | 16 | 16 |" in text and "out of reach for this hand: tray" in text
+    res = json.loads((out / "results.json").read_text())
+    assert res["bar_met"] and [r["category"] for r in res["rows"]] == ["block", "tray"]
+    assert (out / "results.csv").read_text().splitlines()[0].startswith("category,objects,out_of_reach,grasps,held,hold_rate")
+    assert (out / "hold_rates.png").stat().st_size > 1000
+    before = (out / "units" / "block-000.json").read_bytes()
+    assert main(["testbed", "--objects", "1", "--categories", "block", "--out", str(out), "--quiet"]) == 0  # resumed
+    assert (out / "units" / "block-000.json").read_bytes() == before
+    assert main(["testbed", "--objects", "1", "--categories", "block", "--gripper", "1", "--out", str(out), "--quiet"]) == 2
+    assert "made with gripper 2, this run asks for 1" in capsys.readouterr().err
+
+
+def test_gripper_1_grasps_regenerate_the_0x_bytes(tiny_store, tmp_path):
+    """The grasps stage of gripper 1 is the 0.x datasets' byte for byte (shards made by the code
+    before gripper 2 existed, from the tiny config's clutters)."""
+    from clutterbench.datagen.pipeline import GenConfig, generate_stage
+    from clutterbench.datasets.registry import open_dataset
+
+    from conftest import TINY, TINY_VERSION
+
+    shutil.copytree(tiny_store / "demo-clutters", tmp_path / "demo-clutters")
+    clutters = open_dataset(f"demo-clutters@{TINY_VERSION}", store=tmp_path)
+    ds = generate_stage("grasps", GenConfig(**TINY, gripper=1), TINY_VERSION, tmp_path, parents={"clutters": clutters},
+                        progress=False)
+    got = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(ds.dir.glob("grasps-*.tar"))}
+    assert got == {"grasps-test-000000.tar": "e07cc487a28815f894ca05b200d761dfa121241b898041f5ec3d9f5b285f01ce",
+                   "grasps-train-000000.tar": "6993f53877b7f377b955d69ac48ef3ad73b1accd6ac85b563c1b123ef679fed2"}
+    assert "gripper" not in ds.manifest["generator"]  # gripper 1 is what manifests without the field were made with
+
+
+def test_pile_candidates_check_the_hand_against_the_observed_cloud():
+    """Two boxes side by side along x, 1 cm apart: closing across x would put a finger into the
+    neighbour, so the clear candidate (across y) comes first and the other is counted as hitting."""
+    from clutterbench.datagen.grasp_candidates import hand_boxes, pile_grasps, points_in_hand
+    from clutterbench.datagen.objects import ObjectSpec, build_geometry
+    from clutterbench.datagen.observe import observe
+
+    objs = [ObjectSpec("box", {"size": [0.05, 0.07, 0.05]}), ObjectSpec("box", {"size": [0.05, 0.07, 0.05]})]
+    poses = np.array([[0.0, 0.0, 0.025, 1, 0, 0, 0], [0.06, 0.0, 0.025, 1, 0, 0, 0]], float)
+    obs = observe("raycast", [build_geometry(o) for o in objs], poses, num_points=4096, views=4)
+    ranked = pile_grasps(obs.points, obs.labels, 0, 4)
+    (first, hits), *rest = ranked
+    assert hits == 0 and abs(first.rotation[1, 1]) > 0.99, "the clear grasp opens across y"
+    across_x = [h for c, h in ranked if c.rotation[2, 2] < -0.99 and abs(c.rotation[0, 1]) > 0.99]
+    assert across_x and across_x[0] > 0, "closing across x puts a finger into the neighbour"
+    own = obs.points[obs.labels == 0]
+    assert points_in_hand(own, hand_boxes(first.point, first.rotation, first.opening)[:2]) == 0  # the fingers straddle it
+
+
+def test_hand_ablations_are_settings_of_the_run(tmp_path, capsys):
+    cfg = testbed.TestbedConfig(hand="solver_iterations=0,table_clearance=none")
+    assert cfg.grasp().hand == dataclasses.replace(HANDS[2], solver_iterations=0, table_clearance=None)
+    assert testbed.unit_inputs(cfg, "pen", 0)["hand"] == "solver_iterations=0,table_clearance=none"
+    assert "hand" not in testbed.unit_inputs(testbed.TestbedConfig(), "pen", 0)  # no override, nothing named
+    for bad, said in (("grip=3", "is not KEY=VALUE with KEY one of max_opening"), ("finger_stiffness=soft", "must be a number")):
+        with pytest.raises(SystemExit):
+            main(["testbed", "--hand", bad, "--out", str(tmp_path / "x")])
+        assert said in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
