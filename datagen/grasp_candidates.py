@@ -8,8 +8,9 @@ rotation's z axis is the approach, its y axis the opening between the pads.
   upper middle with random tilts and yaws, so that labels hold both likely and unlikely grasps;
 - :func:`analytic_grasps`: the analytic planner (gripper 2): a top-down grasp across the narrowest
   horizontal axis at the middle of the object seen from above, and a side grasp for standing objects;
-- :func:`pile_grasps`: the grasps datasets' candidates of gripper 2 in a pile: the planner's, the
-  other axis, a tilted top face's normal, checked against the observed cloud (:func:`hand_boxes`).
+- :func:`pile_grasps`: the grasps datasets' candidates of gripper 2 in a pile and the episodes'
+  analytic planner: the planner's, the other axis, turned and tilted top grasps, a tilted top
+  face's normal, checked against the observed cloud (:func:`hand_boxes`), clear ones first.
 """
 
 from __future__ import annotations
@@ -197,43 +198,65 @@ def points_in_hand(points: np.ndarray, boxes: list[tuple], margin: float = 0.005
     return int(inside.sum())
 
 
+YAWS = (30.0, -30.0, 60.0, -60.0)  # deg: the top grasp's opening axis turned, for a clear way between neighbours
+TILT = 20.0  # deg: the top grasp tilted away from each horizontal axis
+
+
+def _variants(own: np.ndarray, hand: HandConfig, margin: float) -> list[Candidate]:
+    """The pile's candidates of one object, in preference order: the analytic planner's, the top
+    grasp across the other axis, the top grasp with its opening turned (:data:`YAWS`) and tilted
+    (:data:`TILT`), and along the normal of a top face tilted more than 15 deg (a leaning book)."""
+    cands = analytic_grasps(own, hand, margin)
+    middle, minor, major, extents = principal_axes(own)
+    down = np.array([0.0, 0.0, -1.0])
+
+    def add(kind: str, point: np.ndarray, rot: np.ndarray) -> None:
+        width = float(np.ptp(own @ rot[:, 1]))
+        if width + margin <= hand.max_opening:
+            cands.append(Candidate(kind, point, rot, float(width + margin), width))
+
+    top = next((c for c in cands if c.kind == "top"), None)
+    centre = top.point if top is not None else np.array([middle[0], middle[1], float(own[:, 2].max())])
+    base = top.rotation[:, 1] if top is not None else minor
+    other = major if abs(base @ major) < abs(base @ minor) else minor
+    add("top-across", centre, frame_with_opening(down, other))
+    for yaw in YAWS:
+        c, s_ = np.cos(np.radians(yaw)), np.sin(np.radians(yaw))
+        add("top-yaw", centre, frame_with_opening(down, np.array([c * base[0] - s_ * base[1], s_ * base[0] + c * base[1], 0.0])))
+    for axis in (base, -base, np.cross([0.0, 0.0, 1.0], base), -np.cross([0.0, 0.0, 1.0], base)):
+        t = np.radians(TILT)
+        add("top-tilt", centre, frame_with_opening(np.cos(t) * down + np.sin(t) * axis, base))
+    top_z = float(own[:, 2].max())
+    upper = own[own[:, 2] >= top_z - 0.02]
+    if len(upper) >= 10:
+        c0 = upper.mean(0)
+        _, _, vt = np.linalg.svd(upper - c0, full_matrices=False)
+        normal = vt[2] if vt[2][2] > 0 else -vt[2]
+        if np.degrees(np.arccos(np.clip(normal[2], -1, 1))) > 15.0:
+            add("normal", c0, frame_with_opening(-normal, minor))
+    return cands
+
+
 def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cfg: GraspConfig = GRASPS[2],
                 margin: float = 0.03) -> list[tuple[Candidate, int]]:
     """Up to ``count`` grasps of object ``obj`` in an observed pile, each with the number of observed
-    points of the other objects that the hand's swept volume would hit (0: clear of the cloud).
+    points of the other objects that the hand's swept volume would hit (:func:`hand_boxes`; 0: clear
+    of the cloud).
 
-    The candidates are the analytic planner's (:func:`analytic_grasps`: top-down across the narrower
-    slice, side for standing objects), the top-down grasp across the other horizontal axis, and one
-    approaching along the normal of the object's observed top face where that face is tilted more
-    than 15 deg (a leaning book). Clear candidates come first, in that order, then the others by how
-    little they would hit; each opening is the object's observed extent across the pads + ``margin``.
+    The candidates (:func:`_variants`) that are clear come first, in preference order; when none is
+    clear, the one that would hit the fewest points alone (the record of a grasp the pile leaves no
+    room for). Each opening is the object's observed extent across the pads + ``margin``; an object
+    wider than the hand across every candidate's axis gets none.
     """
     pts = np.asarray(points, float)
     own, others = pts[labels == obj], pts[labels != obj]
     if len(own) < 3:
         return []
-    hand = cfg.hand
-    cands = analytic_grasps(own, hand, margin)
-    middle, minor, major, extents = principal_axes(own)
-    down = np.array([0.0, 0.0, -1.0])
-    top_z = float(own[:, 2].max())
-    for axis, width in ((major, extents[1]), (minor, extents[0])):
-        if width + margin <= hand.max_opening and not any(c.kind == "top" and abs(c.rotation[:, 1] @ axis) > 0.99 for c in cands):
-            cands.append(Candidate("top-across", np.array([middle[0], middle[1], top_z]), frame_with_opening(down, axis),
-                                   float(width + margin), float(width)))
-    upper = own[own[:, 2] >= top_z - 0.02]
-    if len(upper) >= 10:
-        c = upper.mean(0)
-        _, _, vt = np.linalg.svd(upper - c, full_matrices=False)
-        normal = vt[2] if vt[2][2] > 0 else -vt[2]
-        if np.degrees(np.arccos(np.clip(normal[2], -1, 1))) > 15.0:
-            rot = frame_with_opening(-normal, minor)
-            width = float(np.ptp(own @ rot[:, 1]))
-            if width + margin <= hand.max_opening:
-                cands.append(Candidate("normal", c, rot, float(width + margin), width))
-    scored = [(cand, points_in_hand(others, hand_boxes(cand.point, cand.rotation, cand.opening, cfg))) for cand in cands]
-    order = sorted(range(len(scored)), key=lambda i: (scored[i][1] > 0, scored[i][1] if scored[i][1] else i))
-    return [scored[i] for i in order[:count]]
+    scored = [(c, points_in_hand(others, hand_boxes(c.point, c.rotation, c.opening, cfg))) for c in _variants(own, cfg.hand, margin)]
+    clear = [x for x in scored if x[1] == 0]
+    if clear:
+        return clear[:count]
+    return sorted(scored, key=lambda x: x[1])[:1]
 
 
 __all__ = ["Candidate", "analytic_grasps", "frame_with_opening", "grasp_frame", "hand_boxes", "pile_grasps", "points_in_hand",

@@ -52,11 +52,12 @@ class HandConfig:
     table_clearance: float | None
 
 
-# 1: the hand of the 0.x grasps datasets (9 cm stroke, stiff fingers closing to 0, PhysX's 4 position
-#    iterations for articulations): 14% of its grasps held on the demo piles; its light (3 g) stiff
-#    fingers squeezed thin objects out and sank into the objects they held;
-# 2: a 14 cm stroke (a Robotiq 2F-140's), softer finger drives pushing 2 cm past closed, 40 solver
-#    iterations for the hand's contacts, finger tips kept 1.5 mm above the table (README.md, "Gripper").
+# 1: the hand of the 0.x grasps datasets (9 cm stroke, stiff fingers closing to 0): 14% of its grasps
+#    held on the demo piles; most objects are wider than its stroke, and its stiff fingers squeeze
+#    thin ones (pens) out from under the pads;
+# 2: a 14 cm stroke (a Robotiq 2F-140's), soft finger drives pushing 2 cm past closed, 40 solver
+#    iterations for the hand (at SAPIEN's own, 7 of 48 book grasps slipped in the hand), finger tips
+#    kept 1.5 mm above the table (README.md, "Gripper": every testbed grasp of 13 categories held).
 HANDS = {1: HandConfig(0.09, 0.045, 2e3, 0.0, 0, None), 2: HandConfig(0.14, 0.085, 300.0, -0.02, 40, 0.0015)}
 HAND = HANDS[2]
 MAX_OPENING = HAND.max_opening

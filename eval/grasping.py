@@ -4,21 +4,28 @@ the methods' choices of object and direction, not between grippers.
 
 - :class:`AffordanceGrasp`: the manipulation affordance predictor (``affordance`` zoo model): the
   target point with the highest M1 - max M2, then the best-scored of ``k`` cVAE grasp poses;
-- :class:`TopGrasp`: the analytic planner's first grasp (:func:`~clutterbench.datagen.grasp_candidates.analytic_grasps`:
-  top-down at the middle of the object seen from above, closing across its narrowest horizontal
-  axis), used when no affordance model is given.
+- :class:`TopGrasp`: the analytic planner (top-down at the middle of the object seen from above,
+  closing across its narrower middle slice), turned or tilted where the observed neighbours leave
+  no room, used when no affordance model is given.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-from ..datagen.grasp_candidates import analytic_grasps, frame_with_opening, pre_opening, principal_axes
-from ..datagen.gripper import HAND, HandConfig
+from ..datagen.grasp_candidates import analytic_grasps, frame_with_opening, pile_grasps, pre_opening, principal_axes
+from ..datagen.gripper import GRASPS, HAND, HandConfig
 from ..datagen.observe import Observation
 
 
 class TopGrasp:
+    """The analytic planner in a pile: the first of :func:`~clutterbench.datagen.grasp_candidates.pile_grasps`
+    (the planner's top-down grasp when the observed cloud leaves room for the hand, else the first
+    turned, tilted or other-axis grasp that it does); where none does, the planner's own first
+    choice (:func:`~clutterbench.datagen.grasp_candidates.analytic_grasps`)."""
+
     name = "top"
 
     def __init__(self, hand: HandConfig = HAND):
@@ -28,9 +35,11 @@ class TopGrasp:
         pts = obs.object_points(obj).astype(np.float64)
         if len(pts) < 3:
             raise ValueError(f"object {obj} has {len(pts)} observed points; a grasp needs at least 3")
-        grasps = analytic_grasps(pts, self.hand)
+        grasps = pile_grasps(obs.points, obs.labels, obj, 1, dataclasses.replace(GRASPS[2], hand=self.hand))
+        if not grasps or grasps[0][1] > 0:  # no room in the cloud: the planner's own first choice
+            grasps = [(g, None) for g in analytic_grasps(pts, self.hand)]
         if grasps:
-            g = grasps[0]
+            g = grasps[0][0]
             return {"point": g.point, "rotation": g.rotation, "opening": g.opening, "planner": self.name}
         # wider than the hand across every axis: the widest top-down grasp, which will not close on it
         middle, minor, _, _ = principal_axes(pts)

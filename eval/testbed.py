@@ -111,7 +111,7 @@ def unit_inputs(cfg: TestbedConfig, category: str, index: int) -> dict:
     from .. import __version__
 
     return {"format": UNIT_FORMAT, "category": category, "index": index, "seed": cfg.seed, "gripper": cfg.gripper,
-            **({"hand": cfg.hand} if cfg.hand else {}),
+            **({"hand": cfg.hand} if cfg.hand else {}), "grasp": json.loads(json.dumps(dataclasses.asdict(cfg.grasp()))),
             "lift": cfg.lift, "distance": cfg.distance, "directions": cfg.directions, "code_version": __version__}
 
 
