@@ -269,14 +269,16 @@ def execute_grasp(sim: Sim, obj: int, point: np.ndarray, rot: np.ndarray, direct
     def snapshot(phase: str) -> None:
         trace["phases"].append({"phase": phase, "boxes": g.boxes()})
 
+    taken = 0  # physics steps since the approach began
+
     def step(n: int = 1) -> None:
+        nonlocal taken
         for _ in range(n):
             sim.step_awake()
-            if sim_steps[0] % TRACE_EVERY == 0:
+            if taken % TRACE_EVERY == 0:
                 trace["path"].append([float(x) for x in g.palm_pose().p])
-            sim_steps[0] += 1
+            taken += 1
 
-    sim_steps = [0]
     start, goal = approach_path(point, rot, opening, cfg)
     g.set_wrist(start, opening, teleport=True)
     sim.step_awake(2)
