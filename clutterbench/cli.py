@@ -472,6 +472,8 @@ def cmd_testbed(a) -> int:
     from .eval.testbed import TestbedConfig, run_testbed, table
 
     cfg = options_from(a, TestbedConfig)
+    if Path(a.out).exists() and not Path(a.out).is_dir():
+        raise ValueError(f"--out {a.out} is a file; expected a folder for the testbed's results")
     summary = run_testbed(cfg, a.out, workers=a.workers, progress=not a.quiet)
     print(table(summary))
     fits = [r["category"] for r in summary["rows"] if r["grasps"]]
@@ -729,8 +731,8 @@ def build_parser() -> argparse.ArgumentParser:
     tb = sub.add_parser("testbed", help="the gripper alone: every category grasped, lifted and retrieved; hold rates",
                         description="Every object category alone on the table (--objects sizes and resting poses each): "
                                     "the analytic planner's grasps (top-down across the narrowest axis, side grasps for "
-                                    "tall objects), each lifted 20 cm and retrieved 30 cm along every tilted and "
-                                    "horizontal probe direction. Prints the hold rate per category with 95%% CIs and "
+                                    "standing objects), each lifted 20 cm and retrieved 30 cm along every tilted and "
+                                    "horizontal probe direction. Prints the hold rate per category with 95% CIs and "
                                     "writes results.json, results.csv and hold_rates.png into --out (resumable).")
     add_options(tb, TestbedConfig, ["objects", "seed", "categories", "gripper", "hand"])
     tb.add_argument("--out", default="runs/testbed", help="output folder (default: runs/testbed)")

@@ -127,3 +127,6 @@ def test_hand_ablations_are_settings_of_the_run(tmp_path, capsys):
             main(["testbed", "--hand", bad, "--out", str(tmp_path / "x")])
         assert said in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+    (tmp_path / "afile").write_text("")
+    assert main(["testbed", "--objects", "1", "--categories", "pen", "--out", str(tmp_path / "afile"), "--quiet"]) == 2
+    assert "is a file; expected a folder" in capsys.readouterr().err
