@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from clutterbench.common.configs import UnknownKey, key_values
 from clutterbench.common.directions import hemisphere_directions
 from clutterbench.common.stats import cluster_bootstrap
 from clutterbench.datagen.certify import CertifyConfig, certify
@@ -63,16 +64,13 @@ TIMING = ("steps", "hold", "settle")  # PullConfig fields a candidate may set
 
 def parse_candidate(text: str) -> PullConfig:
     """``contact_offset=0.006,hold=30`` -> the retrieval step of that setting (one clear sentence when wrong)."""
-    fields = [f.name for f in dataclasses.fields(PhysicsConfig)] + list(TIMING)
-    kw = {}
-    for part in filter(None, text.split(",")):
-        key, eq, value = part.partition("=")
-        if not eq or key not in fields:
-            raise SystemExit(f"bench/labels.py: --candidate {text!r}: expected KEY=VALUE pairs with KEY one of {', '.join(fields)}")
-        try:
-            kw[key] = float(value) if key == "contact_offset" else int(value)
-        except ValueError:
-            raise SystemExit(f"bench/labels.py: --candidate {text!r}: {key} must be a number, got {value!r}")
+    kinds = {f.name: int for f in dataclasses.fields(PhysicsConfig)} | {k: int for k in TIMING} | {"contact_offset": float}
+    try:
+        kw = key_values(text, kinds)
+    except UnknownKey as e:
+        raise SystemExit(f"bench/labels.py: --candidate {text!r}: expected KEY=VALUE pairs with KEY one of {e.keys}")
+    except ValueError as e:
+        raise SystemExit(f"bench/labels.py: --candidate {text!r}: {e}")
     timing = {k: kw.pop(k) for k in TIMING if k in kw}
     cfg = PullConfig(physics=PhysicsConfig(**kw), **timing)
     try:

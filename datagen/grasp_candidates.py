@@ -19,7 +19,8 @@ import dataclasses
 
 import numpy as np
 
-from .gripper import FINGER_HALF, FINGER_OFFSET, GRASPS, HAND, MAX_OPENING, GraspConfig, HandConfig, clear_of_table
+from .gripper import (FINGER_HALF, FINGER_OFFSET, GRASPS, HAND, MAX_OPENING, PALM_HALF_DEPTH, PALM_HALF_THICKNESS, GraspConfig,
+                      HandConfig, grasp_pads)
 
 
 def grasp_frame(approach: np.ndarray, yaw: float) -> np.ndarray:
@@ -177,15 +178,12 @@ def hand_boxes(point: np.ndarray, rot: np.ndarray, opening: float, cfg: GraspCon
     :func:`~clutterbench.datagen.gripper.approach_path` moves it): ``(centre, rotation, half sizes)``
     of the palm and of each open finger, each box stretched back along the approach over its travel."""
     approach, across = rot[:, 2], rot[:, 1]
-    pads = np.asarray(point, float) + approach * cfg.depth
-    pads = pads - approach * clear_of_table(pads, rot, opening, cfg.hand.table_clearance)
-    travel = cfg.depth + cfg.pregrasp + FINGER_HALF[2]
-    out = []
-    for centre, half in ([pads + across * side * (opening / 2 + FINGER_HALF[1]), FINGER_HALF] for side in (1, -1)):
-        out.append((centre - approach * travel / 2, rot, np.array([half[0], half[1], half[2] + travel / 2])))
+    pads, _ = grasp_pads(point, rot, opening, cfg)
+    stretch = (cfg.depth + cfg.pregrasp + FINGER_HALF[2]) / 2  # half the travel from the pre-grasp pose
+    fingers = [pads + across * side * (opening / 2 + FINGER_HALF[1]) for side in (1, -1)]
     palm = pads - approach * FINGER_OFFSET
-    out.append((palm - approach * travel / 2, rot, np.array([0.012, cfg.hand.palm_half_width, 0.01 + travel / 2])))
-    return out
+    halves = [FINGER_HALF, FINGER_HALF, (PALM_HALF_DEPTH, cfg.hand.palm_half_width, PALM_HALF_THICKNESS)]
+    return [(c - approach * stretch, rot, np.array([h[0], h[1], h[2] + stretch])) for c, h in zip([*fingers, palm], halves)]
 
 
 def points_in_hand(points: np.ndarray, boxes: list[tuple], margin: float = 0.005) -> int:

@@ -28,6 +28,7 @@ _X_TO_Z = [np.cos(-np.pi / 4), 0.0, np.sin(-np.pi / 4), 0.0]
 _WRIST_CHAIN = [("x", "prismatic", [1, 0, 0, 0]), ("y", "prismatic", _X_TO_Y), ("z", "prismatic", _X_TO_Z),
                 ("rz", "revolute", _X_TO_Z), ("ry", "revolute", _X_TO_Y), ("rx", "revolute", [1, 0, 0, 0])]
 PALM_LINK = _WRIST_CHAIN[-1][0]  # the last wrist link carries the palm
+PALM_HALF_DEPTH, PALM_HALF_THICKNESS = 0.012, 0.01  # m: the palm box across the opening and along the approach
 TRACE_EVERY = 10  # physics steps between the points of the palm's recorded path
 
 
@@ -108,7 +109,7 @@ class Gripper:
             pose = sapien.Pose(q=np.asarray(q, np.float32))
             link.set_joint_properties(kind, limits, pose, pose)
             parent = link
-        parent.add_box_collision(half_size=(0.012, hand.palm_half_width, 0.01), material=mat, density=500)
+        parent.add_box_collision(half_size=(PALM_HALF_DEPTH, hand.palm_half_width, PALM_HALF_THICKNESS), material=mat, density=500)
         for name, q, side in (("finger_l", _X_TO_Y, 1), ("finger_r", _X_TO_NEG_Y, -1)):
             f = b.create_link_builder(parent)
             f.set_name(name)
@@ -116,6 +117,7 @@ class Gripper:
             f.set_joint_properties("prismatic", [[0.0, hand.max_opening / 2]], sapien.Pose(p=[0, 0, FINGER_OFFSET], q=q),
                                    sapien.Pose(q=q))
         self.art = b.build(fix_root_link=True)
+        self.palm = next(link for link in self.art.links if link.name == PALM_LINK)
         if hand.solver_iterations:
             self.art.set_solver_position_iterations(hand.solver_iterations)
         for link in self.art.links:
@@ -151,7 +153,7 @@ class Gripper:
             j.set_drive_target(self.hand.close_target)
 
     def palm_pose(self) -> sapien.Pose:
-        return next(link for link in self.art.links if link.name == PALM_LINK).entity_pose
+        return self.palm.entity_pose
 
     def boxes(self) -> list[dict]:
         """The hand's collision boxes now, in the world frame: ``{"link", "center", "quaternion"
@@ -228,16 +230,22 @@ def clear_of_table(pads: np.ndarray, rot: np.ndarray, opening: float, clearance:
     return max(0.0, (clearance - lowest) / -approach_z)
 
 
+def grasp_pads(point: np.ndarray, rot: np.ndarray, opening: float, cfg: GraspConfig) -> tuple[np.ndarray, float]:
+    """Where the pads' centre ends: ``cfg.depth`` beyond ``point`` along the approach, backed off
+    by the returned distance (m) where the fingers would reach the table."""
+    pads = np.asarray(point, float) + rot[:, 2] * cfg.depth
+    back = clear_of_table(pads, rot, opening, cfg.hand.table_clearance)
+    return (pads - rot[:, 2] * back if back > 0 else pads), back
+
+
 def approach_path(point: np.ndarray, rot: np.ndarray, opening: float, cfg: GraspConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Wrist joint values of the pre-grasp pose and of the grasp (the pads ``cfg.depth`` beyond
-    ``point`` along the approach, backed off where the fingers would reach the table)."""
+    """Wrist joint values of the pre-grasp pose and of the grasp (:func:`grasp_pads`)."""
     point = np.asarray(point, float)
     approach = rot[:, 2]
-    pads = point + approach * cfg.depth
+    pads, back = grasp_pads(point, rot, opening, cfg)
     start_at = point - approach * (cfg.pregrasp + FINGER_HALF[2])
-    back = clear_of_table(pads, rot, opening, cfg.hand.table_clearance)
     if back > 0:
-        pads, start_at = pads - approach * back, start_at - approach * back
+        start_at = start_at - approach * back
     return Gripper.wrist_q(start_at, rot), Gripper.wrist_q(pads, rot)
 
 
@@ -354,4 +362,5 @@ def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, poin
 
 
 __all__ = ["GRASPS", "HAND", "HANDS", "GraspConfig", "GraspOutcome", "GraspResult", "Gripper", "HandConfig", "approach_path", "clear_of_table",
+           "grasp_pads",
            "execute_grasp", "grasp_rollout", "pregrasp_in_collision"]

@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import hashlib
 import io
 import json
 from pathlib import Path
 
 import numpy as np
 
-from ..common.configs import check_options, nonnegative_int, option, positive_int
+from ..common.configs import check_options, key_values, nonnegative_int, option, positive_int
 from ..common.directions import hemisphere_directions
 from ..common.stats import wilson
 from ..datagen.clutter import ClutterSpec, random_quaternion, settle_spec
@@ -53,17 +52,12 @@ def _categories(label: str, v) -> None:
 
 def parse_hand(text: str) -> dict:
     """``solver_iterations=0,finger_stiffness=2000`` -> HandConfig overrides (one sentence when wrong)."""
-    fields = {f.name: f.type for f in dataclasses.fields(HandConfig)}
-    out = {}
-    for part in filter(None, text.split(",")):
-        key, eq, value = part.partition("=")
-        if not eq or key not in fields:
-            raise ValueError(f"hand: {part!r} is not KEY=VALUE with KEY one of {', '.join(fields)}")
-        try:
-            out[key] = None if value == "none" and key == "table_clearance" else (int(value) if key == "solver_iterations" else float(value))
-        except ValueError:
-            raise ValueError(f"hand: {key} must be a number, got {value!r}") from None
-    return out
+    kinds = {f.name: float for f in dataclasses.fields(HandConfig)}
+    kinds.update(solver_iterations=int, table_clearance=lambda v: None if v == "none" else float(v))
+    try:
+        return key_values(text, kinds)
+    except ValueError as e:
+        raise ValueError(f"hand: {e}") from None
 
 
 def _hand(label: str, v) -> None:
@@ -133,10 +127,6 @@ def run_unit(cfg: TestbedConfig, category: str, index: int) -> dict:
     return out
 
 
-def _sha(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()
-
-
 def _unit(out: Path, cfg: TestbedConfig, category: str, index: int) -> dict:
     """Run one unit, or read it back when it was made from the same inputs (refused otherwise)."""
     path = out / "units" / f"{category}-{index:03d}.json"
@@ -144,7 +134,7 @@ def _unit(out: Path, cfg: TestbedConfig, category: str, index: int) -> dict:
     if path.exists():
         rec = json.loads(path.read_text())
         old = rec.get("inputs") or {}
-        if _sha(old) != _sha(inputs):
+        if old != inputs:
             key = next((k for k in inputs if old.get(k) != inputs[k]), "format")
             raise ValueError(f"{path} was made with {key} {old.get(key)!r}, this run asks for {inputs[key]!r}; "
                              "rerun with the same settings or choose another --out")

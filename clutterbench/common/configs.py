@@ -82,6 +82,29 @@ def one_of(*choices) -> Check:
     return run
 
 
+class UnknownKey(ValueError):
+    """A part of a KEY=VALUE list that is not ``KEY=VALUE`` with a known key (``keys``: the known ones)."""
+
+    def __init__(self, part: str, keys):
+        self.keys = ", ".join(keys)
+        super().__init__(f"{part!r} is not KEY=VALUE with KEY one of {self.keys}")
+
+
+def key_values(text: str, kinds: dict[str, Callable[[str], object]]) -> dict:
+    """``a=1,b=2`` -> ``{"a": kinds["a"]("1"), ...}`` for the keys of ``kinds`` (each maps the text
+    of a value to the value); raises :class:`UnknownKey`, or ValueError for a value that is not a number."""
+    out = {}
+    for part in filter(None, text.split(",")):
+        key, eq, value = part.partition("=")
+        if not eq or key not in kinds:
+            raise UnknownKey(part, kinds)
+        try:
+            out[key] = kinds[key](value)
+        except ValueError:
+            raise ValueError(f"{key} must be a number, got {value!r}") from None
+    return out
+
+
 def check_options(obj) -> None:
     """Run every field's check on a config instance (call it from ``__post_init__``)."""
     for f in dataclasses.fields(obj):
