@@ -37,6 +37,7 @@ deterministic given ``torch.manual_seed``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -178,6 +179,11 @@ class DirectionCVAEConfig:
             (``swept_hidden``), max-pooled, then an MLP on ``[pooled, d]``. It sees directly which
             points lie in the path of a retrieval along ``d``; the cVAE still uses ``c``.
         norm: ``"layer"`` or ``"none"`` in the PointNet++ MLPs.
+        up_margin: ``None`` (default, the paper's rule): :meth:`select` takes the best-scored
+            candidate. A number: straight up is scored as one more candidate, and another
+            candidate wins only if its logit beats up's by at least ``up_margin``. The trainer
+            calibrates it on the validation leaves (:func:`~clutterbench.zoo.tasks.calibrate_up_margin`),
+            so a scorer without skill falls back to up, which is safe for most leaves.
     """
 
     sa_centers: tuple[int, ...] = (256, 64)
@@ -206,6 +212,7 @@ class DirectionCVAEConfig:
     swept_points: int = 768
     swept_hidden: tuple[int, ...] = (64, 128)
     norm: str = "layer"
+    up_margin: float | None = None
 
     def __post_init__(self) -> None:
         coerce_fields(self, [
@@ -239,6 +246,8 @@ class DirectionCVAEConfig:
             raise ValueError(f"swept_points must be positive and swept_hidden non-empty, got {self.swept_points}, {self.swept_hidden}")
         if self.norm not in NORMS:
             raise ValueError(f"norm must be one of {NORMS}, got {self.norm!r}")
+        if self.up_margin is not None and not math.isfinite(self.up_margin):
+            raise ValueError(f"up_margin must be a finite number or None, got {self.up_margin!r}")
 
 
 # ----------------------------------------------------------------------- model
@@ -381,6 +390,42 @@ class DirectionCVAE(nn.Module):
         return directions, torch.sigmoid(self.score_logits(directions, cond, (points, mask)))
 
     @torch.no_grad()
+    def candidate_logits(
+        self,
+        points: Tensor,
+        mask: Tensor,
+        k: int = 64,
+        extra: Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """The candidates :meth:`select` chooses from and their scorer logits, without gradients.
+
+        Candidates: ``k`` cVAE proposals, then ``extra`` (default: the config's ``grid_candidates``
+        hemisphere directions, if any), then straight up when ``up_margin`` is set.
+
+        Returns:
+            ``candidates (B, M, 3)`` unit vectors and ``logits (B, M)``.
+        """
+        points, mask = check_scene(points, mask)
+        cond = self.condition(points, mask)
+        cands = self.decode(self.sample_latent(cond.shape[0], k, cond, generator), cond)
+        if extra is None and self.config.grid_candidates:
+            from ..common.directions import hemisphere_directions
+
+            extra = torch.from_numpy(hemisphere_directions(self.config.grid_candidates))
+        if extra is not None:
+            extra = extra.to(device=cands.device, dtype=cands.dtype)
+            if extra.dim() == 2:
+                extra = extra.unsqueeze(0).expand(cands.shape[0], -1, -1)
+            if extra.dim() != 3 or extra.shape[0] != cands.shape[0] or extra.shape[-1] != 3:
+                raise ValueError(f"extra must have shape (M, 3) or ({cands.shape[0]}, M, 3), got {tuple(extra.shape)}")
+            cands = torch.cat([cands, extra], dim=1)
+        if self.config.up_margin is not None:
+            up = cands.new_tensor([0.0, 0.0, 1.0]).expand(cands.shape[0], 1, 3)
+            cands = torch.cat([cands, up], dim=1)
+        return cands, self.score_logits(cands, cond, (points, mask))
+
+    @torch.no_grad()
     def select(
         self,
         points: Tensor,
@@ -401,24 +446,16 @@ class DirectionCVAE(nn.Module):
             generator: optional RNG for the proposals (else torch's global RNG).
 
         Returns:
-            ``(B, 3)`` unit direction with the highest predicted score (first one on ties).
+            ``(B, 3)`` unit direction with the highest predicted score (first one on ties); with
+            ``up_margin`` set, straight up unless the best logit beats up's by ``up_margin``.
         """
-        points, mask = check_scene(points, mask)
-        cond = self.condition(points, mask)
-        cands = self.decode(self.sample_latent(cond.shape[0], k, cond, generator), cond)
-        if extra is None and self.config.grid_candidates:
-            from ..common.directions import hemisphere_directions
-
-            extra = torch.from_numpy(hemisphere_directions(self.config.grid_candidates))
-        if extra is not None:
-            extra = extra.to(device=cands.device, dtype=cands.dtype)
-            if extra.dim() == 2:
-                extra = extra.unsqueeze(0).expand(cands.shape[0], -1, -1)
-            if extra.dim() != 3 or extra.shape[0] != cands.shape[0] or extra.shape[-1] != 3:
-                raise ValueError(f"extra must have shape (M, 3) or ({cands.shape[0]}, M, 3), got {tuple(extra.shape)}")
-            cands = torch.cat([cands, extra], dim=1)
-        best = self.score_logits(cands, cond, (points, mask)).argmax(dim=1)
-        return cands[torch.arange(cands.shape[0], device=cands.device), best]
+        cands, logits = self.candidate_logits(points, mask, k, extra, generator)
+        rows = torch.arange(cands.shape[0], device=cands.device)
+        best = logits.argmax(dim=1)
+        if self.config.up_margin is not None:
+            up = cands.shape[1] - 1
+            best = torch.where(logits[rows, best] - logits[:, up] >= self.config.up_margin, best, torch.full_like(best, up))
+        return cands[rows, best]
 
     def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
         """Training loss on a batch of ``directions`` records joined with their scene.

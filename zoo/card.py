@@ -71,7 +71,13 @@ def model_card(model, config: dict, metrics: dict) -> str:
               "in training); `val` is a share of the training clutters used to pick the epoch.", ""]
     lines += _metrics_table(metrics)
     cal = metrics.get("calibration")
-    if cal:
+    if cal and "up_margin" in cal:
+        lines += ["", f"Up margin calibrated on the validation leaves: **{cal['up_margin']:.3f}** (a direction is chosen over "
+                      f"straight up only if its logit beats up's by that much; validation leaf direction success "
+                      f"{cal['direction_success']:.3f} there, {cal['direction_success_no_margin']:.3f} without it, always-up "
+                      f"{cal['up_direction_success']:.3f}; n={cal['samples']}). The checkpoint carries it (`up_margin` in its "
+                      "model config): `test` is the held-out split without it (the paper's rule), `test_calibrated` with it."]
+    elif cal:
         t = cal.get("relation_threshold", cal.get("threshold"))  # metrics.json before the rename say "threshold"
         lines += ["", f"Relation threshold calibrated on the validation clutters: **{t:.2f}** (validation "
                       f"accuracy {cal['accuracy']:.3f} there, {cal['accuracy_at_0.5']:.3f} at 0.5; n={cal['samples']}); "

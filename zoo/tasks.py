@@ -150,6 +150,15 @@ class Task(abc.ABC):
         """The clutter of each sample of :meth:`relation_probabilities`, in the same order."""
         return np.array([str(k).split("_", 1)[0] for k in data["keys"]])
 
+    def calibrate(self, model, data: dict) -> dict | None:
+        """A decision setting fitted on the validation ``data`` that the checkpoint then carries
+        (:meth:`calibrated`), or None for roles without one."""
+        return None
+
+    def calibrated(self, model, calibration: dict):
+        """``model`` with :meth:`calibrate`'s setting applied to its config."""
+        return model
+
 
 class DynamicsTask(Task):
     """Pairs -> P(moved). The LDPs train on pairs adjacent in the observation (local dynamics);
@@ -296,16 +305,20 @@ class DirectionTask(_SceneTask):
 
         index, points, labels, clutters = self._scenes(ds, split)
         keep = {c["__key__"]: set(c["json"]["visible"]) for c in clutters}  # hidden objects have no points to condition on
+        leaves = {}  # per clutter: the objects that support nothing in its ground-truth graph
+        for g in read_samples(ds.shards("graphs", split)):
+            support = g["support.npy"].astype(bool)
+            np.fill_diagonal(support, False)
+            leaves[g["__key__"]] = set(np.flatnonzero(~support.any(1)).tolist())
         if self.objects == "leaves":
-            for g in read_samples(ds.shards("graphs", split)):
-                support = g["support.npy"].astype(bool)
-                np.fill_diagonal(support, False)
-                keep[g["__key__"]] &= set(np.flatnonzero(~support.any(1)).tolist())
+            keep = {c: v & leaves.get(c, set()) for c, v in keep.items()}
         rows = [r for r in read_samples(ds.shards("directions", split))
                 if r["json"]["object"] in keep[r["__key__"].split("_", 1)[0]]]
+        clutter = [r["__key__"].split("_", 1)[0] for r in rows]
         return {"keys": np.array([r["__key__"] for r in rows], dtype=object),
-                "scene": np.array([index[r["__key__"].split("_", 1)[0]] for r in rows], np.int64),
+                "scene": np.array([index[c] for c in clutter], np.int64),
                 "object": np.array([r["json"]["object"] for r in rows], np.int64),
+                "leaf": np.array([r["json"]["object"] in leaves.get(c, set()) for r, c in zip(rows, clutter)], bool),
                 "directions": np.stack([r["directions.npy"] for r in rows]).astype(np.float32),
                 "scores": np.stack([r["scores.npy"] for r in rows]).astype(np.float32),
                 "scene_points": points, "scene_labels": labels}
@@ -315,32 +328,94 @@ class DirectionTask(_SceneTask):
         return total
 
     @torch.no_grad()
-    def evaluate(self, model, data: dict, k: int = 16) -> dict:
-        parts, l1, ok = {}, [], []
+    def _choices(self, model, data: dict, k: int = 16):
+        """One pass over ``data`` (proposals seeded by ``torch.manual_seed(0)``): the loss terms, the
+        score L1 per item, and per item the success of the best non-up candidate, of straight up, and
+        that candidate's logit minus up's (the margin :meth:`select`'s ``up_margin`` compares)."""
+        import dataclasses
+
+        parts, l1, best_ok, gap = {}, [], [], []
         torch.manual_seed(0)
-        for idx, b in _loss_batches(self, model, data, parts):
-            pred = model.score(b["points"], b["mask"], b["directions"])
-            l1.append(torch.abs(pred - b["scores"]).mean(1).cpu().numpy())
-            chosen = model.select(b["points"], b["mask"], k)
-            chosen = chosen[0] if isinstance(chosen, tuple) else chosen
-            ok.append(direction_success(chosen.cpu().numpy().reshape(len(idx), 3), b["directions"].cpu().numpy(), b["scores"].cpu().numpy()))
+        saved = model.config
+        model.config = dataclasses.replace(saved, up_margin=0.0)  # score up as the last candidate
+        try:
+            for idx, b in _loss_batches(self, model, data, parts):
+                pred = model.score(b["points"], b["mask"], b["directions"])
+                l1.append(torch.abs(pred - b["scores"]).mean(1).cpu().numpy())
+                cands, logits = model.candidate_logits(b["points"], b["mask"], k)
+                best = logits[:, :-1].argmax(dim=1)
+                rows = torch.arange(len(idx))
+                chosen = cands[rows, best].cpu().numpy()
+                best_ok.append(direction_success(chosen, b["directions"].cpu().numpy(), b["scores"].cpu().numpy()))
+                gap.append((logits[rows, best] - logits[:, -1]).cpu().numpy())
+        finally:
+            model.config = saved
+        n = self.size(data)
+        up = direction_success(np.tile([0.0, 0.0, 1.0], (n, 1)), data["directions"], data["scores"]) if n else np.zeros(0, bool)
+        cat = (lambda v, dt: np.concatenate(v).astype(dt) if v else np.zeros(0, dt))
+        return parts, cat(l1, float), cat(best_ok, bool), np.asarray(up, bool), cat(gap, float)
+
+    @staticmethod
+    def _rule(best_ok: np.ndarray, up_ok: np.ndarray, gap: np.ndarray, margin: float | None) -> np.ndarray:
+        """Success per item of :meth:`DirectionCVAE.select`'s rule: the paper's (``margin`` None,
+        the best proposal) or up unless the best non-up candidate beats it by ``margin`` (>= 0)."""
+        if margin is None:
+            return best_ok
+        return np.where(gap >= margin, best_ok, up_ok)
+
+    @torch.no_grad()
+    def evaluate(self, model, data: dict, k: int = 16) -> dict:
+        """Direction success (the chosen direction's against the best probed one's disturbance) on
+        all objects of ``data`` and on its leaves (what the solver retrieves), each beside always-up,
+        with 95% intervals over whole clutters and the paired gain over up. ``select``'s rule is the
+        model's own (its ``up_margin``)."""
+        parts, l1, best_ok, up_ok, gap = self._choices(model, data, k)
         n = max(1, self.size(data))
         out = {name: sum(v) / n for name, v in parts.items()}
-        # reference: always choosing straight up (the first probed direction), as w/o DP does
-        up = direction_success(np.tile([0.0, 0.0, 1.0], (self.size(data), 1)), data["directions"], data["scores"]) if self.size(data) else []
-        out.update({"score_l1": float(np.concatenate(l1).mean()) if l1 else 0.0,
-                    "direction_success": float(np.concatenate(ok).mean()) if ok else 0.0,
-                    "up_direction_success": float(np.mean(up)) if len(up) else 0.0, "samples": self.size(data)})
-        if ok:  # 95% intervals over whole clutters (an object's directions share its pile), and the paired gain over "up"
-            from ..common.stats import cluster_bootstrap
+        out.update({"score_l1": float(l1.mean()) if len(l1) else 0.0, "samples": self.size(data),
+                    "up_margin": model.config.up_margin})
+        chosen_ok = self._rule(best_ok, up_ok, gap, model.config.up_margin).astype(float)
+        from ..common.stats import cluster_bootstrap
 
-            chosen_ok, up_ok = np.concatenate(ok).astype(float), np.asarray(up, float)
-            gain = chosen_ok - up_ok
-            for name, v in (("direction_success", chosen_ok), ("up_direction_success", up_ok), ("gain_over_up", gain)):
-                out[name + "_ci"] = cluster_bootstrap(v, data["scene"]).bounds()
-            out["gain_over_up"] = float(gain.mean())
-            out["clutters"] = len(np.unique(data["scene"]))
+        for prefix, sel in (("", np.ones(len(chosen_ok), bool)), ("leaf_", data["leaf"])):
+            c, u = chosen_ok[sel], up_ok[sel].astype(float)
+            out[prefix + "direction_success"] = float(c.mean()) if len(c) else 0.0
+            out[prefix + "up_direction_success"] = float(u.mean()) if len(u) else 0.0
+            out[prefix + "samples"] = int(sel.sum())
+            if len(c):  # 95% intervals over whole clutters (an object's directions share its pile), and the paired gain over "up"
+                for name, v in (("direction_success", c), ("up_direction_success", u), ("gain_over_up", c - u)):
+                    out[prefix + name + "_ci"] = cluster_bootstrap(v, data["scene"][sel]).bounds()
+                out[prefix + "gain_over_up"] = float((c - u).mean())
+                out[prefix + "clutters"] = len(np.unique(data["scene"][sel]))
         return out
+
+    def calibrate(self, model, data: dict, k: int = 16) -> dict | None:
+        """The ``up_margin`` (>= 0) that maximises direction success on the leaves of these
+        validation objects (:func:`calibrate_up_margin`), or None when they hold no leaf."""
+        _, _, best_ok, up_ok, gap = self._choices(model, data, k)
+        leaf = data["leaf"]
+        return calibrate_up_margin(best_ok[leaf], up_ok[leaf], gap[leaf]) if leaf.any() else None
+
+    def calibrated(self, model, calibration: dict):
+        import dataclasses
+
+        model.config = dataclasses.replace(model.config, up_margin=calibration["up_margin"])
+        return model
+
+
+def calibrate_up_margin(best_ok: np.ndarray, up_ok: np.ndarray, gap: np.ndarray) -> dict:
+    """The margin by which a direction's logit must beat straight up's to be chosen over it, picked on
+    validation items: ``best_ok``/``up_ok``, whether the best non-up candidate / up succeeds, and
+    ``gap``, the candidate's logit minus up's. Candidates: 0 and the midpoints between the sorted
+    positive gaps, and one above the largest (always up); the most successful wins, ties to the
+    larger margin (closer to up, which is safe for most leaves). Returns it with the success at it,
+    the paper's rule's (no margin) and always-up's, and the sample count."""
+    pos = np.unique(gap[gap > 0])
+    grid = np.concatenate([[0.0], (pos[:-1] + pos[1:]) / 2 if len(pos) > 1 else [], [pos[-1] + 1.0] if len(pos) else []])
+    succ = np.array([np.mean(np.where(gap >= m, best_ok, up_ok)) for m in grid])
+    m = float(grid[np.flatnonzero(succ == succ.max())[-1]])
+    return {"up_margin": round(m, 6), "direction_success": float(succ.max()), "direction_success_no_margin": float(np.mean(best_ok)),
+            "up_direction_success": float(np.mean(up_ok)), "samples": int(len(gap))}
 
 
 class AffordanceTask(_SceneTask):

@@ -326,10 +326,14 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
                "budget": _budget(wall, world, device),
                # the share of the training steps' time spent assembling batches (the rest: forward, backward, update)
                "data_wait_share": data_s / step_s if step_s > 0 else 0.0}
+    fitted = None  # a decision setting fitted on the validation clutters that the checkpoint carries (Task.calibrate)
     if val_set is not None:
         rel = task.relation_probabilities(best_model, val_set)
         if rel is None:
             metrics["val"] = task.evaluate(best_model, val_set)
+            fitted = task.calibrate(best_model, val_set)
+            if fitted is not None:
+                metrics["calibration"] = fitted
         else:  # one prediction pass: the metrics at 0.5 and the threshold that fits the validation clutters best
             metrics["val"] = relation_metrics(*rel, task.relation_groups(val_set))
             metrics["calibration"] = calibrate_relation_threshold(*rel)
@@ -338,11 +342,16 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
         rel = task.relation_probabilities(best_model, test_set)
         if rel is None:
             metrics["test"] = task.evaluate(best_model, test_set)
+            if fitted is not None:
+                best_model = task.calibrated(best_model, fitted)
+                metrics["test_calibrated"] = task.evaluate(best_model, test_set)
         else:
             groups = task.relation_groups(test_set)
             metrics["test"] = relation_metrics(*rel, groups)
             if "calibration" in metrics:
                 metrics["test_calibrated"] = relation_metrics(*rel, groups, metrics["calibration"]["relation_threshold"])
+    if fitted is not None:
+        best_model = task.calibrated(best_model, fitted)
     training = {**{k: v for k, v in run.items() if k not in ("arch", "model")}}
     save_checkpoint(best_model, out, training, metrics)
     _barrier(world)

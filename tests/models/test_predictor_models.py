@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 from clutterbench.models import create_model
@@ -160,6 +161,47 @@ def test_direction_select_picks_best_scored_candidate():
     torch.manual_seed(7)
     best = model.select(points, mask, 6)
     assert torch.allclose(best, d[torch.arange(2), s.argmax(1)])
+
+
+def test_direction_up_margin_prefers_up_unless_a_candidate_beats_it_by_the_margin():
+    """up_margin None is the paper's rule (best proposal); a number adds up as a candidate, which
+    wins unless the best other logit beats up's by the margin."""
+    torch.manual_seed(0)
+    model = create_model("direction-cvae", **DIR_TINY)
+    points, _, mask = make_scene(3, 48)
+    torch.manual_seed(7)
+    plain = model.select(points, mask, 6)
+    model.config = dataclasses.replace(model.config, up_margin=0.0)
+    torch.manual_seed(7)
+    cands, logits = model.candidate_logits(points, mask, 6)
+    assert cands.shape == (3, 7, 3) and torch.equal(cands[:, -1], torch.tensor([0.0, 0.0, 1.0]).expand(3, 3))
+    torch.manual_seed(7)
+    assert torch.allclose(model.select(points, mask, 6), cands[torch.arange(3), logits.argmax(1)])
+    gap = logits[:, :-1].max(1).values - logits[:, -1]
+    assert torch.allclose(cands[:, :-1][torch.arange(3), logits[:, :-1].argmax(1)], plain)  # same proposals as without up
+    model.config = dataclasses.replace(model.config, up_margin=float(gap.max()) + 1.0)
+    torch.manual_seed(7)
+    assert torch.equal(model.select(points, mask, 6), torch.tensor([0.0, 0.0, 1.0]).expand(3, 3))
+    with pytest.raises(ValueError, match="up_margin"):
+        create_model("direction-cvae", **{**DIR_TINY, "up_margin": float("inf")})
+
+
+def test_calibrate_up_margin_picks_the_most_successful_cut_and_ties_to_up():
+    from clutterbench.zoo.tasks import calibrate_up_margin
+
+    # items 0-1: the model's direction succeeds where up fails, with large gaps; item 2: the model is
+    # wrong and up right, with a small gap; item 3: both succeed. Best: a margin between 0.5 and 2.
+    best_ok = np.array([True, True, False, True])
+    up_ok = np.array([False, False, True, True])
+    gap = np.array([3.0, 2.0, 0.5, 0.1])
+    c = calibrate_up_margin(best_ok, up_ok, gap)
+    assert 0.5 < c["up_margin"] < 2.0 and c["direction_success"] == 1.0
+    assert c["direction_success_no_margin"] == 0.75 and c["up_direction_success"] == 0.5 and c["samples"] == 4
+    # a model no better than up: always-up (the largest margin) wins the tie
+    c = calibrate_up_margin(np.array([True, False]), np.array([True, False]), np.array([1.0, 2.0]))
+    assert c["up_margin"] > 2.0 and c["direction_success"] == 0.5
+    # no positive gap: margin 0 (up wins wherever it scores at least as high)
+    assert calibrate_up_margin(np.array([False]), np.array([True]), np.array([-1.0]))["up_margin"] == 0.0
 
 
 def test_direction_sampling_is_seed_deterministic_and_generator():

@@ -53,7 +53,26 @@ def test_direction_task_on_leaves_keeps_the_objects_that_support_nothing(tiny):
     support = {g["__key__"]: g["support.npy"].astype(bool) for g in read_samples(ds.shards("graphs", "train"))}
     kept = set(leaves["keys"].tolist())
     assert kept and kept <= set(every["keys"].tolist())
-    for key, obj in zip(every["keys"], every["object"]):
+    for key, obj, leaf in zip(every["keys"], every["object"], every["leaf"]):
         s = support[key.split("_", 1)[0]].copy()
         s[obj, obj] = False
-        assert (key in kept) == (not s[obj].any())
+        assert (key in kept) == (not s[obj].any()) == leaf
+    assert leaves["leaf"].all()
+
+
+def test_direction_checkpoint_carries_the_up_margin_calibrated_on_validation_leaves(tiny, tmp_path, one_thread):
+    """(val_fraction 0.8 holds out one of the two tiny training clutters.) The trainer fits up_margin on the validation leaves, scores the test split without it
+    (`test`) and with it (`test_calibrated`), on all objects and on leaves, and the checkpoint's
+    config carries it, so the evaluator's select() uses it."""
+    out = tmp_path / "direction-cvae.tiny"
+    m = train("direction-cvae", tiny["directions"], out, TrainConfig(epochs=1, max_steps=2, batch_size=2, val_fraction=0.8), progress=False)
+    cal = m["calibration"]
+    assert cal["up_margin"] >= 0 and cal["samples"] > 0
+    assert cal["direction_success"] >= max(cal["direction_success_no_margin"], cal["up_direction_success"])
+    assert m["test"]["up_margin"] is None and m["test_calibrated"]["up_margin"] == cal["up_margin"]
+    for split in ("test", "test_calibrated"):
+        t = m[split]
+        assert 0 < t["leaf_samples"] <= t["samples"] and "leaf_gain_over_up_ci" in t and "gain_over_up_ci" in t
+    assert json.loads((out / "config.json").read_text())["model"]["up_margin"] == cal["up_margin"]
+    assert load_checkpoint(out).config.up_margin == cal["up_margin"]
+    assert "Up margin calibrated" in (out / "card.md").read_text()
