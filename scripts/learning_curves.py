@@ -11,7 +11,9 @@ split is scored once per run at the end.
 
 Writes ``<out>/curves.json`` (per run: the validation metric per epoch, the held-out test metrics),
 ``<out>/curves.csv`` and two PNGs per architecture: the validation metric against epochs (one line
-per N) and the held-out metric against N, with 95% Wilson intervals over the test samples.
+per N) and the held-out metric against N, with 95% intervals (the task's over whole clutters where
+it gives them, else Wilson's over the test samples). For direction predictors the second PNG also
+shows the leaves, always-up on both, and both at the checkpoint's calibrated up margin.
 """
 
 from __future__ import annotations
@@ -40,6 +42,24 @@ def run_one(arch: str, data: str, store: str | None, n: int, out: Path, cfg_kw: 
     return train(arch, data, ck, TrainConfig(train_clutters=n, **cfg_kw), overrides, progress=progress, store=store, resume=resume)
 
 
+# direction predictors: (column prefix, metrics split, metric) beside the primary held-out metric
+DIRECTION_EXTRA = [("test_up", "test", "up_direction_success"), ("test_leaf", "test", "leaf_direction_success"),
+                   ("test_leaf_up", "test", "leaf_up_direction_success"),
+                   ("calibrated", "test_calibrated", "direction_success"), ("calibrated_leaf", "test_calibrated", "leaf_direction_success")]
+SERIES = {"test": "held-out", "test_up": "always up", "test_leaf": "held-out leaves", "test_leaf_up": "always up, leaves",
+          "calibrated": "held-out, up margin", "calibrated_leaf": "held-out leaves, up margin"}
+
+
+def held_out(name: str, split: dict, key: str, wilson) -> dict:
+    """``{name, name_lo, name_hi, name_samples}``: the metric and its 95% interval, the task's own
+    (over clutters) where it gives one, else Wilson's over samples."""
+    t = float(split.get(key, float("nan")))
+    k = int(split.get("leaf_samples" if key.startswith("leaf_") else "samples", 0))
+    ci = split.get(key + "_ci")
+    lo, hi = ci if isinstance(ci, list) and len(ci) == 2 else (wilson(t, k) if k else (float("nan"), float("nan")))
+    return {name: t, f"{name}_lo": float(lo), f"{name}_hi": float(hi), f"{name}_samples": k}
+
+
 def plots(rows: list[dict], out: Path) -> list[Path]:
     import matplotlib
 
@@ -61,13 +81,18 @@ def plots(rows: list[dict], out: Path) -> list[Path]:
         paths.append(save_png(fig, out / f"{arch}-epochs.png", dpi=120))
         fig, ax = plt.subplots(figsize=(6, 4))
         x = [r["clutters"] for r in runs]
-        y = [r["test"] for r in runs]
-        lo = [r["test"] - r["test_lo"] for r in runs]
-        hi = [r["test_hi"] - r["test"] for r in runs]
-        ax.errorbar(x, y, yerr=[lo, hi], marker="o", capsize=3)
+        series = [k for k in SERIES if k in runs[0]]
+        for j, name in enumerate(series):
+            y = [r[name] for r in runs]
+            err = [[r[name] - r[f"{name}_lo"] for r in runs], [r[f"{name}_hi"] - r[name] for r in runs]]
+            up = "up" in name.split("_")
+            ax.errorbar([v * (1 + 0.03 * (j - len(series) / 2)) for v in x], y, yerr=err, marker="o", capsize=3,
+                        ls="--" if up else "-", label=SERIES[name])
         ax.set_xscale("log", base=2)
         ax.set_xticks(x, [str(v) for v in x])
-        ax.set(xlabel="training clutters", ylabel=f"held-out {metric}", title=f"{arch}: held-out {metric} (95% Wilson CI)")
+        ax.set(xlabel="training clutters", ylabel=f"held-out {metric}", title=f"{arch}: held-out {metric} (95% CI)")
+        if len(series) > 1:
+            ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
         paths.append(save_png(fig, out / f"{arch}-clutters.png", dpi=120))
     return paths
@@ -113,22 +138,26 @@ def main(argv=None) -> int:
         metric = METRIC[roles[arch]]
         for n in sizes:
             m = run_one(arch, a.data, a.store, n, out, cfg_kw, overrides, not a.quiet)
-            test = m.get("test", {})
-            t, k = float(test.get(metric, float("nan"))), int(test.get("samples", 0))
-            lo, hi = wilson(t, k) if k else (float("nan"), float("nan"))
-            rows.append({"arch": arch, "clutters": n, "metric": metric,
-                         "val_curve": [e["val"][metric] for e in m["history"] if "val" in e],
-                         "best_epoch": m["best_epoch"], "test": t, "test_lo": lo, "test_hi": hi, "test_samples": k,
-                         "wall_s": m.get("wall_s")})
-            print(f"{arch} n={n}: held-out {metric} {t:.3f} [{lo:.3f}, {hi:.3f}] (n={k}), best epoch {m['best_epoch'] + 1}",
-                  file=sys.stderr)
+            row = {"arch": arch, "clutters": n, "metric": metric,
+                   "val_curve": [e["val"][metric] for e in m["history"] if "val" in e],
+                   "best_epoch": m["best_epoch"], "wall_s": m.get("wall_s")}
+            # the held-out metric, and for direction predictors also on leaves, each beside always-up, and at
+            # the checkpoint's calibrated up margin
+            for name, split, key in [("test", "test", metric)] + (DIRECTION_EXTRA if metric == "direction_success" else []):
+                row.update(held_out(name, m.get(split, {}), key, wilson))
+            rows.append(row)
+            print(f"{arch} n={n}: held-out {metric} {row['test']:.3f} [{row['test_lo']:.3f}, {row['test_hi']:.3f}] "
+                  f"(n={row['test_samples']}), best epoch {m['best_epoch'] + 1}", file=sys.stderr)
     write_json_atomic(out / "curves.json", {"data": a.data, "config": cfg_kw, "overrides": overrides, "runs": rows})
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["arch", "clutters", "metric", "best_epoch", "test", "test_ci_lo", "test_ci_hi", "test_samples", "val_by_epoch"])
+    extra = [k for k in SERIES if k != "test" and any(k in r for r in rows)]
+    w.writerow(["arch", "clutters", "metric", "best_epoch", "test", "test_ci_lo", "test_ci_hi", "test_samples", "val_by_epoch"]
+               + [c for k in extra for c in (k, f"{k}_ci_lo", f"{k}_ci_hi", f"{k}_samples")])
     for r in rows:
         w.writerow([r["arch"], r["clutters"], r["metric"], r["best_epoch"], r["test"], r["test_lo"], r["test_hi"], r["test_samples"],
-                    " ".join(f"{v:.4f}" for v in r["val_curve"])])
+                    " ".join(f"{v:.4f}" for v in r["val_curve"])]
+                   + [r.get(c, "") for k in extra for c in (k, f"{k}_lo", f"{k}_hi", f"{k}_samples")])
     write_text_atomic(out / "curves.csv", buf.getvalue())
     for path in plots(rows, out):
         print(path)

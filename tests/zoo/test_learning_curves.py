@@ -39,6 +39,24 @@ def test_sweep_writes_curves_and_reads_finished_runs_back(tiny_store, tmp_path):
     assert json.loads((tmp_path / "curves" / "curves.json").read_text())["runs"] == doc["runs"]
 
 
+def test_direction_curves_show_leaves_always_up_and_the_up_margin(tiny_store, tmp_path):
+    """For the direction predictor the curves carry the leaves and always-up beside the held-out
+    metric, at the paper's rule and at the calibrated up margin, each with its interval."""
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "learning_curves.py"), "--archs", "direction-cvae",
+                        "--data", "demo-directions@0.1.0", "--store", str(tiny_store), "--clutters", "1", "--epochs", "1",
+                        "--batch-size", "4", "--val-fraction", "0.8", "--out", str(tmp_path / "c"), "--quiet",
+                        "--set", "sa_centers=[16,4]", "--set", "sa_neighbors=[8,8]", "--set", "sa_mlps=[[8,16],[16,16]]",
+                        "--set", "global_mlp=[16]", "--set", "object_points=0"], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    (run,) = json.loads((tmp_path / "c" / "curves.json").read_text())["runs"]
+    for name in ("test", "test_up", "test_leaf", "test_leaf_up", "calibrated", "calibrated_leaf"):
+        assert run[f"{name}_lo"] <= run[name] <= run[f"{name}_hi"] and run[f"{name}_samples"] > 0, name
+    assert run["test_leaf_samples"] <= run["test_samples"]
+    row = next(csv.DictReader((tmp_path / "c" / "curves.csv").open()))
+    assert float(row["calibrated_leaf"]) == run["calibrated_leaf"]
+    assert (tmp_path / "c" / "direction-cvae-clutters.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 @pytest.mark.parametrize("clutters, message", [("0", "must be comma-separated positive integers"),
                                                ("ten", "must be comma-separated positive integers"),
                                                ("5", "train-clutters 5 is more than the 1 training clutters")])
