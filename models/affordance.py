@@ -238,18 +238,29 @@ class Affordance(nn.Module):
 
     # ------------------------------------------------------------------ pieces
 
-    def point_features(self, points: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+    def point_features(self, points: Tensor, mask: Tensor, group: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Per-point backbone features.
 
         Args:
             points: ``(B, N, 3)`` scene points, metres, world frame.
             mask: ``(B, N)`` bool, the target's points (at least one per item).
+            group: optional ``(B,)`` long: items with the same value share their scene and target
+                (several grasps of one object), so the backbone runs once per group, on its first item.
 
         Returns:
             ``features (B, N, C)`` and ``mask`` as bool.
         """
         points, mask = check_scene(points, mask)
-        return self.backbone(centre_on_target(points, mask), mask.to(points.dtype).unsqueeze(-1)), mask
+        if group is None:
+            return self.backbone(centre_on_target(points, mask), mask.to(points.dtype).unsqueeze(-1)), mask
+        group = group.to(device=points.device, dtype=torch.long).reshape(-1)
+        if group.shape != (points.shape[0],):
+            raise ValueError(f"group must have shape ({points.shape[0]},), got {tuple(group.shape)}")
+        _, inverse = torch.unique(group, return_inverse=True)
+        first = torch.full((int(inverse.max()) + 1,), points.shape[0], dtype=torch.long, device=points.device)
+        first = first.scatter_reduce(0, inverse, torch.arange(points.shape[0], device=points.device), "amin")
+        p, m = points[first], mask[first]
+        return self.backbone(centre_on_target(p, m), m.to(points.dtype).unsqueeze(-1))[inverse], mask
 
     def grasp_condition(self, points: Tensor, mask: Tensor, feats: Tensor, point: Tensor) -> tuple[Tensor, Tensor]:
         """Condition at a grasp point: ``(c (B, cond_dim), index (B,) of the nearest target point)``."""
@@ -318,9 +329,10 @@ class Affordance(nn.Module):
         cond, _ = self.grasp_condition(points, mask, feats, point)
         return self.decode(self.sample_latent(cond.shape[0], k, cond, generator), cond)
 
-    def score_grasps(self, points: Tensor, mask: Tensor, point: Tensor, rotations: Tensor) -> Tensor:
-        """Predicted P(safe success) ``(B, k)`` of grasping at ``point (B, 3)`` with ``rotations (B, k, 3, 3)``."""
-        feats, mask = self.point_features(points, mask)
+    def score_grasps(self, points: Tensor, mask: Tensor, point: Tensor, rotations: Tensor, group: Tensor | None = None) -> Tensor:
+        """Predicted P(safe success) ``(B, k)`` of grasping at ``point (B, 3)`` with ``rotations (B, k, 3, 3)``
+        (``group``: as in :meth:`point_features`)."""
+        feats, mask = self.point_features(points, mask, group)
         cond, _ = self.grasp_condition(points, mask, feats, point)
         return torch.sigmoid(self.grasp_logits(rotations, cond))
 
@@ -353,7 +365,8 @@ class Affordance(nn.Module):
 
         Args:
             batch: ``points (B, N, 3)``, ``mask (B, N)`` bool, ``point (B, 3)``, ``rotation (B, 3, 3)``,
-                ``success (B,)``, ``safe (B,)`` in {0, 1}, ``disturbance (B,)`` metres.
+                ``success (B,)``, ``safe (B,)`` in {0, 1}, ``disturbance (B,)`` metres; optionally
+                ``group (B,)``, records that share scene and target (:meth:`point_features`).
 
         Returns:
             ``(total, {"m1", "m2", "recon", "kl", "score"})``: the weighted sum and its detached parts
@@ -364,7 +377,7 @@ class Affordance(nn.Module):
                 raise ValueError(f"batch is missing {key!r}; expected points, mask, point, rotation, success, safe, disturbance")
         cfg = self.config
         points = batch["points"]
-        feats, mask = self.point_features(points, batch["mask"])
+        feats, mask = self.point_features(points, batch["mask"], batch.get("group"))
         b = points.shape[0]
         rotation = batch["rotation"].to(device=points.device, dtype=points.dtype)
         if rotation.shape != (b, 3, 3):

@@ -439,19 +439,47 @@ class AffordanceTask(_SceneTask):
                 "disturbance": np.array([r["json"]["disturbance"] for r in rows], np.float32),
                 "scene_points": points, "scene_labels": labels}
 
+    # A sample is one (clutter, object) with all its grasp records: the records of a step share their
+    # object's backbone pass (Affordance.point_features' ``group``), about as many times cheaper as
+    # an object has candidates. ``--batch-size`` counts objects.
+
+    @staticmethod
+    def _groups(data: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Per record its group (index of its (scene, object) in order of first appearance) and the
+        records sorted by group (stable)."""
+        pairs = data["scene"].astype(np.int64) * 100_000 + data["object"].astype(np.int64)
+        _, first, inverse = np.unique(pairs, return_index=True, return_inverse=True)
+        group = np.argsort(np.argsort(first, kind="stable"), kind="stable")[inverse.reshape(-1)]
+        return group, np.argsort(group, kind="stable")
+
+    def size(self, data: dict) -> int:
+        return int(self._groups(data)[0].max()) + 1 if len(data["keys"]) else 0
+
+    def batch(self, data: dict, idx: np.ndarray) -> dict:
+        group, order = self._groups(data)
+        rows = order[np.isin(group[order], idx)]
+        out = super().batch(data, rows)
+        out["group"] = torch.from_numpy(group[rows]).to(self.device)
+        return out
+
     def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
         total, _ = model.loss(batch)
         return total
 
     @torch.no_grad()
     def evaluate(self, model, data: dict) -> dict:
-        parts, probs = {}, []
+        parts, probs, rows = {}, [], []
+        group, order = self._groups(data)
         for idx, b in _loss_batches(self, model, data, parts):
-            probs.append(model.score_grasps(b["points"], b["mask"], b["point"], b["rotation"][:, None]).reshape(-1).cpu().numpy())
+            rows.append(order[np.isin(group[order], idx)])
+            probs.append(model.score_grasps(b["points"], b["mask"], b["point"], b["rotation"][:, None], b["group"]).reshape(-1).cpu().numpy())
         n = max(1, self.size(data))
         out = {name: sum(v) / n for name, v in parts.items()}
-        m = classification_metrics(np.concatenate(probs) if probs else np.zeros(0), data["safe"])
-        out.update({f"safe_{k}": v for k, v in m.items() if k != "samples"}, samples=self.size(data))
+        prob = np.zeros(len(data["keys"]), np.float32)
+        if probs:
+            prob[np.concatenate(rows)] = np.concatenate(probs)
+        m = classification_metrics(prob, data["safe"])
+        out.update({f"safe_{k}": v for k, v in m.items() if k != "samples"}, samples=len(data["keys"]), objects=self.size(data))
         return out
 
 

@@ -419,6 +419,33 @@ def test_affordance_role_shapes_and_rotations():
         assert mask[torch.arange(b), s.argmax(1)].all()
 
 
+def test_affordance_grouped_records_share_one_backbone_pass_with_the_same_result():
+    """Grasps of one object (same scene and mask) run the backbone once per group; features,
+    scores and loss equal the per-record computation."""
+    torch.manual_seed(0)
+    model = create_model("affordance", **AFF_TINY)
+    points, _, mask = make_scene(2, 64)
+    # records 0, 2, 3 grasp the first scene's target, record 1 the second's
+    idx = torch.tensor([0, 1, 0, 0])
+    p, m = points[idx], mask[idx]
+    group = torch.tensor([5, 9, 5, 5])
+    f_all, _ = model.point_features(p, m)
+    f_grp, _ = model.point_features(p, m, group)
+    assert torch.allclose(f_all, f_grp, atol=1e-6)
+    point = p[torch.arange(4), m.float().argmax(1)]
+    rot = torch.eye(3).expand(4, 1, 3, 3)
+    assert torch.allclose(model.score_grasps(p, m, point, rot), model.score_grasps(p, m, point, rot, group), atol=1e-6)
+    batch = {"points": p, "mask": m, "point": point, "rotation": rot[:, 0], "success": torch.tensor([1.0, 0, 1, 0]),
+             "safe": torch.tensor([1.0, 0, 0, 0]), "disturbance": torch.tensor([0.0, 0.01, 0.02, 0.0])}
+    torch.manual_seed(3)
+    a, _ = model.loss(batch)
+    torch.manual_seed(3)
+    b, _ = model.loss({**batch, "group": group})
+    assert torch.allclose(a, b, atol=1e-5)
+    with pytest.raises(ValueError, match="group must have shape"):
+        model.point_features(p, m, torch.tensor([0, 1]))
+
+
 def test_affordance_sampling_seed_deterministic():
     model = create_model("affordance", **AFF_TINY)
     points, _, mask = make_scene(2, 48)

@@ -3,6 +3,8 @@ from its checkpoint with identical outputs."""
 
 import json
 
+import numpy as np
+
 import pytest
 import torch
 
@@ -76,3 +78,20 @@ def test_direction_checkpoint_carries_the_up_margin_calibrated_on_validation_lea
     assert json.loads((out / "config.json").read_text())["model"]["up_margin"] == cal["up_margin"]
     assert load_checkpoint(out).config.up_margin == cal["up_margin"]
     assert "Up margin calibrated" in (out / "card.md").read_text()
+
+
+def test_affordance_task_samples_are_objects_with_all_their_grasps(tiny):
+    """The affordance task's unit is one (clutter, object): a batch holds every grasp record of its
+    objects, tagged by group, and the evaluation scores every record once."""
+    task = task_for(create_model("affordance"))
+    data = task.load(tiny["grasps"], "train")
+    pairs = list(zip(data["scene"].tolist(), data["object"].tolist()))
+    assert task.size(data) == len(set(pairs)) < len(pairs)
+    first = list(dict.fromkeys(pairs))  # the groups, in order of first appearance
+    b = task.batch(data, np.array([2, 0]))
+    want = [i for i, pr in enumerate(pairs) if pr == first[0]] + [i for i, pr in enumerate(pairs) if pr == first[2]]
+    assert b["group"].tolist() == [0] * (len(want) - pairs.count(first[2])) + [2] * pairs.count(first[2])
+    assert torch.equal(b["point"], torch.from_numpy(data["point"][want]))
+    torch.manual_seed(0)
+    m = task.evaluate(create_model("affordance"), data)
+    assert m["samples"] == len(pairs) and m["objects"] == len(first)
