@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from clutterbench.models import create_model, list_models
-from clutterbench.models.pointnet2 import ball_query, farthest_point_sample
+from clutterbench.models.pointnet2 import ball_query, farthest_point_sample, index_points, interpolate
 from clutterbench.zoo.tasks import task_for
 
 
@@ -150,6 +150,52 @@ def bench_trainer(arch: str, data: str, store: str | None, steps: int, batch: in
     return m["samples_per_s"], m["load_s"], m["data_wait_share"]
 
 
+COMPACT_LDP = dict(sa_centers=[64, 16], sa_neighbors=[16, 16], sa_mlps=[[32, 64], [64, 128]], global_mlp=[128],
+                   fp_mlps=[[64], [64], [64]], head_hidden=[64])  # scripts/quality_runs.sh's compact width
+
+
+def step_with_reference_ops(repeats: int) -> None:
+    """One ldp-particle training step (forward, backward, update) with the PointNet++ ops of before
+    issue 14's speed-up (squared distances through a (B, M, N, 3) difference, interpolation by
+    gather and sum) against today's, alternating in this run."""
+    import clutterbench.models.pointnet2 as P
+
+    today = (P.square_distance, P.interpolate)
+
+    def ref_distance(x, y):
+        return (x.unsqueeze(2) - y.unsqueeze(1)).square().sum(-1)
+
+    def ref_interpolate(f, i, w):
+        return (P.index_points(f, i) * w.unsqueeze(-1)).sum(2)
+
+    print("\n| ldp-particle training step | batch | reference ops (s) | today's (s) | speed-up |")
+    print("|---|---|---|---|---|")
+    for name, cfg, b in (("compact", COMPACT_LDP, 64), ("default", {}, 32)):
+        model = create_model("ldp-particle", **cfg)
+        g = torch.Generator().manual_seed(0)
+        pi, pj = torch.randn(b, 256, 3, generator=g) * 0.03, torch.randn(b, 256, 3, generator=g) * 0.03 + 0.05
+        d = torch.nn.functional.normalize(torch.randn(b, 3, generator=g), dim=-1)
+        y = torch.randint(0, 2, (b,), generator=g).float()
+        opt = torch.optim.SGD(model.parameters(), 0.0)
+
+        def step():
+            loss = model.loss(model(pi, pj, d), y)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+        times = {"ref": [], "today": []}
+        try:
+            for _ in range(max(3, repeats)):
+                for arm, ops in (("ref", (ref_distance, ref_interpolate)), ("today", today)):
+                    P.square_distance, P.interpolate = ops
+                    times[arm].append(best_of(step, 1))
+        finally:
+            P.square_distance, P.interpolate = today
+        ref, now = float(np.median(times["ref"])), float(np.median(times["today"]))
+        print(f"| {name} width | {b} | {ref:.3f} | {now:.3f} | {ref / now:.2f}x |")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--archs", default=",".join(list_models()))
@@ -177,6 +223,7 @@ def main() -> None:
                 if r is not None:
                     print(f"| {arch} | {data} | {a.batch_size} | {r[0]:.1f} | {r[1]:.1f} | {r[2]:.1%} |")
 
+    step_with_reference_ops(a.repeats)
     print("\n| op | size | batched torch (ms) | reference (ms) | speed-up | same output |")
     print("|---|---|---|---|---|---|")
     g = torch.Generator().manual_seed(0)
@@ -205,6 +252,25 @@ def main() -> None:
         t_ref = best_of(run_ref, 1)
         same = np.array_equal(ball_query(r, k, xyz, centers).numpy(), ref)
         print(f"| ball query | B={b}, N={n}, M={m}, k={k} | {1000 * t_fast:.1f} | {1000 * t_ref:.1f} | {t_ref / t_fast:.1f}x | {same} |")
+    # feature propagation's 3-NN interpolation, forward + backward: the dense batched matmul against the
+    # gather-and-sum it replaced (the same values up to float rounding)
+    for b, n, m, c in ((64, 512, 64, 64), (32, 512, 128, 128)):
+        feats = torch.randn(b, m, c, generator=g, requires_grad=True)
+        idx = torch.stack([torch.randperm(m, generator=g)[:3] for _ in range(b * n)]).reshape(b, n, 3)
+        w = torch.rand(b, n, 3, generator=g)
+        w = w / w.sum(-1, keepdim=True)
+
+        def fwd_bwd(fn):
+            fn(feats, idx, w).square().sum().backward()
+
+        def gather(f, i, ww):
+            return (index_points(f, i) * ww.unsqueeze(-1)).sum(2)
+
+        t_fast = best_of(lambda: fwd_bwd(interpolate), a.repeats)
+        t_ref = best_of(lambda: fwd_bwd(gather), a.repeats)
+        same = bool(torch.allclose(interpolate(feats, idx, w), gather(feats, idx, w), atol=1e-5))
+        print(f"| 3-NN interpolation, forward + backward | B={b}, N={n}, M={m}, C={c} | {1000 * t_fast:.1f} | {1000 * t_ref:.1f} | "
+              f"{t_ref / t_fast:.1f}x | {same} (atol 1e-5) |")
 
 
 if __name__ == "__main__":

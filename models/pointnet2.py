@@ -39,6 +39,7 @@ __all__ = [
     "ball_query",
     "farthest_point_sample",
     "index_points",
+    "interpolate",
     "shared_mlp",
     "square_distance",
 ]
@@ -60,8 +61,13 @@ def square_distance(a: Tensor, b: Tensor) -> Tensor:
         ``(B, M, N)`` with ``out[b, m, n] = |a[b, m] - b[b, n]|^2`` (units of ``a`` squared).
     """
     # The explicit difference (rather than |a|^2 + |b|^2 - 2ab) is exact, never
-    # negative, and keeps ball-query membership tests reliable at the radius.
-    return (a.unsqueeze(2) - b.unsqueeze(1)).square().sum(-1)
+    # negative, and keeps ball-query membership tests reliable at the radius. Summed one
+    # coordinate at a time ((dx^2 + dy^2) + dz^2, the order of .sum(-1) over the last axis, so
+    # the same bits) without the (B, M, N, 3) intermediate, which is 2-3x the memory traffic.
+    out = (a[..., 0].unsqueeze(2) - b[..., 0].unsqueeze(1)).square()
+    for c in range(1, a.shape[-1]):
+        out = out + (a[..., c].unsqueeze(2) - b[..., c].unsqueeze(1)).square()
+    return out
 
 
 def index_points(points: Tensor, idx: Tensor) -> Tensor:
@@ -77,6 +83,32 @@ def index_points(points: Tensor, idx: Tensor) -> Tensor:
     batch, channels = points.shape[0], points.shape[-1]
     flat = idx.reshape(batch, -1, 1).expand(-1, -1, channels)
     return points.gather(1, flat).reshape(*idx.shape, channels)
+
+
+DENSE_INTERPOLATION_MAX = 256  # coarse points up to which :func:`interpolate` uses a dense weight matrix
+
+
+def interpolate(feats: Tensor, idx: Tensor, weight: Tensor) -> Tensor:
+    """Weighted sum of gathered features: ``out[b, n] = sum_j weight[b, n, j] * feats[b, idx[b, n, j]]``.
+
+    With at most :data:`DENSE_INTERPOLATION_MAX` coarse points the weights go into a dense
+    ``(B, N, M)`` matrix (zeros off the neighbours) and one batched matmul does the sum, forwards and
+    backwards, instead of a gather of ``(B, N, k, C)`` and its scatter-add gradient (the same values
+    up to float rounding; ``bench/models.py`` times both). ``idx`` and ``weight`` carry no gradient.
+
+    Args:
+        feats: ``(B, M, C)`` coarse features.
+        idx: ``(B, N, k)`` long indices into ``M``.
+        weight: ``(B, N, k)``.
+
+    Returns:
+        ``(B, N, C)``.
+    """
+    m = feats.shape[1]
+    if m > DENSE_INTERPOLATION_MAX:
+        return (index_points(feats, idx) * weight.unsqueeze(-1)).sum(2)
+    dense = weight.new_zeros(*idx.shape[:2], m).scatter_add_(2, idx, weight.detach())
+    return torch.bmm(dense.to(feats.dtype), feats)
 
 
 @torch.no_grad()
@@ -104,7 +136,7 @@ def farthest_point_sample(xyz: Tensor, m: int) -> Tensor:
     for s in range(m):
         idx[:, s] = farthest
         chosen = xyz[rows, farthest].unsqueeze(1)  # (B, 1, 3)
-        min_dist = torch.minimum(min_dist, (xyz - chosen).square().sum(-1))
+        min_dist = torch.minimum(min_dist, square_distance(chosen, xyz)[:, 0])
         # -1 (< any distance) so a chosen point can never win again, even if
         # all remaining points coincide with chosen ones.
         min_dist[rows, farthest] = -1.0
@@ -158,7 +190,9 @@ def ball_query(radius: float, k: int, xyz: Tensor, centers: Tensor, grouping: st
             key = torch.nn.functional.pad(key, (0, k - n), value=n)
         idx = key.topk(k, dim=-1, largest=False, sorted=True).values
         valid = idx < n
-    first = torch.where(valid[..., :1], idx[..., :1], d2.argmin(-1, keepdim=True))
+    first = idx[..., :1]
+    if not bool(valid[..., 0].all()):  # only then is the nearest point needed (never when centers are in xyz)
+        first = torch.where(valid[..., :1], first, d2.argmin(-1, keepdim=True))
     return torch.where(valid, idx, first.expand_as(idx))
 
 
@@ -349,7 +383,7 @@ class FeaturePropagation(nn.Module):
             # into a dominant but finite weight.
             w = 1.0 / d2.clamp_min(1e-10)
             w = w / w.sum(-1, keepdim=True)  # (B, N, k)
-            h = (index_points(feats_coarse, nn_idx) * w.unsqueeze(-1)).sum(2)
+            h = interpolate(feats_coarse, nn_idx, w)
         if feats is not None:
             h = torch.cat([h, feats], dim=-1)
         return self.mlp(h)
