@@ -196,6 +196,33 @@ def step_with_reference_ops(repeats: int) -> None:
         print(f"| {name} width | {b} | {ref:.3f} | {now:.3f} | {ref / now:.2f}x |")
 
 
+def affordance_grouped_step(repeats: int, objects: int = 2, grasps: int = 4) -> None:
+    """One affordance training step on ``objects`` x ``grasps`` records: each record through the
+    backbone (before issue 15) against the records of one object sharing one backbone pass."""
+    torch.manual_seed(0)
+    model = create_model("affordance")
+    one = batch_for("affordance", objects)
+    batch = {k: v.repeat_interleave(grasps, dim=0) for k, v in one.items()}
+    group = torch.arange(objects).repeat_interleave(grasps)
+    opt = torch.optim.SGD(model.parameters(), 0.0)
+
+    def step(b):
+        loss, _ = model.loss(b)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    times = {"each": [], "grouped": []}
+    for _ in range(max(3, repeats)):
+        times["each"].append(best_of(lambda: step(batch), 1))
+        times["grouped"].append(best_of(lambda: step({**batch, "group": group}), 1))
+    each, grouped = float(np.median(times["each"])), float(np.median(times["grouped"]))
+    n = objects * grasps
+    print(f"\n| affordance training step | records | backbone per record (s) | per object (s) | speed-up |")
+    print("|---|---|---|---|---|")
+    print(f"| {objects} objects x {grasps} grasps | {n} | {each:.2f} | {grouped:.2f} | {each / grouped:.2f}x |")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--archs", default=",".join(list_models()))
@@ -224,6 +251,8 @@ def main() -> None:
                     print(f"| {arch} | {data} | {a.batch_size} | {r[0]:.1f} | {r[1]:.1f} | {r[2]:.1%} |")
 
     step_with_reference_ops(a.repeats)
+    if "affordance" in a.archs.split(","):
+        affordance_grouped_step(a.repeats)
     print("\n| op | size | batched torch (ms) | reference (ms) | speed-up | same output |")
     print("|---|---|---|---|---|---|")
     g = torch.Generator().manual_seed(0)
