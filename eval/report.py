@@ -23,7 +23,7 @@ from ..datagen.certify import TRACKS
 from ..datasets.manifest import write_json_atomic, write_text_atomic
 from .failures import FAILURE_KINDS, failure_cell, failure_counts
 from .paper import paper_cell
-from ..common.stats import Interval, bootstrap_mean, paired
+from ..common.stats import Interval, bootstrap_mean, cluster_bootstrap, paired
 
 # metric key, column title, digits, value of one episode record
 METRICS = [
@@ -129,6 +129,29 @@ def summarise(per: dict[str, dict[str, dict]], seed: int = 0, reference: str = R
     return out
 
 
+def grasp_rates(per: dict[str, dict[str, dict]], seed: int = 0) -> dict[str, dict]:
+    """Per method, over the grasps of its gripper-execution episodes: how many, the share that held
+    (the object was retrieved) and the share that was safe (held, and no other object moved in that
+    step), each pooled over grasps with a 95% bootstrap CI over whole episodes. Empty for kinematic runs."""
+    out = {}
+    for k, (m, recs) in enumerate(per.items()):
+        held, safe, groups = [], [], []
+        for e, r in recs.items():
+            if r.get("grasp_failures") is None:
+                continue  # kinematic
+            for s in r["step_records"]:
+                ok = bool(s["retrieved"])
+                held.append(float(ok))
+                safe.append(float(ok and not s["moved"]))
+                groups.append(e)
+        if held:
+            out[m] = {"grasps": len(held), "episodes": len(set(groups)),
+                      "hold_rate": cluster_bootstrap(held, groups, seed=seed * 1000 + 700 + k),
+                      "safe_rate": cluster_bootstrap(safe, groups, seed=seed * 1000 + 800 + k),
+                      "planner": next(iter({r.get("grasp_planner") for r in recs.values()} - {None}), None)}
+    return out
+
+
 def value_of(key: str):
     return next(v for k, _, _, v in METRICS if k == key)
 
@@ -181,6 +204,12 @@ def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
                           "| method | episodes | steps | plan length | steps − plan length |", "|---|---|---|---|---|"]
                 for m, p in s["plans"].items():
                     lines.append(f"| {m} | {p['n']} | {p['steps'].fmt(2)} | {p['plan_length'].fmt(2)} | {p['extra_steps'].fmt(2)} |")
+            if s.get("grasps"):
+                lines += ["", "Grasps (gripper execution), pooled over each method's grasps, 95% bootstrap CI over episodes "
+                              "(safe: held, and nothing else moved in that step):", "",
+                          "| method | planner | episodes | grasps | held | safe |", "|---|---|---|---|---|---|"]
+                for m, g in s["grasps"].items():
+                    lines.append(f"| {m} | {g['planner']} | {g['episodes']} | {g['grasps']} | {g['hold_rate'].fmt(2)} | {g['safe_rate'].fmt(2)} |")
             if failures:
                 lines += ["", "Failed episodes by the first disturbing step's cause:", "",
                           "| method | episodes | failed | " + " | ".join(FAILURE_KINDS) + " |", "|---|---|---|" + "---|" * len(FAILURE_KINDS)]
@@ -201,6 +230,10 @@ def csv_text(report: dict) -> str:
                 for key, _, _, _ in METRICS:
                     iv = row[key]
                     w.writerow([scenario, track, m, key, *_nums(iv), iv.n, "", "", ""])
+            for m, g in s.get("grasps", {}).items():
+                for key in ("hold_rate", "safe_rate"):
+                    iv = g[key]
+                    w.writerow([scenario, track, m, f"grasp_{key}", *_nums(iv), iv.n, "", "", ""])
             for m, p in s["summary"]["paired"].items():
                 for key, _ in PAIRED:
                     pr = p[key]
@@ -287,6 +320,7 @@ def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: 
             if not sel:
                 continue
             rep["scenarios"][scenario][t] = {"summary": summarise(sel, seed, reference), "plans": plan_lengths(sel, seed),
+                                             "grasps": grasp_rates(sel, seed),
                                              "failures": {m: failure_counts(recs.values()) for m, recs in sel.items()} if failures else {}}
     return rep
 

@@ -78,3 +78,30 @@ def test_report_splits_tracks_and_pairs_ours(tmp_path):
         build_report(tmp_path / "run", reference="nope")
     with pytest.raises(ValueError, match="holds no episode records"):
         build_report(tmp_path / "run" / "desk" / "episodes" / "ours")
+
+
+def test_report_gives_grasp_hold_and_safe_rates_for_gripper_runs(tmp_path):
+    """Gripper episodes: the share of grasps that held and that were safe (held, nothing else moved),
+    pooled over grasps with a CI over episodes; kinematic runs have no grasp section."""
+    run = tmp_path / "run" / "desk"
+    for k in range(12):
+        r = _record(f"c{k}", "ours", True)
+        # per episode 4 grasps: the first fails, the second holds but moves object 3, two hold cleanly
+        r["step_records"] = [{"retrieved": False, "moved": [], "obj": 1}, {"retrieved": True, "moved": [3], "obj": 2},
+                             {"retrieved": True, "moved": [], "obj": 4}, {"retrieved": True, "moved": [], "obj": 0}]
+        r["grasp_failures"], r["grasp_planner"] = 1, "top"
+        p = run / "episodes" / "ours" / f"c{k}.json"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(r))
+        q = _record(f"c{k}", "wo-dp", True)  # a kinematic record: no grasps
+        q["grasp_failures"] = None
+        (run / "episodes" / "wo-dp").mkdir(parents=True, exist_ok=True)
+        (run / "episodes" / "wo-dp" / f"c{k}.json").write_text(json.dumps(q))
+    rep = build_report(tmp_path / "run")
+    g = rep["scenarios"]["desk"]["all"]["grasps"]
+    assert set(g) == {"ours"} and g["ours"]["grasps"] == 48 and g["ours"]["episodes"] == 12 and g["ours"]["planner"] == "top"
+    assert g["ours"]["hold_rate"].mean == 0.75 and g["ours"]["safe_rate"].mean == 0.5 and g["ours"]["hold_rate"].n == 12
+    md = markdown(rep)
+    assert "Grasps (gripper execution)" in md and "| ours | top | 12 | 48 | 0.75" in md
+    write_report(tmp_path / "run", config=ReportConfig(plots=False))
+    assert "grasp_hold_rate" in (tmp_path / "run" / "report.csv").read_text()
