@@ -149,7 +149,7 @@ def analytic_grasps(points: np.ndarray, hand: HandConfig = HAND, margin: float =
     - ``side``: for standing objects (at least :data:`SIDE_MIN_HEIGHT` tall, taller than they are
       long, and at most :data:`SIDE_MAX_LENGTH` long, so that the pads reach near the middle),
       horizontally at half the height from the side whose observed surface is nearer the middle
-      (away from a handle).
+      (away from a handle). Heights are the object's own: from its lowest observed point to its top.
     """
     pts = np.asarray(points, float)
     middle, minor, major, extents = principal_axes(pts)
@@ -162,12 +162,14 @@ def analytic_grasps(points: np.ndarray, hand: HandConfig = HAND, margin: float =
     top = float(mid[:, 2].max())
     out = [Candidate("top", np.array([centre[0], centre[1], top]), frame_with_opening(np.array([0.0, 0.0, -1.0]), across),
                      opening, width)]
-    height = float(pts[:, 2].max())
+    # the object's own observed height (its top over its lowest observed point): on the table the
+    # same as its top's height, but a flat object lying on top of a pile is not a standing one
+    low, height = float(pts[:, 2].min()), float(pts[:, 2].max() - pts[:, 2].min())
     if height >= max(SIDE_MIN_HEIGHT, extents[1]) and extents[1] <= SIDE_MAX_LENGTH:
         reach = (pts[:, :2] - centre[:2]) @ along[:2]
         toward = 1.0 if reach.max() <= -reach.min() else -1.0  # the nearer side
         approach = -toward * along
-        z = max(height / 2, FINGER_HALF[0] + (hand.table_clearance or 0.0) + 0.002)
+        z = max(low + height / 2, FINGER_HALF[0] + (hand.table_clearance or 0.0) + 0.002)
         point = np.array([centre[0], centre[1], z]) - approach * float(np.max(reach * toward))
         out.append(Candidate("side", point, frame_with_opening(approach, across), opening, width))
     return out
@@ -196,6 +198,18 @@ def points_in_hand(points: np.ndarray, boxes: list[tuple], margin: float = 0.005
     return int(inside.sum())
 
 
+ELONGATED = 2.5  # a top variant whose width across the pads exceeds this many times the narrowest is dropped (pads at a pen's ends)
+MIN_BETWEEN = 3  # observed points of the object a candidate's closing pads must have between them
+
+
+def points_between_pads(own: np.ndarray, c: "Candidate", cfg: GraspConfig = GRASPS[2]) -> int:
+    """How many of the object's observed points lie between the pads where they close (at
+    :func:`~clutterbench.datagen.gripper.grasp_pads`, after the table clearance): none means the
+    fingers would close on nothing, e.g. a tilted grasp of a pen lifted clear of the table."""
+    pads, _ = grasp_pads(c.point, c.rotation, c.opening, cfg)
+    return points_in_hand(own, [(pads, c.rotation, np.array([FINGER_HALF[0], c.opening / 2, FINGER_HALF[2]]))], margin=0.0)
+
+
 YAWS = (30.0, -30.0, 60.0, -60.0)  # deg: the top grasp's opening axis turned, for a clear way between neighbours
 TILT = 20.0  # deg: the top grasp tilted away from each horizontal axis
 
@@ -208,12 +222,14 @@ def _variants(own: np.ndarray, hand: HandConfig, margin: float) -> list[Candidat
     middle, minor, major, extents = principal_axes(own)
     down = np.array([0.0, 0.0, -1.0])
 
+    top = next((c for c in cands if c.kind == "top"), None)
+    narrowest = top.width if top is not None else float(extents[0])
+
     def add(kind: str, point: np.ndarray, rot: np.ndarray) -> None:
         width = float(np.ptp(own @ rot[:, 1]))
-        if width + margin <= hand.max_opening:
+        if width + margin <= hand.max_opening and width <= ELONGATED * max(narrowest, 0.02):
             cands.append(Candidate(kind, point, rot, float(width + margin), width))
 
-    top = next((c for c in cands if c.kind == "top"), None)
     centre = top.point if top is not None else np.array([middle[0], middle[1], float(own[:, 2].max())])
     base = top.rotation[:, 1] if top is not None else minor
     other = major if abs(base @ major) < abs(base @ minor) else minor
@@ -243,19 +259,22 @@ def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cf
 
     The candidates (:func:`_variants`) that are clear come first, in preference order; when none is
     clear, the one that would hit the fewest points alone (the record of a grasp the pile leaves no
-    room for). Each opening is the object's observed extent across the pads + ``margin``; an object
+    room for). A candidate whose pads would close with fewer than :data:`MIN_BETWEEN` of the
+    object's observed points between them is dropped, and so is a turned or crossed top grasp more
+    than :data:`ELONGATED` times as wide across the pads as the narrowest (a pen held by its ends). Each opening is the object's observed extent across the pads + ``margin``; an object
     wider than the hand across every candidate's axis gets none.
     """
     pts = np.asarray(points, float)
     own, others = pts[labels == obj], pts[labels != obj]
     if len(own) < 3:
         return []
-    scored = [(c, points_in_hand(others, hand_boxes(c.point, c.rotation, c.opening, cfg))) for c in _variants(own, cfg.hand, margin)]
+    scored = [(c, points_in_hand(others, hand_boxes(c.point, c.rotation, c.opening, cfg))) for c in _variants(own, cfg.hand, margin)
+              if points_between_pads(own, c, cfg) >= MIN_BETWEEN]
     clear = [x for x in scored if x[1] == 0]
     if clear:
         return clear[:count]
     return sorted(scored, key=lambda x: x[1])[:1]
 
 
-__all__ = ["Candidate", "analytic_grasps", "frame_with_opening", "grasp_frame", "hand_boxes", "pile_grasps", "points_in_hand",
+__all__ = ["Candidate", "analytic_grasps", "frame_with_opening", "grasp_frame", "hand_boxes", "pile_grasps", "points_between_pads", "points_in_hand",
            "pre_opening", "principal_axes", "sample_grasps"]

@@ -117,6 +117,30 @@ def test_pile_candidates_check_the_hand_against_the_observed_cloud():
     assert hits > 0
 
 
+def test_pile_candidates_hold_the_object_between_the_pads():
+    """A pen on the table: no candidate closes on nothing (the tilted ones lifted clear of the table
+    by the hand's clearance) or holds the pen by its ends (across its length); a book lying flat on
+    a box is not taken for a standing object, so it gets no side grasp under it."""
+    from clutterbench.datagen.grasp_candidates import _variants, pile_grasps, points_between_pads
+    from clutterbench.datagen.gripper import GRASPS
+    from clutterbench.datagen.objects import ObjectSpec, build_geometry
+    from clutterbench.datagen.observe import observe
+
+    pen = ObjectSpec("pen", {"length": 0.14, "radius": 0.006})
+    obs = observe("raycast", [build_geometry(pen)], np.array([[0.0, 0.0, 0.006, 0.7071068, 0, 0.7071068, 0]]), num_points=4096, views=1)
+    own = obs.points[obs.labels == 0]
+    every = _variants(own, GRASPS[2].hand, 0.03)
+    assert any(points_between_pads(own, c) < 3 for c in every), "some tilted variant misses the pen"
+    kept = [c for c, _ in pile_grasps(obs.points, obs.labels, 0, 8)]
+    assert kept and all(points_between_pads(own, c) >= 3 for c in kept)
+    assert all(c.width < 0.05 for c in kept), [(c.kind, round(c.width, 3)) for c in kept]
+    assert not any(c.kind == "top-across" for c in every), "across the pen's length is not a grasp"
+    flat = [ObjectSpec("box", {"size": [0.10, 0.10, 0.08]}), ObjectSpec("box", {"size": [0.05, 0.05, 0.02]})]
+    poses = np.array([[0.0, 0.0, 0.04, 1, 0, 0, 0], [0.0, 0.0, 0.09, 1, 0, 0, 0]], float)
+    obs = observe("raycast", [build_geometry(o) for o in flat], poses, num_points=4096, views=4)
+    assert [c.kind for c in analytic_grasps(obs.points[obs.labels == 1], HANDS[2])] == ["top"]
+
+
 def test_hand_ablations_are_settings_of_the_run(tmp_path, capsys):
     cfg = testbed.TestbedConfig(hand="solver_iterations=0,table_clearance=none")
     assert cfg.grasp().hand == dataclasses.replace(HANDS[2], solver_iterations=0, table_clearance=None)
