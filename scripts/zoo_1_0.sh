@@ -12,4 +12,5 @@ run="--store $store --workers 2 --quiet"
 $cb datagen directions --from "$s-clutters@1.0.0" --first "$first" --version "$version" $run
 $cb datagen dynamics --from "$s-directions@$version" --version "$version" $run
 $cb datagen grasps --from "$s-clutters@1.0.0" --first "$first" --version "$version" $run
-for kind in directions dynamics grasps; do $cb data info "$s-$kind@$version" --store "$store" | head -2; done
+# (the whole info, not piped into head: under pipefail a closed pipe would fail the finished run)
+for kind in directions dynamics grasps; do $cb data info "$s-$kind@$version" --store "$store"; done
