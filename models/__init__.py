@@ -12,6 +12,6 @@ from .registry import *  # noqa: F401,F403  (the public API: create_model, list_
 # Every architecture module registers itself with @register_model when imported: the paper's LDP, its
 # object-level ablation (w/o PR), the all-pairs ablation (w/o RB), the RD-GNN and SafePicking baselines,
 # and the direction and affordance predictors.
-from . import affordance, allpairs, direction, ldp, ldp_object, rd_gnn, safepicking  # noqa: E402,F401  isort: skip
+from . import affordance, allpairs, direction, direction_corridor, ldp, ldp_object, rd_gnn, safepicking  # noqa: E402,F401  isort: skip
 
 __all__ = [n for n in registry.__all__ if n != "ModelEntry"]

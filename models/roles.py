@@ -18,7 +18,7 @@ Units: metres, world frame (z up), unit direction vectors. ``B`` batch, ``r`` pa
     ``loss(logits, target (B,n,n) float, n_objects) -> scalar``. Trained on ``clutters`` scenes
     with the ``graphs`` records' support matrices.
 
-``direction`` (``direction-cvae``)
+``direction`` (``direction-cvae``, ``direction-corridor``)
     ``propose(points (B,N,3), mask (B,N) bool, k) -> directions (B,k,3)`` unit vectors in the upper
     hemisphere; ``score(points, mask, directions (B,k,3)) -> scores (B,k)`` predicted direction
     scores in (0, 1] (the dataset's ``scores.npy``); ``forward(points, mask, k) -> (directions,

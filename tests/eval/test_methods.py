@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from clutterbench.datagen.observe import Observation
 from clutterbench.eval import methods as M
@@ -53,6 +54,21 @@ def test_every_paper_method_runs_an_episode_through_the_runner(zoo_models, stack
             assert rec["success"] and rec["relation_success"] == 1.0
         if name == "naive":
             assert not rec["success"] and rec["steps"] == 1
+
+
+def test_ours_takes_the_corridor_direction_predictor_in_the_direction_slot(zoo_models, stack):
+    """`--checkpoint direction-cvae=<a direction-corridor checkpoint>`: any direction-role model serves
+    the methods' direction predictor; its choices are grid directions."""
+    from clutterbench.common.directions import hemisphere_directions
+    from clutterbench.models import create_model
+
+    _, models = zoo_models
+    torch.manual_seed(0)
+    rec = run_episode(create_method("ours", {**models, "direction-cvae": create_model("direction-corridor")}), stack, target=0,
+                      cfg=EpisodeConfig(max_steps=2), seed=1, episode="stack", checks=ChecksConfig(relation_sources=2, direction_q=3))
+    grid = hemisphere_directions(17)
+    for s in rec["step_records"]:
+        assert np.abs(grid @ np.asarray(s["direction"]) - 1).min() < 1e-6, s["direction"]
 
 
 def test_allpairs_asks_every_pair_and_broadcasting_asks_fewer(zoo_models, stack):

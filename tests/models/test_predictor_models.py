@@ -204,6 +204,55 @@ def test_calibrate_up_margin_picks_the_most_successful_cut_and_ties_to_up():
     assert calibrate_up_margin(np.array([False]), np.array([True]), np.array([-1.0]))["up_margin"] == 0.0
 
 
+def test_direction_corridor_counts_what_lies_in_the_way():
+    """A box with a neighbour beside it along +x: the corridor along +x holds the neighbour's points,
+    the one along -x and the one up hold none; what leans from behind counts for -x."""
+    from clutterbench.models.direction_corridor import corridor_features
+
+    g = torch.Generator().manual_seed(0)
+    own = (torch.rand(200, 3, generator=g) - 0.5) * 0.04 + torch.tensor([0.0, 0.0, 0.02])
+    nb = (torch.rand(200, 3, generator=g) - 0.5) * 0.04 + torch.tensor([0.06, 0.0, 0.02])
+    points = torch.cat([own, nb]).unsqueeze(0)
+    mask = torch.arange(400).unsqueeze(0) < 200
+    d = torch.tensor([[[1.0, 0, 0], [-1.0, 0, 0], [0, 0, 1.0]]])
+    f = corridor_features(points, mask, d, (0.05, 0.1), (0.0, 0.01))
+    counts = torch.expm1(f[0, :, :5])  # 4 corridors, then behind
+    assert (counts[0, :4] > 0).all() and (counts[1, :4] == 0).all() and (counts[2, :4] == 0).all()
+    assert counts[1, 4] > 0 and counts[0, 4] == 0  # for -x the neighbour is behind
+    assert f.shape == (1, 3, 4 + 1 + 2 + 2 + 3)
+
+
+def test_direction_corridor_learns_to_avoid_the_neighbour_and_keeps_the_role_contract():
+    import dataclasses
+
+    torch.manual_seed(0)
+    model = create_model("direction-corridor", grid=9, hidden=(16,))
+    g = torch.Generator().manual_seed(1)
+    scenes = []
+    for k in range(16):  # a neighbour on a random side; the directions towards it score badly
+        side = 1.0 if k % 2 else -1.0
+        own = (torch.rand(100, 3, generator=g) - 0.5) * 0.04 + torch.tensor([0.0, 0.0, 0.02])
+        nb = (torch.rand(100, 3, generator=g) - 0.5) * 0.04 + torch.tensor([0.06 * side, 0.0, 0.02])
+        scenes.append(torch.cat([own, nb]))
+    points, mask = torch.stack(scenes), (torch.arange(200) < 100).expand(16, -1)
+    dirs = model.grid_directions(points).expand(16, -1, -1)
+    side = torch.tensor([1.0 if k % 2 else -1.0 for k in range(16)])
+    scores = torch.where(dirs[..., 0] * side[:, None] > 0.5, 0.1, 1.0)
+    opt = torch.optim.Adam(model.parameters(), 1e-2)
+    for _ in range(150):
+        loss, parts = model.loss({"points": points, "mask": mask, "directions": dirs, "scores": scores})
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    chosen = model.select(points, mask)
+    assert (chosen[:, 0] * side < 0.5).all(), "never towards the neighbour"
+    assert model.propose(points, mask, 12).shape == (16, 12, 3) and model.score(points, mask, dirs).shape == (16, 9)
+    model.config = dataclasses.replace(model.config, up_margin=1e6)
+    assert torch.equal(model.select(points, mask), torch.tensor([0.0, 0.0, 1.0]).expand(16, 3))
+    with pytest.raises(ValueError, match="grid must be 1 \\+ 2k"):
+        create_model("direction-corridor", grid=4)
+
+
 def test_direction_sampling_is_seed_deterministic_and_generator():
     model = create_model("direction-cvae", **DIR_TINY)
     points, _, mask = make_scene(2, 48)
