@@ -76,9 +76,13 @@ def load_clutters(data: str | os.PathLike | Dataset, split: str = "test", store:
 
 def load_episodes(data: str | os.PathLike | Dataset, split: str = "test", store: str | os.PathLike | None = None) -> list[dict]:
     """Retrieval episodes of a split from a directions dataset: each clutter record (from its parent
-    clutters dataset) with its ``graph`` record (target, support graph) attached."""
+    clutters dataset) with its ``graph`` record (target, support graph) attached; a dataset made with
+    ``--first N`` covers the first N clutters of each split."""
     ds = _open(data, store, "directions")
     clutters = load_clutters(ds.parent("clutters", store), split)
+    first = int((ds.manifest.get("generator") or {}).get("first") or 0)
+    if first:  # made with --first N: the first N clutters of each split
+        clutters = clutters[:first]
     graphs = {g["__key__"]: g for g in read_samples(ds.shards("graphs", split))}
     if set(graphs) != {c["__key__"] for c in clutters}:
         raise DatasetError(f"dataset {ds.ref} and its clutters parent disagree on the {split} clutters; regenerate {ds.ref}")

@@ -154,6 +154,10 @@ def test_first_n_clutters_of_a_parent(tiny, tmp_path, tiny_cfg):
     full = {s["__key__"].split("_")[0] for s in read_samples(tiny["dynamics"].shards("dynamics", "train"))}
     assert len(keys) == 1 and keys < full
     assert "first" not in tiny["directions"].manifest["generator"]
+    from clutterbench.datasets.loaders import load_clutters, load_episodes
+
+    eps = load_episodes(d, "train")  # the evaluator's episodes: the prefix the directions cover
+    assert [e["__key__"] for e in eps] == [load_clutters(clutters, "train")[0]["__key__"]] and "graph" in eps[0]
 
 
 def test_one_split_of_a_parent(tiny, tmp_path, tiny_cfg):
