@@ -648,7 +648,9 @@ def provenance() -> dict:
 def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: str | None = None,
                         overrides: dict[str, str] | None = None) -> dict[str, str]:
     """Which checkpoint each architecture uses: an explicit override (a folder or a zoo name), else
-    ``ARCH.<zoo_tag>`` (and nothing else) when a tag is given, else ``ARCH.<scenario>`` when the zoo
+    ``ARCH.<zoo_tag>`` (and nothing else) when a tag is given, else (for the methods' direction slot,
+    :data:`DIRECTION_SLOTS`) the scenario's direction predictor of any architecture with the largest
+    held-out gain over always-up on leaves (named on stderr), else ``ARCH.<scenario>`` when the zoo
     has it, else ``ARCH.demo``, else the zoo's first ``ARCH.*`` (e.g. ``affordance.food``); a
     fallback for a scenario is named in a warning on stderr."""
     from ..zoo.hub import load_index
@@ -659,6 +661,13 @@ def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: 
     for a in archs:
         if a in overrides:
             out[a] = str(overrides[a])
+            continue
+        best = _best_direction(index, scenario) if a in DIRECTION_SLOTS and scenario and not zoo_tag else None
+        if best is not None:
+            if best != f"{a}.{scenario}":
+                print(f"clutterbench eval: {a} uses {best}, the scenario's direction predictor with the largest held-out "
+                      f"gain over always-up on leaves ({index[best]['summary']['leaf_gain_over_up']:+.3f})", file=sys.stderr)
+            out[a] = best
             continue
         have = sorted(n for n in index if n.startswith(a + "."))
         names = [f"{a}.{zoo_tag}"] if zoo_tag else ([f"{a}.{scenario}"] if scenario else []) + [f"{a}.demo"] + have
@@ -671,6 +680,17 @@ def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: 
                   f"(trained on {index[found].get('data', 'unknown data')})", file=sys.stderr)
         out[a] = found
     return out
+
+
+DIRECTION_SLOTS = ("direction-cvae",)  # the methods' direction predictor: any direction-role checkpoint serves it
+
+
+def _best_direction(index: dict, scenario: str) -> str | None:
+    """Of the zoo's direction-role checkpoints trained for ``scenario`` (``ARCH.<scenario>``), the one
+    whose held-out leaves gain most over always-up (its index summary); None when none records it."""
+    rated = [(m["summary"]["leaf_gain_over_up"], n) for n, m in index.items()
+             if n.endswith(f".{scenario}") and m.get("role") == "direction" and "leaf_gain_over_up" in (m.get("summary") or {})]
+    return max(rated)[1] if rated else None
 
 
 def needed_archs(methods: list[str], execution: str = "kinematic", with_affordance: bool = True) -> list[str]:

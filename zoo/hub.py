@@ -164,8 +164,11 @@ def push(checkpoint: str | os.PathLike, name: str, dest: str, summary: dict | No
 
 
 def _summary(metrics: dict) -> dict:
-    """Headline held-out numbers for the index (test split; val if there is no test)."""
-    m = metrics.get("test") or metrics.get("val") or {}
+    """Headline held-out numbers for the index (test split; val if there is no test). A checkpoint
+    that carries a setting fitted on validation (a direction predictor's ``up_margin``) is summarised
+    as it behaves, at that setting (``test_calibrated``)."""
+    carried = (metrics.get("calibration") or {}).get("up_margin") is not None
+    m = (metrics.get("test_calibrated") if carried else None) or metrics.get("test") or metrics.get("val") or {}
     return {k: v for k, v in m.items() if isinstance(v, (int, float)) and k in (
         "accuracy", "f1", "direction_success", "up_direction_success", "score_l1", "safe_f1", "value_l1",
-        "target_direction_success", "samples")}
+        "target_direction_success", "samples", "leaf_direction_success", "leaf_up_direction_success", "leaf_gain_over_up")}

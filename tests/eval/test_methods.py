@@ -115,6 +115,18 @@ def test_a_scenario_without_its_own_checkpoint_says_which_one_it_uses(capsys):
     assert "the zoo has no ldp-particle.kitchen; ldp-particle uses ldp-particle.demo (trained on demo-dynamics@0.1.0)" in capsys.readouterr().err
 
 
+def test_the_direction_slot_takes_the_scenarios_best_direction_predictor(capsys):
+    """`ours` uses the scenario's direction-role checkpoint whose held-out leaves gain most over
+    always-up (desk: direction-corridor.desk), says so, and the run config names it; an explicit
+    checkpoint or a zoo tag still wins, and a scenario without a rated one keeps the old rule."""
+    assert resolve_checkpoints(["direction-cvae"], "desk") == {"direction-cvae": "direction-corridor.desk"}
+    assert "direction-cvae uses direction-corridor.desk" in capsys.readouterr().err
+    assert resolve_checkpoints(["direction-cvae"], "desk", zoo_tag="demo") == {"direction-cvae": "direction-cvae.demo"}
+    assert resolve_checkpoints(["direction-cvae"], "desk", overrides={"direction-cvae": "direction-cvae.desk"}) == {
+        "direction-cvae": "direction-cvae.desk"}
+    assert resolve_checkpoints(["direction-cvae"], "sundries") == {"direction-cvae": "direction-cvae.demo"}
+
+
 def test_gripper_execution_grasps_the_top_box_and_refuses_a_covered_one(stack):
     cfg = EpisodeConfig(execution="gripper")
     env = RetrievalEnv(stack, 0, cfg, seed=1)
