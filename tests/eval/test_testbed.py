@@ -154,3 +154,16 @@ def test_hand_ablations_are_settings_of_the_run(tmp_path, capsys):
     (tmp_path / "afile").write_text("")
     assert main(["testbed", "--objects", "1", "--categories", "pen", "--out", str(tmp_path / "afile"), "--quiet"]) == 2
     assert "is a file; expected a folder" in capsys.readouterr().err
+
+
+def test_grasp_report_counts_a_grasps_dataset_and_refuses_another_kind(tiny_store):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "scripts" / "grasp_report.py"
+    r = subprocess.run([sys.executable, str(script), "demo-grasps@0.1.0", "--store", str(tiny_store)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-1500:]
+    assert "| all |" in r.stdout and "| first clear of each object |" in r.stdout and "first clear, " in r.stdout
+    bad = subprocess.run([sys.executable, str(script), "demo-dynamics@0.1.0", "--store", str(tiny_store)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "is a dynamics dataset; expected a grasps dataset" in bad.stderr

@@ -1,0 +1,75 @@
+"""How the candidates of a grasps dataset fared: held and safe over all candidates, over those the
+cloud check called clear and the obstructed ones, over the first clear candidate of each object
+(what the analytic planner takes in episodes), by candidate kind and by object category.
+
+    .venv/bin/python scripts/grasp_report.py desk-grasps@1.1.0 [--store runs/store] [--split train,test]
+
+Counts with 95% Wilson intervals over candidates (which understate the spread over piles).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("data", help="a grasps dataset, NAME@VERSION or a directory")
+    p.add_argument("--store", help="dataset store (default: the configured one)")
+    p.add_argument("--split", default="train,test", help="comma-separated splits (default: train,test)")
+    a = p.parse_args(argv)
+    from clutterbench.common.stats import wilson
+    from clutterbench.datasets.reader import read_samples
+    from clutterbench.datasets.registry import DatasetError, open_dataset
+
+    try:
+        ds = open_dataset(a.data, store=a.store)
+        if ds.manifest.get("kind") != "grasps":
+            raise DatasetError(f"{a.data} is a {ds.manifest.get('kind')} dataset; expected a grasps dataset")
+        clutters = ds.parent("clutters", a.store)
+    except (DatasetError, ValueError, KeyError) as e:
+        print(f"grasp_report: error: {e}", file=sys.stderr)
+        return 2
+    splits = [s for s in a.split.split(",") if s]
+    rows, category = [], {}
+    for split in splits:
+        if split not in ds.manifest["splits"]:
+            print(f"grasp_report: error: split {split!r} is not in {a.data} (it has {', '.join(ds.manifest['splits'])})", file=sys.stderr)
+            return 2
+        rows += [(r["__key__"].split("_", 1)[0], r["json"]) for r in read_samples(ds.shards("grasps", split))]
+        for c in read_samples(clutters.shards("clutters", split)):
+            category[c["__key__"]] = [o["category"] for o in c["json"]["clutter"]["objects"]]
+
+    def line(name: str, js: list[dict]) -> str:
+        n, held, safe = len(js), sum(j["success"] for j in js), sum(j["safe"] for j in js)
+        if not n:
+            return f"| {name} | 0 | – | – |"
+        (hl, hh), (sl, sh) = wilson(held / n, n), wilson(safe / n, n)
+        return f"| {name} | {n} | {held} ({held / n:.2f} [{hl:.2f}, {hh:.2f}]) | {safe} ({safe / n:.2f} [{sl:.2f}, {sh:.2f}]) |"
+
+    clear = [j for _, j in rows if j.get("cloud_hits", 0) == 0]
+    by_object = collections.defaultdict(list)
+    for key, j in rows:
+        by_object[(key, j["object"])].append(j)
+    first = {k: min((j for j in v if j.get("cloud_hits", 0) == 0), key=lambda j: j["index"]) for k, v in by_object.items()
+             if any(j.get("cloud_hits", 0) == 0 for j in v)}
+    print(f"{a.data} ({', '.join(splits)}): {len(by_object)} objects with candidates, {len(first)} with a clear one\n")
+    print("| candidates | n | held | safe |\n|---|---|---|---|")
+    print(line("all", [j for _, j in rows]))
+    print(line("clear of the cloud", clear))
+    print(line("obstructed", [j for _, j in rows if j.get("cloud_hits", 0) > 0]))
+    print(line("first clear of each object", list(first.values())))
+    for kind in sorted({j.get("kind", "?") for j in clear}):
+        print(line(f"clear, kind {kind}", [j for j in clear if j.get("kind", "?") == kind]))
+    for cat in sorted({category[k][o] for k, o in first if k in category}):
+        print(line(f"first clear, {cat}", [j for (k, o), j in first.items() if category.get(k, [None] * (o + 1))[o] == cat]))
+    reasons = collections.Counter(j["reason"].split(" (")[0] for j in clear if not j["success"])
+    print("\nclear candidates that failed: " + ", ".join(f"{r} {n}" for r, n in reasons.most_common()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
