@@ -63,6 +63,25 @@ SCORE_FLOOR = 1e-6  # scores below count as equally bad in the log_l1 score loss
 
 
 # ----------------------------------------------------------------------- helpers shared with affordance.py
+# and direction_corridor.py
+
+
+def choose_direction(cands: Tensor, logits: Tensor, up_margin: float | None) -> Tensor:
+    """``(B, 3)``: the best-scored of ``cands (B, M, 3)`` (first on ties); with ``up_margin`` set
+    (straight up is then the last candidate), up unless the best logit beats up's by the margin."""
+    rows = torch.arange(cands.shape[0], device=cands.device)
+    best = logits.argmax(dim=1)
+    if up_margin is not None:
+        up = cands.shape[1] - 1
+        best = torch.where(logits[rows, best] - logits[:, up] >= up_margin, best, torch.full_like(best, up))
+    return cands[rows, best]
+
+
+def listwise_loss(logits: Tensor, scores: Tensor) -> Tensor:
+    """Cross-entropy between the softmax of each item's ``logits (B, q)`` and its ``scores (B, q)``
+    normalised to sum to 1: which directions of an object are best, not how bad the poor ones are."""
+    target = scores.clamp_min(0.0) / scores.clamp_min(0.0).sum(1, keepdim=True).clamp_min(1e-12)
+    return -(target * F.log_softmax(logits, dim=1)).sum(1).mean()
 
 
 def check_scene(points: Tensor, mask: Tensor, *, require_target: bool = True) -> tuple[Tensor, Tensor]:
@@ -449,13 +468,7 @@ class DirectionCVAE(nn.Module):
             ``(B, 3)`` unit direction with the highest predicted score (first one on ties); with
             ``up_margin`` set, straight up unless the best logit beats up's by ``up_margin``.
         """
-        cands, logits = self.candidate_logits(points, mask, k, extra, generator)
-        rows = torch.arange(cands.shape[0], device=cands.device)
-        best = logits.argmax(dim=1)
-        if self.config.up_margin is not None:
-            up = cands.shape[1] - 1
-            best = torch.where(logits[rows, best] - logits[:, up] >= self.config.up_margin, best, torch.full_like(best, up))
-        return cands[rows, best]
+        return choose_direction(*self.candidate_logits(points, mask, k, extra, generator), self.config.up_margin)
 
     def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
         """Training loss on a batch of ``directions`` records joined with their scene.
@@ -503,8 +516,7 @@ class DirectionCVAE(nn.Module):
         if cfg.score_loss == "log_l1":
             score_term = (F.logsigmoid(logits) - torch.log(scores.clamp_min(SCORE_FLOOR))).abs().mean()
         elif cfg.score_loss == "listwise":
-            target = scores.clamp_min(0.0) / scores.clamp_min(0.0).sum(1, keepdim=True).clamp_min(1e-12)
-            score_term = -(target * F.log_softmax(logits, dim=1)).sum(1).mean()
+            score_term = listwise_loss(logits, scores)
         else:
             score_term = score_l1
         total = cfg.recon_weight * recon + cfg.kl_weight * kl + cfg.score_weight * score_term

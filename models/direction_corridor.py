@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .direction import check_scene, masked_centroid
+from .direction import check_scene, choose_direction, listwise_loss, masked_centroid
 from .layers import coerce_fields, mlp
 from .registry import register_model
 
@@ -173,13 +173,7 @@ class DirectionCorridor(nn.Module):
     def select(self, points: Tensor, mask: Tensor, k: int = 0, extra: Tensor | None = None,
                generator: torch.Generator | None = None) -> Tensor:
         """The best-scored grid direction ``(B, 3)`` (first on ties; with ``up_margin``, up unless beaten by it)."""
-        cands, logits = self.candidate_logits(points, mask, k, extra)
-        rows = torch.arange(cands.shape[0], device=cands.device)
-        best = logits.argmax(dim=1)
-        if self.config.up_margin is not None:
-            up = cands.shape[1] - 1
-            best = torch.where(logits[rows, best] - logits[:, up] >= self.config.up_margin, best, torch.full_like(best, up))
-        return cands[rows, best]
+        return choose_direction(*self.candidate_logits(points, mask, k, extra), self.config.up_margin)
 
     def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
         """Listwise (or log-L1) score loss on a batch of ``directions`` records: ``points (B, N, 3)``,
@@ -191,8 +185,7 @@ class DirectionCorridor(nn.Module):
         scores = batch["scores"].to(points.dtype)
         logits = self.score_logits(points, mask, batch["directions"])
         if self.config.score_loss == "listwise":
-            target = scores.clamp_min(0.0) / scores.clamp_min(0.0).sum(1, keepdim=True).clamp_min(1e-12)
-            term = -(target * F.log_softmax(logits, dim=1)).sum(1).mean()
+            term = listwise_loss(logits, scores)
         else:
             term = (F.logsigmoid(logits) - torch.log(scores.clamp_min(1e-6))).abs().mean()
         score_l1 = (torch.sigmoid(logits) - scores).abs().mean()
