@@ -45,14 +45,16 @@ def _markers(store):
 
 def _kill_and_resume(store, t, kills, rng, max_delay):
     """Each run is killed either after a random delay or right after a random number (1-3) of
-    further work units finished (so kills land inside stages, not only in start-up)."""
+    further work units finished (so kills land inside stages, not only in start-up); the first run
+    always the second way, and it waits for its units however slowly a loaded machine starts the
+    generator (a fixed delay can end inside the imports of every run)."""
     interrupted = mid_stage = 0
-    for _ in range(kills):
+    for k in range(kills):
         proc = subprocess.Popen(_cli_args(store, t), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        if rng.random() < 0.5:
+        if k > 0 and rng.random() < 0.5:
             time.sleep(float(rng.uniform(0.3, max_delay)))
         else:
-            goal, deadline = _markers(store) + int(rng.integers(1, 4)), time.time() + 4 * max_delay
+            goal, deadline = _markers(store) + int(rng.integers(1, 4)), time.time() + 300.0
             while proc.poll() is None and _markers(store) < goal and time.time() < deadline:
                 time.sleep(0.005)
         if proc.poll() is None:
