@@ -124,7 +124,7 @@ def test_the_direction_slot_takes_the_scenarios_best_direction_predictor(capsys)
     assert resolve_checkpoints(["direction-cvae"], "desk", zoo_tag="demo") == {"direction-cvae": "direction-cvae.demo"}
     assert resolve_checkpoints(["direction-cvae"], "desk", overrides={"direction-cvae": "direction-cvae.desk"}) == {
         "direction-cvae": "direction-cvae.desk"}
-    assert resolve_checkpoints(["direction-cvae"], "sundries") == {"direction-cvae": "direction-cvae.demo"}
+    assert resolve_checkpoints(["direction-cvae"], "kitchen") == {"direction-cvae": "direction-cvae.demo"}
 
 
 def test_gripper_execution_grasps_the_top_box_and_refuses_a_covered_one(stack):
