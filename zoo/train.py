@@ -342,16 +342,15 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
         rel = task.relation_probabilities(best_model, test_set)
         if rel is None:
             metrics["test"] = task.evaluate(best_model, test_set)
-            if fitted is not None:
-                best_model = task.calibrated(best_model, fitted)
-                metrics["test_calibrated"] = task.evaluate(best_model, test_set)
         else:
             groups = task.relation_groups(test_set)
             metrics["test"] = relation_metrics(*rel, groups)
             if "calibration" in metrics:
                 metrics["test_calibrated"] = relation_metrics(*rel, groups, metrics["calibration"]["relation_threshold"])
-    if fitted is not None:
+    if fitted is not None:  # the checkpoint carries the fitted setting; `test_calibrated` scores the split at it
         best_model = task.calibrated(best_model, fitted)
+        if has_test:
+            metrics["test_calibrated"] = task.evaluate(best_model, test_set)
     training = {**{k: v for k, v in run.items() if k not in ("arch", "model")}}
     save_checkpoint(best_model, out, training, metrics)
     _barrier(world)
