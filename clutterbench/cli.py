@@ -279,7 +279,8 @@ def cmd_train(a) -> int:
     return 0
 
 
-_SUMMARY_KEYS = ("accuracy", "f1", "direction_success", "score_l1", "safe_f1", "value_l1", "target_direction_success")
+_SUMMARY_KEYS = ("accuracy", "f1", "direction_success", "score_l1", "safe_f1", "pick_safe", "first_safe", "value_l1",
+                 "target_direction_success")
 
 
 def _metric_summary(split: dict) -> str:

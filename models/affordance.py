@@ -37,7 +37,8 @@ Supervision (:meth:`Affordance.loss`, one record = one executed grasp at ``point
   is set; ``recon = |R' - R|_F^2 / 8 = (1 - cos angle) / 2`` in [0, 1], with ``gripper_symmetric``
   the smaller of the distances to ``R`` and ``R`` turned 180 deg about the approach axis (the two
   fingers are interchangeable);
-* ``score``: BCE of the scorer with ``safe`` on all records.
+* ``score``: BCE of the scorer with ``safe`` on all records (the trainer weighs the safe ones by
+  negatives/positives, ``pos_weight``).
 
 No layer depends on ``train()``/``eval()``; sampling draws from torch's global RNG unless a
 ``generator`` is passed, so every method is deterministic given ``torch.manual_seed``.
@@ -360,13 +361,15 @@ class Affordance(nn.Module):
         best = self.grasp_logits(rotations, cond).argmax(dim=1)
         return point, rotations[rows, best]
 
-    def loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
+    def loss(self, batch: dict[str, Tensor], pos_weight: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """Training loss on a batch of ``grasps`` records joined with their scene.
 
         Args:
             batch: ``points (B, N, 3)``, ``mask (B, N)`` bool, ``point (B, 3)``, ``rotation (B, 3, 3)``,
                 ``success (B,)``, ``safe (B,)`` in {0, 1}, ``disturbance (B,)`` metres; optionally
                 ``group (B,)``, records that share scene and target (:meth:`point_features`).
+            pos_weight: the scorer's BCE weight of safe records (the trainer's class balance:
+                negatives/positives of ``safe``); None weighs them as the others.
 
         Returns:
             ``(total, {"m1", "m2", "recon", "kl", "score"})``: the weighted sum and its detached parts
@@ -415,7 +418,8 @@ class Affordance(nn.Module):
         kl = masked_mean(kl_standard_normal(mu, logvar).squeeze(1), positive)
 
         score_logit = self.grasp_logits(rotation.unsqueeze(1), cond).squeeze(1)
-        score = F.binary_cross_entropy_with_logits(score_logit, safe)
+        score = F.binary_cross_entropy_with_logits(
+            score_logit, safe, pos_weight=None if pos_weight is None else pos_weight.to(score_logit))
 
         total = (cfg.m1_weight * m1_loss + cfg.m2_weight * m2_loss + cfg.recon_weight * recon
                  + cfg.kl_weight * kl + cfg.score_weight * score)

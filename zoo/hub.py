@@ -171,4 +171,4 @@ def _summary(metrics: dict) -> dict:
     m = (metrics.get("test_calibrated") if carried else None) or metrics.get("test") or metrics.get("val") or {}
     return {k: v for k, v in m.items() if isinstance(v, (int, float)) and k in (
         "accuracy", "f1", "direction_success", "up_direction_success", "score_l1", "safe_f1", "value_l1",
-        "target_direction_success", "samples", "leaf_direction_success", "leaf_up_direction_success", "leaf_gain_over_up")}
+        "pick_safe", "first_safe", "pick_safe_gain", "target_direction_success", "samples", "leaf_direction_success", "leaf_up_direction_success", "leaf_gain_over_up")}

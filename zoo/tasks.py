@@ -422,7 +422,7 @@ class AffordanceTask(_SceneTask):
     """Object + scene -> grasp point scores and poses (``affordance``), from a grasps dataset."""
 
     role, kind = "affordance", "grasps"
-    primary = ("safe_f1", "max")
+    primary = ("pick_safe", "max")  # what a planner taking its best-scored candidate gets
 
     def load(self, ds: Dataset, split: str) -> dict:
         from ..datasets.reader import read_samples
@@ -437,6 +437,7 @@ class AffordanceTask(_SceneTask):
                 "success": np.array([r["json"]["success"] for r in rows], np.float32),
                 "safe": np.array([r["json"]["safe"] for r in rows], np.float32),
                 "disturbance": np.array([r["json"]["disturbance"] for r in rows], np.float32),
+                "index": np.array([r["json"]["index"] for r in rows], np.int64),
                 "scene_points": points, "scene_labels": labels}
 
     # A sample is one (clutter, object) with all its grasp records: the records of a step share their
@@ -462,9 +463,45 @@ class AffordanceTask(_SceneTask):
         out["group"] = torch.from_numpy(group[rows]).to(self.device)
         return out
 
+    def pos_weight(self, data: dict) -> torch.Tensor:
+        """negatives/positives of ``safe`` (8-33% of the candidates are): the scorer's BCE weight,
+        without which it learns to call every grasp unsafe."""
+        pos = float(data["safe"].sum())
+        return torch.tensor((len(data["safe"]) - pos) / max(pos, 1.0))
+
     def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
-        total, _ = model.loss(batch)
+        total, _ = model.loss(batch, pos_weight=pos_weight)
         return total
+
+    @staticmethod
+    def pick_metrics(prob: np.ndarray, data: dict) -> dict:
+        """What a planner that takes one candidate per object gets: the scorer's best-scored
+        candidate (``pick_*``) against the dataset's first candidate (``first_*``, the analytic
+        planner's choice: pile candidates come in its order, and where none is clear of the cloud the
+        least obstructed one is alone), held and safe per object, with 95% intervals over clutters
+        and the paired gain of the pick over the first in safe grasps."""
+        from ..common.stats import cluster_bootstrap
+
+        group, order = AffordanceTask._groups(data)
+        if not len(group):
+            return {}
+        starts = np.flatnonzero(np.r_[True, np.diff(group[order]) != 0])
+        pick, first = [], []
+        for rows in np.split(order, starts[1:]):
+            pick.append(rows[np.argmax(prob[rows])])  # ties: the earlier candidate
+            first.append(rows[np.argmin(data["index"][rows])])
+        pick, first = np.array(pick), np.array(first)
+        scene = data["scene"][first]
+        out = {"pick_objects": int(len(pick)), "pick_clutters": int(len(np.unique(scene)))}
+        for name, col in (("held", "success"), ("safe", "safe")):
+            for who, rows in (("pick", pick), ("first", first)):
+                v = data[col][rows].astype(float)
+                out[f"{who}_{name}"] = float(v.mean())
+                out[f"{who}_{name}_ci"] = cluster_bootstrap(v, scene).bounds()
+        gain = data["safe"][pick].astype(float) - data["safe"][first].astype(float)
+        out["pick_safe_gain"] = float(gain.mean())
+        out["pick_safe_gain_ci"] = cluster_bootstrap(gain, scene).bounds()
+        return out
 
     @torch.no_grad()
     def evaluate(self, model, data: dict) -> dict:
@@ -480,6 +517,7 @@ class AffordanceTask(_SceneTask):
             prob[np.concatenate(rows)] = np.concatenate(probs)
         m = classification_metrics(prob, data["safe"])
         out.update({f"safe_{k}": v for k, v in m.items() if k != "samples"}, samples=len(data["keys"]), objects=self.size(data))
+        out.update(self.pick_metrics(prob, data))
         return out
 
 

@@ -95,3 +95,35 @@ def test_affordance_task_samples_are_objects_with_all_their_grasps(tiny):
     torch.manual_seed(0)
     m = task.evaluate(create_model("affordance"), data)
     assert m["samples"] == len(pairs) and m["objects"] == len(first)
+
+
+def test_affordance_balances_safe_and_reports_the_pick_against_the_first_candidate(tiny):
+    """The trainer's class balance reaches the scorer (pos_weight = negatives/positives of safe; the
+    other terms unweighted), and evaluate reports what one pick per object gets: a scorer that puts
+    the safe candidates on top picks a safe grasp wherever an object has one, and its paired gain
+    over the first (the analytic planner's) candidate is the difference of the two safe rates."""
+    task = task_for(create_model("affordance"))
+    data = task.load(tiny["grasps"], "train")
+    safe = data["safe"]
+    assert 0 < safe.sum() < len(safe)
+    w = task.pos_weight(data)
+    assert float(w) == pytest.approx((len(safe) - safe.sum()) / safe.sum())
+    model = create_model("affordance")
+    b = task.batch(data, np.arange(task.size(data)))
+    torch.manual_seed(0)
+    _, plain = model.loss(b)
+    torch.manual_seed(0)
+    _, weighted = model.loss(b, pos_weight=w)
+    assert weighted["score"] != plain["score"]
+    assert all(torch.equal(plain[k], weighted[k]) for k in ("m1", "m2", "recon", "kl"))
+
+    m = task.pick_metrics(safe + 0.0, data)  # an oracle scorer
+    group, order = task._groups(data)
+    has_safe = np.array([safe[group == g].any() for g in range(task.size(data))])
+    assert m["pick_objects"] == task.size(data) and m["pick_safe"] == pytest.approx(has_safe.mean())
+    firsts = [np.flatnonzero(group == g)[np.argmin(data["index"][group == g])] for g in range(task.size(data))]
+    assert m["first_safe"] == pytest.approx(safe[firsts].mean())
+    assert m["pick_safe_gain"] == pytest.approx(m["pick_safe"] - m["first_safe"])
+    worst = task.pick_metrics(1.0 - safe, data)  # ranks every unsafe candidate first
+    assert worst["pick_safe"] == pytest.approx(np.mean([safe[group == g].all() for g in range(task.size(data))]))
+    assert worst["first_safe"] == m["first_safe"]
