@@ -312,7 +312,9 @@ def cmd_eval(a) -> int:
             raise UsageError(f"--checkpoint {item!r} must look like ARCH=REF, e.g. ldp-particle=runs/zoo/ldp-particle.desk")
         arch, ref = item.split("=", 1)
         overrides[arch.strip()] = ref.strip()
-    cfg = options_from(a, EpisodeConfig, ["max_steps", "observation", "execution"])
+    from .datagen.gripper import GRASPS
+
+    cfg = options_from(a, EpisodeConfig, ["max_steps", "observation", "execution"], grasp=GRASPS[a.gripper])
     config = options_from(a, EvalConfig, episode=cfg, checks=options_from(a, ChecksConfig),
                           solver=options_from(a, SolverConfig), store=a.store, rerun=not a.no_rerun,
                           progress=not a.quiet, with_affordance=not a.no_affordance)
@@ -686,6 +688,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(e, EvalConfig, ["episodes", "track"])
     add_options(e, EpisodeConfig, ["max_steps", "execution"])
     e.add_argument("--no-affordance", action="store_true", help="gripper execution with the top-down heuristic grasp")
+    from .datagen.gripper import GRASPS, GRIPPER
+
+    e.add_argument("--gripper", type=int, choices=tuple(GRASPS), default=GRIPPER,
+                   help="gripper execution: the hand and grasp execution (datagen/gripper.py GRASPS; 3: the 20 cm "
+                        "stroke, 2: the 14 cm one) (default: %(default)s)")
     add_options(e, EpisodeConfig, ["observation"])
     add_options(e, ChecksConfig)
     add_options(e, SolverConfig, ["relation_threshold"])

@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from .gripper import (FINGER_HALF, FINGER_OFFSET, GRASPS, HAND, MAX_OPENING, PALM_HALF_DEPTH, PALM_HALF_THICKNESS, GraspConfig,
+from .gripper import (FINGER_HALF, FINGER_OFFSET, GRASPS, GRIPPER, HAND, MAX_OPENING, PALM_HALF_DEPTH, PALM_HALF_THICKNESS, GraspConfig,
                       HandConfig, grasp_pads)
 
 
@@ -175,7 +175,7 @@ def analytic_grasps(points: np.ndarray, hand: HandConfig = HAND, margin: float =
     return out
 
 
-def hand_boxes(point: np.ndarray, rot: np.ndarray, opening: float, cfg: GraspConfig = GRASPS[2]) -> list[tuple]:
+def hand_boxes(point: np.ndarray, rot: np.ndarray, opening: float, cfg: GraspConfig = GRASPS[GRIPPER]) -> list[tuple]:
     """The volume the hand sweeps from the pre-grasp pose to the grasp (as
     :func:`~clutterbench.datagen.gripper.approach_path` moves it): ``(centre, rotation, half sizes)``
     of the palm and of each open finger, each box stretched back along the approach over its travel."""
@@ -202,12 +202,31 @@ ELONGATED = 2.5  # a top variant whose width across the pads exceeds this many t
 MIN_BETWEEN = 3  # observed points of the object a candidate's closing pads must have between them
 
 
-def points_between_pads(own: np.ndarray, c: "Candidate", cfg: GraspConfig = GRASPS[2]) -> int:
+def points_between_pads(own: np.ndarray, c: "Candidate", cfg: GraspConfig = GRASPS[GRIPPER]) -> int:
     """How many of the object's observed points lie between the pads where they close (at
     :func:`~clutterbench.datagen.gripper.grasp_pads`, after the table clearance): none means the
     fingers would close on nothing, e.g. a tilted grasp of a pen lifted clear of the table."""
     pads, _ = grasp_pads(c.point, c.rotation, c.opening, cfg)
     return points_in_hand(own, [(pads, c.rotation, np.array([FINGER_HALF[0], c.opening / 2, FINGER_HALF[2]]))], margin=0.0)
+
+
+PINCH_CLEARANCE = 0.003  # m: the finger tips stop this far short of another object's point between the pads
+
+
+def fit_depth(c: "Candidate", others: np.ndarray, cfg: GraspConfig = GRASPS[GRIPPER]) -> "Candidate":
+    """The candidate moved back along its approach so that the closing pads end above the observed
+    points of other objects that lie between them (the tips :data:`PINCH_CLEARANCE` short of the
+    shallowest), or unchanged when none does. Without it the pads, 5 cm long and centred
+    ``cfg.depth`` beyond the grasp point, reach past a thin object's underside and pinch the rim of
+    what it lies on (a box on a wider box came up together with it)."""
+    pads, _ = grasp_pads(c.point, c.rotation, c.opening, cfg)
+    local = (np.asarray(others, float).reshape(-1, 3) - pads) @ c.rotation
+    between = ((np.abs(local[:, 0]) <= FINGER_HALF[0]) & (np.abs(local[:, 1]) <= c.opening / 2 + 2 * FINGER_HALF[1])
+               & (np.abs(local[:, 2]) <= FINGER_HALF[2]))
+    if not between.any():
+        return c
+    back = FINGER_HALF[2] + PINCH_CLEARANCE - float(local[between, 2].min())
+    return dataclasses.replace(c, point=c.point - c.rotation[:, 2] * back)
 
 
 YAWS = (30.0, -30.0, 60.0, -60.0)  # deg: the top grasp's opening axis turned, for a clear way between neighbours
@@ -251,7 +270,7 @@ def _variants(own: np.ndarray, hand: HandConfig, margin: float) -> list[Candidat
     return cands
 
 
-def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cfg: GraspConfig = GRASPS[2],
+def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cfg: GraspConfig = GRASPS[GRIPPER],
                 margin: float = 0.03) -> list[tuple[Candidate, int]]:
     """Up to ``count`` grasps of object ``obj`` in an observed pile, each with the number of observed
     points of the other objects that the hand's swept volume would hit (:func:`hand_boxes`; 0: clear
@@ -261,14 +280,18 @@ def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cf
     clear, the one that would hit the fewest points alone (the record of a grasp the pile leaves no
     room for). A candidate whose pads would close with fewer than :data:`MIN_BETWEEN` of the
     object's observed points between them is dropped, and so is a turned or crossed top grasp more
-    than :data:`ELONGATED` times as wide across the pads as the narrowest (a pen held by its ends). Each opening is the object's observed extent across the pads + ``margin``; an object
+    than :data:`ELONGATED` times as wide across the pads as the narrowest (a pen held by its ends).
+    With ``cfg.fit_depth`` the pads stop above other objects' points between them (:func:`fit_depth`). Each opening is the object's observed extent across the pads + ``margin``; an object
     wider than the hand across every candidate's axis gets none.
     """
     pts = np.asarray(points, float)
     own, others = pts[labels == obj], pts[labels != obj]
     if len(own) < 3:
         return []
-    scored = [(c, points_in_hand(others, hand_boxes(c.point, c.rotation, c.opening, cfg))) for c in _variants(own, cfg.hand, margin)
+    variants = _variants(own, cfg.hand, margin)
+    if cfg.fit_depth:
+        variants = [fit_depth(c, others, cfg) for c in variants]
+    scored = [(c, points_in_hand(others, hand_boxes(c.point, c.rotation, c.opening, cfg))) for c in variants
               if points_between_pads(own, c, cfg) >= MIN_BETWEEN]
     clear = [x for x in scored if x[1] == 0]
     if clear:
@@ -276,5 +299,5 @@ def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cf
     return sorted(scored, key=lambda x: x[1])[:1]
 
 
-__all__ = ["Candidate", "analytic_grasps", "frame_with_opening", "grasp_frame", "hand_boxes", "pile_grasps", "points_between_pads", "points_in_hand",
+__all__ = ["Candidate", "analytic_grasps", "fit_depth", "frame_with_opening", "grasp_frame", "hand_boxes", "pile_grasps", "points_between_pads", "points_in_hand",
            "pre_opening", "principal_axes", "sample_grasps"]

@@ -58,9 +58,13 @@ class HandConfig:
 #    thin ones (pens) out from under the pads;
 # 2: a 14 cm stroke (a Robotiq 2F-140's), soft finger drives pushing 2 cm past closed, 40 solver
 #    iterations for the hand (at SAPIEN's own, 7 of 48 book grasps slipped in the hand), finger tips
-#    kept 1.5 mm above the table (README.md, "Gripper": every testbed grasp of 13 categories held).
-HANDS = {1: HandConfig(0.09, 0.045, 2e3, 0.0, 0, None), 2: HandConfig(0.14, 0.085, 300.0, -0.02, 40, 0.0015)}
-HAND = HANDS[2]
+#    kept 1.5 mm above the table (README.md, "Gripper": every testbed grasp of 13 categories held);
+# 3: gripper 2's fingers on a 20 cm stroke (a wider palm), so that the flat wide objects of desk and
+#    kitchen piles (books, tablets, trays, plates, bowls: 13-20 cm across their narrow side) fit.
+HANDS = {1: HandConfig(0.09, 0.045, 2e3, 0.0, 0, None), 2: HandConfig(0.14, 0.085, 300.0, -0.02, 40, 0.0015),
+         3: HandConfig(0.20, 0.115, 300.0, -0.02, 40, 0.0015)}
+GRIPPER = 3  # the default hand and grasp execution (episodes, the grasps stage, the testbed)
+HAND = HANDS[GRIPPER]
 MAX_OPENING = HAND.max_opening
 
 
@@ -85,10 +89,17 @@ class GraspConfig:
     lift: float = 0.0
     lift_steps: int = 120
     slip_tolerance: float = 0.02
+    # the wrist held at the grasp pose this long before the fingers close: its drives lag the 60-step
+    # approach by about 8 mm, so without the dwell the pads of a thin slab (a 1 cm tablet) closed above it
+    dwell_steps: int = 60
+    # pile candidates: the pads stop above the other objects' observed points between them, which the
+    # closing fingers would pinch (grasp_candidates.fit_depth); False in grippers 1 and 2
+    fit_depth: bool = True
 
 
 # the grasp execution of each gripper version (GenConfig.gripper; datasets record theirs)
-GRASPS = {1: GraspConfig(depth=0.03, hand=HANDS[1], slip_tolerance=float("inf")), 2: GraspConfig()}
+GRASPS = {1: GraspConfig(depth=0.03, hand=HANDS[1], slip_tolerance=float("inf"), dwell_steps=0, fit_depth=False),
+          2: GraspConfig(hand=HANDS[2], dwell_steps=0, fit_depth=False), 3: GraspConfig()}
 
 
 class Gripper:
@@ -296,6 +307,7 @@ def execute_grasp(sim: Sim, obj: int, point: np.ndarray, rot: np.ndarray, direct
     for s in range(1, cfg.approach_steps + 1):
         g.set_wrist(start + (goal - start) * s / cfg.approach_steps, opening)
         step()
+    step(cfg.dwell_steps)
     g.close(cfg.grip_force)
     step(cfg.close_steps)
     held = g.opening()
@@ -361,6 +373,6 @@ def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, poin
     return GraspResult(out.success, out.lifted, out.opening, dt, dr, moved, out.reason)
 
 
-__all__ = ["GRASPS", "HAND", "HANDS", "GraspConfig", "GraspOutcome", "GraspResult", "Gripper", "HandConfig", "approach_path", "clear_of_table",
+__all__ = ["GRASPS", "GRIPPER", "HAND", "HANDS", "GraspConfig", "GraspOutcome", "GraspResult", "Gripper", "HandConfig", "approach_path", "clear_of_table",
            "grasp_pads",
            "execute_grasp", "grasp_rollout", "pregrasp_in_collision"]

@@ -153,9 +153,9 @@ class GenConfig:
                             f"taken away; datasets before this option held {PullConfig().hold}", check=nonnegative_int)
     pull_settle: int = option(GEN_PULL.settle, "physics steps the scene settles after the object is taken away, before "
                               f"the measurement; datasets before this option settled {PullConfig().settle}", check=positive_int)
-    gripper: int = option(2, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 2, a "
-                          "14 cm stroke whose grasps hold (README.md, \"Gripper\"); 1, the 9 cm hand of the 0.x grasps datasets",
-                          choices=(1, 2))
+    gripper: int = option(3, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 3, a "
+                          "20 cm stroke whose wrist settles before closing (README.md, \"Gripper\"); 2, the 14 cm hand of "
+                          "the 1.1.0 grasps datasets; 1, the 9 cm hand of the 0.x ones", choices=(1, 2, 3))
     episode_settle: int = 0  # certificates: settle steps of the certified episodes before their first step (EpisodeConfig.settle_steps)
 
     def __post_init__(self) -> None:

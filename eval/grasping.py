@@ -11,12 +11,11 @@ the methods' choices of object and direction, not between grippers.
 
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 
 from ..datagen.grasp_candidates import analytic_grasps, frame_with_opening, pile_grasps, pre_opening, principal_axes
-from ..datagen.gripper import GRASPS, HAND, HandConfig
+from ..datagen.gripper import GRASPS, GRIPPER, GraspConfig
 from ..datagen.observe import Observation
 
 
@@ -28,14 +27,14 @@ class TopGrasp:
 
     name = "top"
 
-    def __init__(self, hand: HandConfig = HAND):
-        self.hand = hand
+    def __init__(self, grasp: GraspConfig = GRASPS[GRIPPER]):
+        self.grasp, self.hand = grasp, grasp.hand
 
     def plan(self, obs: Observation, obj: int, seed: int) -> dict:
         pts = obs.object_points(obj).astype(np.float64)
         if len(pts) < 3:
             raise ValueError(f"object {obj} has {len(pts)} observed points; a grasp needs at least 3")
-        grasps = pile_grasps(obs.points, obs.labels, obj, 1, dataclasses.replace(GRASPS[2], hand=self.hand))
+        grasps = pile_grasps(obs.points, obs.labels, obj, 1, self.grasp)
         if not grasps or grasps[0][1] > 0:  # no room in the cloud: the planner's own first choice
             grasps = [(g, None) for g in analytic_grasps(pts, self.hand)]
         if grasps:
@@ -51,8 +50,8 @@ class TopGrasp:
 class AffordanceGrasp:
     name = "affordance"
 
-    def __init__(self, model, k: int = 32, hand: HandConfig = HAND):
-        self.model, self.k, self.hand = model, int(k), hand
+    def __init__(self, model, k: int = 32, grasp: GraspConfig = GRASPS[GRIPPER]):
+        self.model, self.k, self.hand = model, int(k), grasp.hand
 
     def plan(self, obs: Observation, obj: int, seed: int) -> dict:
         import torch

@@ -168,7 +168,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
     if cfg.execution == "gripper" and grasps is None:
         from .grasping import TopGrasp
 
-        grasps = TopGrasp()
+        grasps = TopGrasp(cfg.grasp)
     cache = checks if isinstance(checks, ProbeCache) else ProbeCache(checks)
     t0 = time.perf_counter()
     env = RetrievalEnv(spec, target, cfg, seed)
@@ -490,7 +490,7 @@ def _episode_job(job: EpisodeJob) -> list[tuple[dict, bytes | None]]:
     if cfg.execution == "gripper":
         from .grasping import AffordanceGrasp, TopGrasp
 
-        grasps = AffordanceGrasp(models["affordance"]) if "affordance" in models else TopGrasp()
+        grasps = AffordanceGrasp(models["affordance"], grasp=cfg.grasp) if "affordance" in models else TopGrasp(cfg.grasp)
     cache = ProbeCache(job.checks)
     out = []
     for m in job.methods:

@@ -30,7 +30,7 @@ from ..common.directions import hemisphere_directions
 from ..common.stats import wilson
 from ..datagen.clutter import ClutterSpec, random_quaternion, settle_spec
 from ..datagen.grasp_candidates import analytic_grasps
-from ..datagen.gripper import GRASPS, HandConfig, execute_grasp
+from ..datagen.gripper import GRASPS, GRIPPER, HandConfig, execute_grasp
 from ..datagen.objects import CATEGORIES, build_geometry, sample_spec
 from ..datagen.observe import observe
 from ..datagen.sim import PullConfig, Sim
@@ -69,7 +69,7 @@ class TestbedConfig:
     objects: int = option(8, "objects per category, each a fresh size and resting pose", check=positive_int)
     seed: int = option(0, "seed of the sizes and drop orientations", check=nonnegative_int)
     categories: str = option("", "comma-separated categories", check=_categories, default_text="all 16")
-    gripper: int = option(2, "the hand and grasp execution (datagen/gripper.py GRASPS)", choices=tuple(GRASPS))
+    gripper: int = option(GRIPPER, "the hand and grasp execution (datagen/gripper.py GRASPS)", choices=tuple(GRASPS))
     hand: str = option("", "an ablation: KEY=VALUE,... overrides of the gripper's hand (datagen/gripper.py HandConfig, "
                        "e.g. solver_iterations=0)", check=_hand, default_text="none")
     lift: float = 0.20  # m straight up after closing

@@ -16,9 +16,25 @@ def top_point(spec, k):
 
 
 def test_grasp_lifts_the_top_box_and_leaves_the_rest():
+    """The planner's candidate (gripper 3: the pads stop above the rim of the wider box below, which
+    the observation shows between them) lifts the top box alone; the same grasp with the pads at
+    their full depth pinches that rim and brings the middle box up too."""
+    import dataclasses
+
+    from clutterbench.datagen.grasp_candidates import pile_grasps
+    from clutterbench.datagen.gripper import GRASPS
+    from clutterbench.datagen.observe import observe
+
     spec = settled_spec(*stack_of_boxes())
-    r = grasp_rollout(spec.geometries(), spec.poses, 2, top_point(spec, 2), grasp_frame(DOWN, 0.0))
+    geoms = spec.geometries()
+    obs = observe("raycast", geoms, spec.poses, num_points=4096, seed=0)
+    (c, hits), = pile_grasps(obs.points, obs.labels, 2, 1, GRASPS[3])
+    assert hits == 0 and c.point[2] > top_point(spec, 2)[2]  # moved back from the top face
+    r = grasp_rollout(geoms, spec.poses, 2, c.point, c.rotation, opening=c.opening)
     assert r.success and r.lifted > 0.15 and not r.moved.any(), r.reason
+    (deep, _), = pile_grasps(obs.points, obs.labels, 2, 1, dataclasses.replace(GRASPS[3], fit_depth=False))
+    r = grasp_rollout(geoms, spec.poses, 2, deep.point, deep.rotation, opening=deep.opening)
+    assert r.moved[1], "the full-depth pads should pinch the middle box's rim"
 
 
 def test_grasping_a_covered_box_fails_and_disturbs_the_one_on_top():

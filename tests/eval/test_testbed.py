@@ -15,33 +15,57 @@ from clutterbench.datagen.gripper import HANDS
 from clutterbench.datagen.objects import CATEGORIES
 from clutterbench.eval import testbed
 
-OUT_OF_REACH = ("bowl", "plate", "tablet")  # wider than the hand's 14 cm in every pose the testbed drew
-REACHABLE = [c for c in CATEGORIES if c not in OUT_OF_REACH + ("tray",)]  # trays: 1 of 8 fits (objects 0-1 do not)
+# gripper 2 (14 cm stroke): wider than the hand in every pose the testbed drew; trays: 1 of 8 fits
+OUT_OF_REACH_2 = ("bowl", "plate", "tablet", "tray")
+# gripper 3 (20 cm stroke, the default): plates 0 and 2 of the first four are wider (23 cm across)
+OUT_OF_REACH_3 = {"plate": 0}
 
 
-def _held(category: str, objects: int) -> tuple[int, int]:
-    cfg = testbed.TestbedConfig(objects=objects, categories=category)
+def _held(category: str, objects: int, gripper: int = 3) -> tuple[int, int]:
+    cfg = testbed.TestbedConfig(objects=objects, categories=category, gripper=gripper)
     grasps = [g for i in range(objects) for g in testbed.run_unit(cfg, category, i)["grasps"]]
     return sum(g["held"] for g in grasps), len(grasps)
 
 
-@pytest.mark.parametrize("category", REACHABLE)
+@pytest.mark.parametrize("category", list(CATEGORIES))
 def test_every_grasp_of_the_first_two_objects_holds(category):
     held, tried = _held(category, 2)
     assert tried and held == tried, f"{category}: {tried - held} of {tried} grasps did not hold"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("category", REACHABLE + ["tray"])
+@pytest.mark.parametrize("category", list(CATEGORIES))
 def test_category_meets_the_bar_over_eight_objects(category):
     held, tried = _held(category, 8)
     assert tried and held / tried >= 0.95, f"{category}: {held} of {tried} held"
 
 
-@pytest.mark.parametrize("category", OUT_OF_REACH + ("tray",))
-def test_wider_than_the_hand_is_out_of_reach(category):
-    unit = testbed.run_unit(testbed.TestbedConfig(objects=1, categories=category), category, 0)
-    assert unit["grasps"] == [], f"a {category} got a grasp though it is wider than the opening"
+@pytest.mark.parametrize("gripper,category,index", [(2, c, 0) for c in OUT_OF_REACH_2] + [(3, c, i) for c, i in OUT_OF_REACH_3.items()])
+def test_wider_than_the_hand_is_out_of_reach(gripper, category, index):
+    unit = testbed.run_unit(testbed.TestbedConfig(objects=index + 1, categories=category, gripper=gripper), category, index)
+    assert unit["grasps"] == [], f"a {category} got a grasp from gripper {gripper} though it is wider than the opening"
+
+
+def test_the_wrist_settles_before_the_fingers_close_on_a_thin_slab():
+    """Gripper 3 holds the wrist at the grasp pose before closing (dwell_steps): its drives lag the
+    approach by about 8 mm, and without the dwell the pads closed above a 1 cm tablet and slid off
+    its top face (0 of 64 held at a 20 cm stroke before the dwell)."""
+    base = testbed.TestbedConfig(objects=1, categories="tablet")
+    unit = testbed.run_unit(base, "tablet", 0)
+    assert unit["grasps"] and all(g["held"] for g in unit["grasps"][:4])
+    cfg = dataclasses.replace(base.grasp(), dwell_steps=0)
+    from clutterbench.common.directions import hemisphere_directions
+    from clutterbench.datagen.gripper import execute_grasp
+    from clutterbench.datagen.observe import observe
+    from clutterbench.datagen.sim import Sim
+
+    spec = testbed.place_alone("tablet", 0, 0)
+    geom = spec.geometries()[0]
+    obs = observe("raycast", [geom], spec.poses, num_points=2048, seed=0, views=testbed.VIEWS)
+    cand = analytic_grasps(obs.object_points(0).astype(np.float64), cfg.hand)[0]
+    sim = Sim.from_poses([geom], spec.poses, physics=cfg.retrieve.physics)
+    r = execute_grasp(sim, 0, cand.point, cand.rotation, hemisphere_directions(17)[1], cfg, cand.opening)
+    assert not r.success and r.opening < cand.width - 0.01  # the fingers closed over the slab, narrower than it
 
 
 def test_planner_closes_across_the_narrow_axis_and_respects_the_stroke():
@@ -59,18 +83,18 @@ def test_planner_closes_across_the_narrow_axis_and_respects_the_stroke():
 
 def test_cli_writes_results_and_refuses_other_settings(tmp_path, capsys):
     out = tmp_path / "tb"
-    assert main(["testbed", "--objects", "1", "--categories", "block,tray", "--out", str(out), "--quiet"]) == 0
+    assert main(["testbed", "--objects", "1", "--categories", "block,plate", "--out", str(out), "--quiet"]) == 0
     text = capsys.readouterr().out
-    assert "| block | 1 | 0 | 16 | 16 |" in text and "out of reach for this hand: tray" in text
+    assert "| block | 1 | 0 | 16 | 16 |" in text and "out of reach for this hand: plate" in text
     res = json.loads((out / "results.json").read_text())
-    assert res["bar_met"] and [r["category"] for r in res["rows"]] == ["block", "tray"]
+    assert res["bar_met"] and [r["category"] for r in res["rows"]] == ["block", "plate"]
     assert (out / "results.csv").read_text().splitlines()[0].startswith("category,objects,out_of_reach,grasps,held,hold_rate")
     assert (out / "hold_rates.png").stat().st_size > 1000
     before = (out / "units" / "block-000.json").read_bytes()
     assert main(["testbed", "--objects", "1", "--categories", "block", "--out", str(out), "--quiet"]) == 0  # resumed
     assert (out / "units" / "block-000.json").read_bytes() == before
     assert main(["testbed", "--objects", "1", "--categories", "block", "--gripper", "1", "--out", str(out), "--quiet"]) == 2
-    assert "made with gripper 2, this run asks for 1" in capsys.readouterr().err
+    assert "made with gripper 3, this run asks for 1" in capsys.readouterr().err
 
 
 def test_gripper_1_grasps_regenerate_the_0x_bytes(tiny_store, tmp_path):
