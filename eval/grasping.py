@@ -2,8 +2,9 @@
 where to grasp it. Every method is executed with the same planner, so the comparison is between
 the methods' choices of object and direction, not between grippers.
 
-- :class:`AffordanceGrasp`: the manipulation affordance predictor (``affordance`` zoo model): the
-  target point with the highest M1 - max M2, then the best-scored of ``k`` cVAE grasp poses;
+- :class:`AffordanceGrasp`: the manipulation affordance predictor (``affordance`` zoo model): its
+  scorer ranks the pile candidates and takes the best (where there are none, the paper's rule: the
+  target point with the highest M1 - max M2, then the best-scored of ``k`` cVAE grasp poses);
 - :class:`TopGrasp`: the analytic planner (top-down at the middle of the object seen from above,
   closing across its narrower middle slice), turned or tilted where the observed neighbours leave
   no room, used when no affordance model is given.
@@ -17,6 +18,9 @@ import numpy as np
 from ..datagen.grasp_candidates import analytic_grasps, frame_with_opening, pile_grasps, pre_opening, principal_axes
 from ..datagen.gripper import GRASPS, GRIPPER, GraspConfig
 from ..datagen.observe import Observation
+
+
+RANK_CANDIDATES = 8  # pile candidates the affordance planner scores per grasp
 
 
 class TopGrasp:
@@ -48,10 +52,17 @@ class TopGrasp:
 
 
 class AffordanceGrasp:
+    """The affordance predictor as a planner. By default (``rank``) it scores the pile candidates the
+    grasps datasets are made of (:func:`~clutterbench.datagen.grasp_candidates.pile_grasps`, up to
+    :data:`RANK_CANDIDATES`, with room in the cloud first) with its scorer, P(safe success), and takes
+    the best: the choice its training measures (``pick_safe`` against the first candidate's
+    ``first_safe``). Where the pile offers no candidate, or with ``rank=False``, the paper's rule: the
+    target point of highest M1 - max M2, then the best-scored of ``k`` cVAE rotations."""
+
     name = "affordance"
 
-    def __init__(self, model, k: int = 32, grasp: GraspConfig = GRASPS[GRIPPER]):
-        self.model, self.k, self.hand = model, int(k), grasp.hand
+    def __init__(self, model, k: int = 32, grasp: GraspConfig = GRASPS[GRIPPER], rank: bool = True):
+        self.model, self.k, self.grasp, self.hand, self.rank = model, int(k), grasp, grasp.hand, bool(rank)
 
     def plan(self, obs: Observation, obj: int, seed: int) -> dict:
         import torch
@@ -63,6 +74,18 @@ class AffordanceGrasp:
             raise ValueError(f"object {obj} has {len(pts)} observed points; a grasp needs at least 3")
         points, labels = scene_tensors(obs)
         mask = labels == int(obj)
+        cands = pile_grasps(obs.points, obs.labels, obj, RANK_CANDIDATES, self.grasp) if self.rank else []
+        if cands:
+            k = len(cands)
+            with torch.no_grad():
+                p = self.model.score_grasps(points.expand(k, -1, -1), mask.expand(k, -1),
+                                            torch.tensor(np.stack([c.point for c, _ in cands]), dtype=torch.float32),
+                                            torch.tensor(np.stack([c.rotation for c, _ in cands]), dtype=torch.float32)[:, None],
+                                            torch.zeros(k, dtype=torch.long)).reshape(-1)
+            best = int(torch.argmax(p))
+            c = cands[best][0]
+            return {"point": c.point, "rotation": c.rotation, "opening": c.opening, "planner": self.name,
+                    "ranked": k, "score": float(p[best])}
         with torch.no_grad():
             point, rot = self.model.select(points, mask, self.k, generator=_torch_generator(seed, obj))
         point = point[0].double().numpy()

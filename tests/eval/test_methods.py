@@ -149,6 +149,31 @@ def test_gripper_execution_grasps_the_top_box_and_refuses_a_covered_one(stack):
         env.step(Action(1, M.UP.copy()))
 
 
+def test_affordance_planner_takes_its_best_scored_pile_candidate(zoo_models, stack):
+    """The affordance planner scores the pile candidates (what its grasps data holds) and takes the
+    best; with rank=False, or where the pile offers none, the paper's cVAE rule."""
+    from clutterbench.datagen.grasp_candidates import pile_grasps
+    from clutterbench.datagen.gripper import GRASPS
+    from clutterbench.eval.grasping import RANK_CANDIDATES, AffordanceGrasp
+
+    refs, _ = zoo_models
+    model = _load_model(refs["affordance"])
+    env = RetrievalEnv(stack, 0, EpisodeConfig(execution="gripper"), seed=1)
+    obs = env.observe()
+    cands = pile_grasps(obs.points, obs.labels, 2, RANK_CANDIDATES, GRASPS[3])
+    plan = AffordanceGrasp(model).plan(obs, 2, 0)
+    assert plan["ranked"] == len(cands) >= 1
+    points, labels = M.scene_tensors(obs)
+    mask = labels == 2
+    with torch.no_grad():
+        scores = [float(model.score_grasps(points, mask, torch.tensor(c.point[None], dtype=torch.float32),
+                                           torch.tensor(c.rotation[None, None], dtype=torch.float32))) for c, _ in cands]
+    best = cands[int(np.argmax(scores))][0]
+    assert np.array_equal(plan["point"], best.point) and plan["score"] == pytest.approx(max(scores), abs=1e-6)
+    paper, again = (AffordanceGrasp(model, rank=False).plan(obs, 2, 0) for _ in range(2))
+    assert "ranked" not in paper and all(np.array_equal(paper[k], again[k]) for k in ("point", "rotation"))
+
+
 def test_gripper_episode_with_affordance_grasps_is_recorded(zoo_models, tiny, tmp_path):
     refs, _ = zoo_models
     out = tmp_path / "grip"
