@@ -37,6 +37,12 @@ def test_sweep_writes_curves_and_reads_finished_runs_back(tiny_store, tmp_path):
     again = sweep(tiny_store, tmp_path / "curves")
     assert again.returncode == 0 and (ck / "model.safetensors").stat().st_mtime_ns == stamp  # read back, not retrained
     assert json.loads((tmp_path / "curves" / "curves.json").read_text())["runs"] == doc["runs"]
+    # several curves folders on one plot (README's comparison figures)
+    cmp = [sys.executable, str(ROOT / "scripts" / "compare_curves.py"), str(tmp_path / "curves")]
+    r = subprocess.run(cmp + ["--bar", "0.9", "--out", str(tmp_path / "both.png")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr and (tmp_path / "both.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    r = subprocess.run(cmp + [str(tmp_path / "none"), "--out", str(tmp_path / "x.png")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "none/curves.csv does not exist" in r.stderr and not (tmp_path / "x.png").exists()
 
 
 def test_direction_curves_show_leaves_always_up_and_the_up_margin(tiny_store, tmp_path):
