@@ -233,10 +233,13 @@ YAWS = (30.0, -30.0, 60.0, -60.0)  # deg: the top grasp's opening axis turned, f
 TILT = 20.0  # deg: the top grasp tilted away from each horizontal axis
 
 
-def _variants(own: np.ndarray, hand: HandConfig, margin: float) -> list[Candidate]:
+def _variants(own: np.ndarray, hand: HandConfig, margin: float, normal_first: bool = False) -> list[Candidate]:
     """The pile's candidates of one object, in preference order: the analytic planner's, the top
     grasp across the other axis, the top grasp with its opening turned (:data:`YAWS`) and tilted
-    (:data:`TILT`), and along the normal of a top face tilted more than 15 deg (a leaning book)."""
+    (:data:`TILT`), and along the normal of a top face tilted more than 15 deg (a leaning book) at
+    the centre of the top face's points; with ``normal_first`` the normal grasps come first, at the
+    centre of all the object's observed points: closing along the face's level line (both pads at
+    one height, ``normal-level``), then across the object's horizontal minor axis."""
     cands = analytic_grasps(own, hand, margin)
     middle, minor, major, extents = principal_axes(own)
     down = np.array([0.0, 0.0, -1.0])
@@ -266,7 +269,14 @@ def _variants(own: np.ndarray, hand: HandConfig, margin: float) -> list[Candidat
         _, _, vt = np.linalg.svd(upper - c0, full_matrices=False)
         normal = vt[2] if vt[2][2] > 0 else -vt[2]
         if np.degrees(np.arccos(np.clip(normal[2], -1, 1))) > 15.0:
-            add("normal", c0, frame_with_opening(-normal, minor))
+            if normal_first:  # first: closing along the face's level line, both pads at one height
+                n0 = len(cands)
+                level = np.cross(normal, [0.0, 0.0, 1.0])
+                add("normal-level", own.mean(0), frame_with_opening(-normal, level / np.linalg.norm(level)))
+                add("normal", own.mean(0), frame_with_opening(-normal, minor))
+                cands = cands[n0:] + cands[:n0]
+            else:
+                add("normal", c0, frame_with_opening(-normal, minor))
     return cands
 
 
@@ -288,7 +298,7 @@ def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cf
     own, others = pts[labels == obj], pts[labels != obj]
     if len(own) < 3:
         return []
-    variants = _variants(own, cfg.hand, margin)
+    variants = _variants(own, cfg.hand, margin, cfg.normal_first)
     if cfg.fit_depth:
         variants = [fit_depth(c, others, cfg) for c in variants]
     scored = [(c, points_in_hand(others, hand_boxes(c.point, c.rotation, c.opening, cfg))) for c in variants

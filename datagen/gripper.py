@@ -95,11 +95,15 @@ class GraspConfig:
     # pile candidates: the pads stop above the other objects' observed points between them, which the
     # closing fingers would pinch (grasp_candidates.fit_depth); False in grippers 1 and 2
     fit_depth: bool = True
+    # pile candidates of an object whose top face is tilted (a leaning tablet or book): the grasp along
+    # the face's normal comes first and is centred on the object's observed points, not on its upper
+    # edge (a top-down grasp meets a tilted slab's two edges centimetres apart in height); False in 1 and 2
+    normal_first: bool = True
 
 
 # the grasp execution of each gripper version (GenConfig.gripper; datasets record theirs)
-GRASPS = {1: GraspConfig(depth=0.03, hand=HANDS[1], slip_tolerance=float("inf"), dwell_steps=0, fit_depth=False),
-          2: GraspConfig(hand=HANDS[2], dwell_steps=0, fit_depth=False), 3: GraspConfig()}
+GRASPS = {1: GraspConfig(depth=0.03, hand=HANDS[1], slip_tolerance=float("inf"), dwell_steps=0, fit_depth=False, normal_first=False),
+          2: GraspConfig(hand=HANDS[2], dwell_steps=0, fit_depth=False, normal_first=False), 3: GraspConfig()}
 
 
 class Gripper:

@@ -70,3 +70,27 @@ def test_aligned_candidates_close_across_the_narrow_axis():
         if k % 2 == 0:
             opening = r[:, 1]
             assert abs(opening[1]) > 0.8, f"candidate {k} opens along {np.round(opening, 2)}, not across y"
+
+
+def test_a_leaning_slab_is_grasped_along_its_face_normal_with_both_pads_at_one_height():
+    """Gripper 3's pile candidates of a slab tilted 30 deg: first the grasp along the face's normal,
+    centred on the object's points and closing along the face's level line (both pads at one
+    height), where a top-down grasp would meet its two edges centimetres apart; without the rule
+    (grippers 1 and 2) the top-down grasp comes first."""
+    from clutterbench.datagen.grasp_candidates import pile_grasps
+    from clutterbench.datagen.gripper import GRASPS
+
+    rng = np.random.default_rng(0)
+    t = np.radians(30.0)
+    uv = rng.uniform([-0.11, -0.07], [0.11, 0.07], size=(600, 2))  # a 22 x 14 cm face, tilted about its short (y) side
+    own = np.stack([uv[:, 0] * np.cos(t), uv[:, 1], 0.07 + uv[:, 0] * np.sin(t)], axis=1)
+    labels = np.zeros(len(own), np.int32)
+    (c3, hits), *_ = pile_grasps(own, labels, 0, 4, GRASPS[3])
+    assert hits == 0 and c3.kind == "normal-level"
+    assert abs(c3.rotation[2, 1]) < 1e-6  # the opening axis is level
+    assert np.allclose(c3.rotation[:, 2], [np.sin(t), 0.0, -np.cos(t)], atol=0.05)  # along the face's inward normal
+    assert np.allclose(c3.point[:2], own.mean(0)[:2], atol=0.01) and c3.width < 0.16
+    import dataclasses
+
+    (old, _), *_ = pile_grasps(own, labels, 0, 4, dataclasses.replace(GRASPS[3], normal_first=False))
+    assert old.kind == "top"
