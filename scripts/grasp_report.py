@@ -1,6 +1,7 @@
 """How the candidates of a grasps dataset fared: held and safe over all candidates, over those the
 cloud check called clear and the obstructed ones, over the first clear candidate of each object
-(what the analytic planner takes in episodes), by candidate kind and by object category.
+(what the analytic planner takes in episodes), by candidate kind and by object category, and per
+object the first candidate against the best any ranking of its candidates could pick.
 
     .venv/bin/python scripts/grasp_report.py desk-grasps@1.1.0 [--store runs/store] [--split train,test]
 
@@ -57,6 +58,13 @@ def main(argv=None) -> int:
     first = {k: min((j for j in v if j.get("cloud_hits", 0) == 0), key=lambda j: j["index"]) for k, v in by_object.items()
              if any(j.get("cloud_hits", 0) == 0 for j in v)}
     print(f"{a.data} ({', '.join(splits)}): {len(by_object)} objects with candidates, {len(first)} with a clear one\n")
+    # what any ranking of an object's candidates can gain over taking its first (the analytic planner's)
+    lead = [min(v, key=lambda j: j["index"]) for v in by_object.values()]
+    n_obj = max(1, len(by_object))
+    print(f"per object: {sum(len(v) for v in by_object.values()) / n_obj:.1f} candidates; the first held "
+          f"{sum(j['success'] for j in lead) / n_obj:.2f} and was safe {sum(j['safe'] for j in lead) / n_obj:.2f}; some "
+          f"candidate held {sum(any(j['success'] for j in v) for v in by_object.values()) / n_obj:.2f} and was safe "
+          f"{sum(any(j['safe'] for j in v) for v in by_object.values()) / n_obj:.2f} (the most a ranking can reach)\n")
     print("| candidates | n | held | safe |\n|---|---|---|---|")
     print(line("all", [j for _, j in rows]))
     print(line("clear of the cloud", clear))
