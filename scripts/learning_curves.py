@@ -25,7 +25,7 @@ import json
 import sys
 from pathlib import Path
 
-METRIC = {"dynamics": "accuracy", "graph": "accuracy", "direction": "direction_success", "affordance": "pick_safe",
+METRIC = {"dynamics": "accuracy", "graph": "accuracy", "direction": "direction_success", "affordance": "safe_f1",
           "policy": "target_direction_success"}
 
 

@@ -422,7 +422,10 @@ class AffordanceTask(_SceneTask):
     """Object + scene -> grasp point scores and poses (``affordance``), from a grasps dataset."""
 
     role, kind = "affordance", "grasps"
-    primary = ("pick_safe", "max")  # what a planner taking its best-scored candidate gets
+    # safe_f1, not pick_safe: pick_safe differs from the first candidate's only on objects with more than
+    # one candidate (a third of desk's), so on a validation split of ~130 objects it is too coarse to
+    # pick an epoch (at lr 3e-4 it peaked at epoch 0, before the scorer had learnt anything)
+    primary = ("safe_f1", "max")
 
     def load(self, ds: Dataset, split: str) -> dict:
         from ..datasets.reader import read_samples
