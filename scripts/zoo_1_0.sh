@@ -11,6 +11,7 @@ cb=.venv/bin/clutterbench
 run="--store $store --workers 2 --quiet"
 $cb datagen directions --from "$s-clutters@1.0.0" --first "$first" --version "$version" $run
 $cb datagen dynamics --from "$s-directions@$version" --version "$version" $run
-$cb datagen grasps --from "$s-clutters@1.0.0" --first "$first" --version "$version" $run
+# the zoo 1.1.0 grasps are gripper 2's (desk-grasps@1.1.0); GRIPPER=3 for the hand that is the default now
+$cb datagen grasps --from "$s-clutters@1.0.0" --first "$first" --version "$version" --gripper "${GRIPPER:-2}" $run
 # (the whole info, not piped into head: under pipefail a closed pipe would fail the finished run)
 for kind in directions dynamics grasps; do $cb data info "$s-$kind@$version" --store "$store"; done
