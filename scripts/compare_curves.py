@@ -33,6 +33,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, type=Path, help="PNG to write")
     p.add_argument("--bar", type=float, help="draw this level as a dashed line (e.g. an issue's bar)")
     p.add_argument("--title", default="held-out metric against training clutters (95% CI)")
+    p.add_argument("--up", action="store_true", help="direction curves: also draw always-up on the same objects "
+                   "(the first folder's test_up column)")
     a = p.parse_args(argv)
     if a.out.suffix.lower() != ".png":
         print(f"compare_curves: error: --out {a.out} must end in .png", file=sys.stderr)
@@ -56,6 +58,13 @@ def main(argv=None) -> int:
         err = [[v - float(r["test_ci_lo"]) for v, r in zip(y, rows)], [float(r["test_ci_hi"]) - v for v, r in zip(y, rows)]]
         ax.errorbar(n, y, yerr=err, marker="o", capsize=3, label=arch if len(a.folders) == len({c[1] for c in curves}) else f"{arch} ({folder.name})")
         metric = rows[0]["metric"]
+    if a.up:
+        folder, arch, rows = curves[0]
+        rows = sorted((r for r in rows if r.get("test_up")), key=lambda r: int(r["clutters"]))
+        if not rows:
+            print(f"compare_curves: error: --up needs a test_up column; {folder / 'curves.csv'} has none", file=sys.stderr)
+            return 2
+        ax.plot([int(r["clutters"]) for r in rows], [float(r["test_up"]) for r in rows], ls=":", color="black", label="always up")
     if a.bar is not None:
         ax.axhline(a.bar, ls="--", color="grey", lw=1, label=f"bar {a.bar:g}")
     ax.set_xscale("log")

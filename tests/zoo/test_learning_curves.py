@@ -43,6 +43,8 @@ def test_sweep_writes_curves_and_reads_finished_runs_back(tiny_store, tmp_path):
     assert r.returncode == 0, r.stderr and (tmp_path / "both.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = subprocess.run(cmp + [str(tmp_path / "none"), "--out", str(tmp_path / "x.png")], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "none/curves.csv does not exist" in r.stderr and not (tmp_path / "x.png").exists()
+    r = subprocess.run(cmp + ["--up", "--out", str(tmp_path / "x.png")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "--up needs a test_up column" in r.stderr and not (tmp_path / "x.png").exists()
 
 
 def test_direction_curves_show_leaves_always_up_and_the_up_margin(tiny_store, tmp_path):
