@@ -3,7 +3,7 @@ cloud check called clear and the obstructed ones, over the first clear candidate
 (what the analytic planner takes in episodes), by candidate kind and by object category, and per
 object the first candidate against the best any ranking of its candidates could pick.
 
-    .venv/bin/python scripts/grasp_report.py desk-grasps@1.1.0 [--store runs/store] [--split train,test]
+    .venv/bin/python scripts/grasp_report.py desk-grasps@1.1.0 [--store runs/store] [--split train,test] [--first N]
 
 Counts with 95% Wilson intervals over candidates (which understate the spread over piles).
 """
@@ -21,6 +21,14 @@ def main(argv=None) -> int:
     p.add_argument("data", help="a grasps dataset, NAME@VERSION or a directory")
     p.add_argument("--store", help="dataset store (default: the configured one)")
     p.add_argument("--split", default="train,test", help="comma-separated splits (default: train,test)")
+
+    def positive(text: str) -> int:
+        if not text.isdigit() or int(text) < 1:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a positive integer")
+        return int(text)
+
+    p.add_argument("--first", type=positive, help="only the first N clutters of each split (to compare datasets "
+                   "made with different --first on the same piles)")
     a = p.parse_args(argv)
     from clutterbench.common.stats import wilson
     from clutterbench.datasets.reader import read_samples
@@ -40,9 +48,12 @@ def main(argv=None) -> int:
         if split not in ds.manifest["splits"]:
             print(f"grasp_report: error: split {split!r} is not in {a.data} (it has {', '.join(ds.manifest['splits'])})", file=sys.stderr)
             return 2
-        rows += [(r["__key__"].split("_", 1)[0], r["json"]) for r in read_samples(ds.shards("grasps", split))]
+        keys = []
         for c in read_samples(clutters.shards("clutters", split)):
             category[c["__key__"]] = [o["category"] for o in c["json"]["clutter"]["objects"]]
+            keys.append(c["__key__"])
+        kept = set(keys[:a.first] if a.first else keys)
+        rows += [(k, r["json"]) for r in read_samples(ds.shards("grasps", split)) if (k := r["__key__"].split("_", 1)[0]) in kept]
 
     def line(name: str, js: list[dict]) -> str:
         n, held, safe = len(js), sum(j["success"] for j in js), sum(j["safe"] for j in js)
