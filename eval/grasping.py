@@ -12,7 +12,6 @@ the methods' choices of object and direction, not between grippers.
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from ..datagen.grasp_candidates import analytic_grasps, frame_with_opening, pile_grasps, pre_opening, principal_axes
@@ -32,7 +31,7 @@ class TopGrasp:
     name = "top"
 
     def __init__(self, grasp: GraspConfig = GRASPS[GRIPPER]):
-        self.grasp, self.hand = grasp, grasp.hand
+        self.grasp = grasp
 
     def plan(self, obs: Observation, obj: int, seed: int) -> dict:
         pts = obs.object_points(obj).astype(np.float64)
@@ -40,14 +39,14 @@ class TopGrasp:
             raise ValueError(f"object {obj} has {len(pts)} observed points; a grasp needs at least 3")
         grasps = pile_grasps(obs.points, obs.labels, obj, 1, self.grasp)
         if not grasps or grasps[0][1] > 0:  # no room in the cloud: the planner's own first choice
-            grasps = [(g, None) for g in analytic_grasps(pts, self.hand)]
+            grasps = [(g, None) for g in analytic_grasps(pts, self.grasp.hand)]
         if grasps:
             g = grasps[0][0]
             return {"point": g.point, "rotation": g.rotation, "opening": g.opening, "planner": self.name}
         # wider than the hand across every axis: the widest top-down grasp, which will not close on it
         middle, minor, _, _ = principal_axes(pts)
         rot = frame_with_opening(np.array([0.0, 0.0, -1.0]), minor)
-        return {"point": np.array([middle[0], middle[1], pts[:, 2].max()]), "rotation": rot, "opening": self.hand.max_opening,
+        return {"point": np.array([middle[0], middle[1], pts[:, 2].max()]), "rotation": rot, "opening": self.grasp.hand.max_opening,
                 "planner": self.name}
 
 
@@ -62,7 +61,7 @@ class AffordanceGrasp:
     name = "affordance"
 
     def __init__(self, model, k: int = 32, grasp: GraspConfig = GRASPS[GRIPPER], rank: bool = True):
-        self.model, self.k, self.grasp, self.hand, self.rank = model, int(k), grasp, grasp.hand, bool(rank)
+        self.model, self.k, self.grasp, self.rank = model, int(k), grasp, bool(rank)
 
     def plan(self, obs: Observation, obj: int, seed: int) -> dict:
         import torch
@@ -94,5 +93,5 @@ class AffordanceGrasp:
         rot = u @ vt
         if np.linalg.det(rot) < 0:
             rot[:, 0] *= -1
-        return {"point": point, "rotation": rot, "opening": pre_opening(pts, rot, max_opening=self.hand.max_opening),
+        return {"point": point, "rotation": rot, "opening": pre_opening(pts, rot, max_opening=self.grasp.hand.max_opening),
                 "planner": self.name}

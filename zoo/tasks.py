@@ -73,6 +73,11 @@ def _loss_batches(task, model, data: dict, parts: dict, size: int = 32):
         yield idx, b
 
 
+def balance_weight(total: int, positives: float) -> torch.Tensor:
+    """The trainer's class balance for a BCE term: negatives/positives (``pos_weight``)."""
+    return torch.tensor((total - positives) / max(positives, 1.0))
+
+
 class TaskLoss(torch.nn.Module):
     """``forward(batch) -> loss`` around a model, so that DDP wraps the whole loss computation."""
 
@@ -173,9 +178,7 @@ class DynamicsTask(Task):
         return {"pts_i": d["pts_i"], "pts_j": d["pts_j"], "direction": d["direction"], "moved": d["moved"], "keys": d["keys"]}
 
     def pos_weight(self, data: dict) -> torch.Tensor:
-        y = data["moved"]
-        pos = float(y.sum())
-        return torch.tensor((len(y) - pos) / max(pos, 1.0))
+        return balance_weight(len(data["moved"]), float(data["moved"].sum()))
 
     def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
         logits = model(batch["pts_i"], batch["pts_j"], batch["direction"])
@@ -248,10 +251,8 @@ class GraphTask(_SceneTask):
                 "n_objects": np.array([e["json"]["n"] for e in eps], np.int64), "support": support}
 
     def pos_weight(self, data: dict) -> torch.Tensor:
-        n = data["n_objects"]
-        valid = sum(int(k) * (int(k) - 1) for k in n)
-        pos = float(data["support"].sum())
-        return torch.tensor((valid - pos) / max(pos, 1.0))
+        valid = sum(int(k) * (int(k) - 1) for k in data["n_objects"])
+        return balance_weight(valid, float(data["support"].sum()))
 
     def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
         logits = model(batch["points"], batch["labels"], batch["n_objects"])
@@ -469,8 +470,7 @@ class AffordanceTask(_SceneTask):
     def pos_weight(self, data: dict) -> torch.Tensor:
         """negatives/positives of ``safe`` (8-33% of the candidates are): the scorer's BCE weight,
         without which it learns to call every grasp unsafe."""
-        pos = float(data["safe"].sum())
-        return torch.tensor((len(data["safe"]) - pos) / max(pos, 1.0))
+        return balance_weight(len(data["safe"]), float(data["safe"].sum()))
 
     def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
         total, _ = model.loss(batch, pos_weight=pos_weight)
