@@ -13,9 +13,15 @@ under every setting, interleaved clutter by clutter so the machine's noise falls
   whatever disagrees here is the simulator's own sensitivity: no setting can agree with the default
   better than the default agrees with itself. Read each candidate's agreement against this row;
 - each ``--candidate``: KEY=VALUE pairs of PhysicsConfig fields (``contact_offset``,
-  ``solver_iterations``) and of the retrieval step's timing (``steps``: physics steps of the 20 cm
-  pull, so fewer is a faster pull; ``hold``, ``settle``: steps held still after the pull, and steps
-  settled after the object is taken away; PullConfig).
+  ``solver_iterations``, ``timestep`` in s or as ``1/120``) and of the retrieval step's timing
+  (``steps``: physics steps of the 20 cm pull, so fewer is a faster pull; ``hold``, ``settle``:
+  steps held still after the pull, and steps settled after the object is taken away; PullConfig).
+  Timing keys count steps of the candidate's time step; unset, they last as long as the default's.
+  ``cells=coarse`` cuts the shells' walls into fewer convex cells (datagen/objects.py CELLS) and
+  brings the pile to rest in that geometry first, as a clutters release in it would make it: its
+  objects shift (the run prints by how much), so its agreement mixes the new geometry with a
+  slightly different pile, and the ``moved share`` column (the share of moved labels, itself no
+  agreement) says whether the labels' statistics kept.
 
 Agreement with ``default`` (share of equal labels; 95% CI from a bootstrap over whole clutters):
 moved labels of every (pulled, direction, other) triple and of the adjacent pairs alone (the local
@@ -43,8 +49,9 @@ from clutterbench.common.configs import UnknownKey, key_values
 from clutterbench.common.directions import hemisphere_directions
 from clutterbench.common.stats import cluster_bootstrap
 from clutterbench.datagen.certify import CertifyConfig, certify
-from clutterbench.datagen.clutter import ClutterSpec
+from clutterbench.datagen.clutter import ClutterSpec, canonical_rest
 from clutterbench.datagen.episode import EpisodeConfig
+from clutterbench.datagen.objects import CELLS, build_geometry, with_cells
 from clutterbench.datagen.pipeline import GenConfig, generate_stage
 from clutterbench.datagen.probe import choose_target, probe, sweep
 from clutterbench.datagen.sim import PHYSX_DEFAULTS, TABLE_HALF, TIMESTEP, MovementThresholds, PhysicsConfig, PullConfig, Sim
@@ -62,30 +69,64 @@ FLOOR_SHIFT = 1e-6  # m: the floor setting's shift of every pose
 TIMING = ("steps", "hold", "settle")  # PullConfig fields a candidate may set
 
 
-def parse_candidate(text: str) -> PullConfig:
-    """``contact_offset=0.006,hold=30`` -> the retrieval step of that setting (one clear sentence when wrong)."""
-    kinds = {f.name: int for f in dataclasses.fields(PhysicsConfig)} | {k: int for k in TIMING} | {"contact_offset": float}
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """One compared setting: its retrieval step, the poses' shift (the floor) and the shells' cells."""
+
+    name: str
+    pull: PullConfig
+    shift: float = 0.0
+    cells: str = "fine"
+
+
+def _seconds(text: str) -> float:
+    """``0.004`` or ``1/240`` -> seconds."""
+    num, slash, den = text.partition("/")
+    return float(num) / float(den) if slash else float(text)
+
+
+def parse_candidate(text: str) -> Setting:
+    """``contact_offset=0.006,hold=30`` -> the setting (one clear sentence when wrong). Timing keys are
+    steps of the candidate's ``timestep``; unset, they last as long as the default's."""
+    kinds = {f.name: int for f in dataclasses.fields(PhysicsConfig)} | {k: int for k in TIMING} | \
+        {"contact_offset": float, "timestep": _seconds, "cells": str}
     try:
         kw = key_values(text, kinds)
     except UnknownKey as e:
         raise SystemExit(f"bench/labels.py: --candidate {text!r}: expected KEY=VALUE pairs with KEY one of {e.keys}")
     except ValueError as e:
         raise SystemExit(f"bench/labels.py: --candidate {text!r}: {e}")
-    timing = {k: kw.pop(k) for k in TIMING if k in kw}
-    cfg = PullConfig(physics=PhysicsConfig(**kw), **timing)
+    cells = kw.pop("cells", "fine")
+    if cells not in CELLS:
+        raise SystemExit(f"bench/labels.py: --candidate {text!r}: cells must be one of {', '.join(CELLS)}, got {cells!r}")
     try:
+        physics = PhysicsConfig(**{k: kw.pop(k) for k in list(kw) if k not in TIMING})
+        physics.validate()
+        timing = {k: kw.get(k, physics.steps(getattr(PullConfig(), k))) for k in TIMING}
+        cfg = PullConfig(physics=physics, **timing)
         cfg.validate()
     except ValueError as e:
         raise SystemExit(f"bench/labels.py: --candidate {text!r}: {e}")
     if cfg.measured_held:
         raise SystemExit(f"bench/labels.py: --candidate {text!r}: settle must be at least 1 step (0 is label rule 1)")
-    return cfg
+    return Setting(label(cfg, cells), cfg, cells=cells)
 
 
-def label(cfg: PullConfig) -> str:
-    ref = {**PHYSX_DEFAULTS.to_json(), **{k: getattr(PullConfig(), k) for k in TIMING}}
-    now = {**cfg.physics.to_json(), **{k: getattr(cfg, k) for k in TIMING}}
-    return ",".join(f"{k}={v}" for k, v in now.items() if v != ref[k]) or "default"
+def label(cfg: PullConfig, cells: str = "fine") -> str:
+    ref = {**dataclasses.asdict(PHYSX_DEFAULTS), **{k: getattr(PullConfig(), k) for k in TIMING}}
+    now = {**dataclasses.asdict(cfg.physics), **{k: getattr(cfg, k) for k in TIMING}}
+    text = [f"{k}={'1/%d' % round(1 / v) if k == 'timestep' else v}" for k, v in now.items() if v != ref[k]]
+    return ",".join(text + ([f"cells={cells}"] if cells != "fine" else [])) or "default"
+
+
+def pile_in(spec: ClutterSpec, cells: str) -> ClutterSpec:
+    """The pile with its shells cut into ``cells``: the same objects, brought to rest in the new
+    geometry as the clutters stage would (so a few objects shift)."""
+    if cells == "fine":
+        return spec
+    objects = [with_cells(o, cells) for o in spec.objects]
+    rest = canonical_rest([build_geometry(o) for o in objects], spec.poses, f"pile {spec.seed} in {cells} cells")
+    return dataclasses.replace(spec, objects=objects, poses=rest)
 
 
 def clutters_of(args) -> list[dict]:
@@ -204,7 +245,8 @@ def main() -> None:
     p.add_argument("--split", default="test", help="split of --data")
     p.add_argument("--directions", type=int, default=17, help="probe directions per object (1+2k)")
     p.add_argument("--candidate", action="append", default=[],
-                   help="a setting to compare: KEY=VALUE pairs of contact_offset, solver_iterations, hold, settle, "
+                   help="a setting to compare: KEY=VALUE pairs of contact_offset, solver_iterations, timestep, steps, hold, "
+                        "settle, cells, "
                         "e.g. contact_offset=0.006,hold=30 (repeatable)")
     p.add_argument("--certificates", action="store_true", help="also certify each clutter in each setting (slow)")
     p.add_argument("--overhead", type=int, default=4, help="rollouts timed against the bare SAPIEN loop (0: skip)")
@@ -215,28 +257,35 @@ def main() -> None:
         dirs = hemisphere_directions(args.directions)
     except ValueError as e:
         raise SystemExit(f"bench/labels.py: --directions {args.directions}: {e}")
-    candidates = [parse_candidate(c) for c in args.candidate]
-    settings = [("default", PullConfig(), 0.0), ("floor", PullConfig(), FLOOR_SHIFT)] + [(label(c), c, 0.0) for c in candidates]
+    settings = [Setting("default", PullConfig()), Setting("floor", PullConfig(), FLOOR_SHIFT)] + [parse_candidate(c) for c in args.candidate]
     th = MovementThresholds()
     clutters = clutters_of(args)
     warm = ClutterSpec.from_json(clutters[0]["json"]["clutter"])
-    for _, pull, _ in settings:  # untimed: the first rollouts of a process pay for imports and caches
-        probe(warm.geometries(), warm.poses, 0, dirs[0], pull=pull)
-    rows = {name: [] for name, _, _ in settings}
+    for st in settings:  # untimed: the first rollouts of a process pay for imports and caches
+        probe(warm.geometries(), warm.poses, 0, dirs[0], pull=st.pull)
+    rows = {st.name: [] for st in settings}
     speed = {}  # (scenario, setting) -> [rollouts, seconds]
     for c in clutters:
         meta, key = c["json"], c["__key__"]
         spec = ClutterSpec.from_json(meta["clutter"])
         scenario = c.get("scenario") or spec.scenario
-        geoms, n = spec.geometries(), meta["n"]
+        n = meta["n"]
         adj = c["adjacency.npy"].astype(bool)
         visible = np.zeros(n, bool)
         visible[meta["visible"]] = True
         off = ~np.eye(n, dtype=bool)
         base = base_graph = target = None
-        for name, pull, shift in settings:
-            poses = spec.poses.copy()
-            poses[:, 0] += shift
+        piles = {cells: pile_in(spec, cells) for cells in sorted({st.cells for st in settings})}
+        for cells, pile in piles.items():
+            if cells != "fine":
+                shift = np.linalg.norm(pile.poses[:, :3] - spec.poses[:, :3], axis=1) * 1000
+                print(f"  {scenario}/{key} in {cells} cells: {sum(len(g.parts) for g in pile.geometries())} convex parts "
+                      f"(fine: {sum(len(g.parts) for g in spec.geometries())}); at rest, objects shifted by a median "
+                      f"{np.median(shift):.1f} mm, at most {shift.max():.1f} mm", flush=True)
+        for st in settings:
+            name, pull, pile = st.name, st.pull, piles[st.cells]
+            geoms, poses = pile.geometries(), pile.poses.copy()
+            poses[:, 0] += st.shift
             t = time.perf_counter()
             sw = sweep(geoms, poses, dirs, th, pull)
             tally = speed.setdefault((scenario, name), [0, 0.0])
@@ -252,9 +301,10 @@ def main() -> None:
                    if (adj & off).any() else None,
                    "graph_entries": float((graph == base_graph)[off].mean()),
                    "graph_whole": float((graph == base_graph).all()),
-                   "best_direction": float((sw.best_direction == base.best_direction).mean())}
+                   "best_direction": float((sw.best_direction == base.best_direction).mean()),
+                   "moved_share": float(sw.moved[np.broadcast_to(off[:, None, :], sw.moved.shape)].mean())}
             if args.certificates:
-                cert = certify(spec, target, graph, sw.translation, sw.rotation, dirs,
+                cert = certify(pile, target, graph, sw.translation, sw.rotation, dirs,
                                EpisodeConfig(pull=pull), CertifyConfig(), seed=meta["seed"])
                 row["track"] = cert["track"] if cert["certified"] else "uncertified"
             rows[name].append(row)
@@ -263,7 +313,8 @@ def main() -> None:
                 rows[name][-1]["certificate"] = float(rows[name][-1]["track"] == rows["default"][-1]["track"])
         print(f"  {rows['default'][-1]['clutter']}: {n} objects, {n * len(dirs)} rollouts per setting", flush=True)
 
-    cols = ["moved_all", "moved_adjacent", "graph_entries", "graph_whole", "best_direction"] + (["certificate"] if args.certificates else [])
+    cols = ["moved_all", "moved_adjacent", "graph_entries", "graph_whole", "best_direction"] + (["certificate"] if args.certificates else []) \
+        + ["moved_share"]
     scen = sorted({r["scenario"] for r in rows["default"]})
     print(f"\nLabel agreement with the default physics ({len(clutters)} clutters, {args.directions} directions; "
           "95% CI over clutters)\n")
@@ -271,7 +322,7 @@ def main() -> None:
     print("|---" * (4 + len(cols)) + "|")
     for s in scen:
         base_rate = speed[(s, "default")][0] / speed[(s, "default")][1]
-        for name, _, _ in settings:
+        for name in rows:
             sub = [r for r in rows[name] if r["scenario"] == s]
             rate = speed[(s, name)][0] / speed[(s, name)][1]
             vals = [agreement(sub, k) if any(r.get(k) is not None for r in sub) else "–" for k in cols]

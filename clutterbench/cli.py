@@ -565,10 +565,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     def clutter_opts(x):
         add_options(x, GenConfig, ["scenario", "train_clutters", "test_clutters", "seed", "num_points", "views",
-                                   "depth_noise", "observation"])
+                                   "depth_noise", "observation", "cells"])
 
     def dir_opts(x):
-        add_options(x, GenConfig, ["directions", "contact_offset", "solver_iterations", "pull_hold", "pull_settle"])
+        add_options(x, GenConfig, ["directions", "contact_offset", "solver_iterations", "timestep", "pull_hold", "pull_settle"])
 
     def dyn_opts(x):
         add_options(x, GenConfig, ["particles", "dynamics_format"])

@@ -11,7 +11,7 @@ import dataclasses
 
 import numpy as np
 
-from .objects import CATEGORIES, ObjectGeometry, ObjectSpec, build_geometry, check_params, sample_spec
+from .objects import CATEGORIES, CELLS, ObjectGeometry, ObjectSpec, build_geometry, check_params, sample_spec, with_cells
 from .sim import TABLE_HALF, Sim, pose_change, vec_to_pose
 
 
@@ -223,15 +223,17 @@ def settle_spec(spec: ClutterSpec, what: str = "clutter spec") -> ClutterSpec:
     return dataclasses.replace(spec, poses=canonical_rest(spec.geometries(), spec.poses, what))
 
 
-def generate_clutter(scenario: str, seed: int, max_redrops: int = 3) -> ClutterSpec:
-    """Drop a pile for ``scenario`` from ``seed``; raises :class:`UnstableClutter` with its reason."""
+def generate_clutter(scenario: str, seed: int, max_redrops: int = 3, cells: str = "fine") -> ClutterSpec:
+    """Drop a pile for ``scenario`` from ``seed``; raises :class:`UnstableClutter` with its reason.
+    ``cells``: the shells' wall decomposition (:data:`CELLS`); the same seed draws the same objects
+    in either, their walls cut into other cells (and so a pile settled a little differently)."""
     sc = get_scenario(scenario)
     rng = np.random.default_rng(seed)
     n = int(rng.integers(sc.min_objects, sc.max_objects + 1))
     names = sorted(sc.categories)
     w = np.array([sc.categories[c] for c in names], dtype=float)
     cats = rng.choice(names, size=n, p=w / w.sum())
-    objects = [sample_spec(str(c), rng) for c in cats]
+    objects = [with_cells(sample_spec(str(c), rng), cells) for c in cats]
     geoms = [build_geometry(o) for o in objects]
 
     sim = Sim()

@@ -12,7 +12,7 @@ from .clutter import ClutterSpec
 from .gripper import GraspConfig, execute_grasp, pregrasp_in_collision
 from .observe import BACKENDS, Camera, Observation, adjacency, observe
 from .probe import ProbeResult, probe
-from .sim import FALLEN_Z, PullConfig, Sim, MovementThresholds
+from .sim import FALLEN_Z, TIMESTEP, PullConfig, Sim, MovementThresholds
 from .step import retrieve, settle_after
 
 EXECUTIONS = ("kinematic", "gripper")
@@ -65,6 +65,10 @@ class EpisodeConfig:
 
     def __post_init__(self) -> None:
         check_options(self)
+        if self.execution == "gripper" and self.pull.physics.timestep != TIMESTEP:
+            raise ValueError(f"gripper execution runs the hand's drive tuned at {TIMESTEP:.6g} s physics steps; these "
+                             f"episodes' step (their dataset's) uses {self.pull.physics.timestep:.6g} s: run gripper "
+                             f"episodes on a dataset made with --timestep {TIMESTEP:.6g}")
 
 
 @dataclasses.dataclass

@@ -128,14 +128,30 @@ def revolved_shell_parts(profile: np.ndarray, thickness: float, sectors: int) ->
     return cells
 
 
+# The wall decomposition of the concave shells: (angular sectors, profile bands). An object's params
+# may set ``sectors`` and ``bands`` (coarser cells: fewer PhysX shapes, so cheaper contacts; the hollow
+# stays); unset, these, which every dataset made before the option has (their bytes stay the same).
+SHELL_CELLS = {"bowl": (12, 3), "plate": (16, 2), "mug": (12, 1), "cup": (12, 1), "glass": (12, 1)}
+COARSE_CELLS = {"bowl": (8, 2), "plate": (10, 1), "mug": (8, 1), "cup": (8, 1), "glass": (8, 1)}
+CELLS = {"fine": SHELL_CELLS, "coarse": COARSE_CELLS}  # GenConfig.cells: the decomposition of new clutters
+MIN_SECTORS = 6
+
+
+def _cells(category: str, p: dict) -> dict:
+    """{"sectors": S, "bands": B} of one shell object: its params' where set, else its category's."""
+    sectors, bands = SHELL_CELLS[category]
+    return {"sectors": int(p.get("sectors", sectors)), "bands": int(p.get("bands", bands))}
+
+
 def _bowl(p: dict) -> list[np.ndarray]:
     """Bowl: flat disc base plus a curved revolved wall; origin at the base centre + half height."""
     R, h, t = float(p["radius"]), float(p["height"]), float(p["thickness"])
     rb = R * float(p["base_ratio"])
     # wall bulges outward: quarter-ellipse from (rb, t) to (R, h)
-    s = np.linspace(0.0, 1.0, 4)
+    cells = _cells("bowl", p)
+    s = np.linspace(0.0, 1.0, cells["bands"] + 1)
     prof = np.stack([rb + (R - rb) * np.sin(s * np.pi / 2), t + (h - t) * (1 - np.cos(s * np.pi / 2))], axis=1)
-    walls = revolved_shell_parts(prof, t, sectors=12)
+    walls = revolved_shell_parts(prof, t, sectors=cells["sectors"])
     a = np.arange(PRISM_SIDES) * (2 * np.pi / PRISM_SIDES)
     ring = np.stack([rb * np.cos(a), rb * np.sin(a)], axis=1)
     base = np.concatenate([np.c_[ring, np.zeros(PRISM_SIDES)], np.c_[ring, np.full(PRISM_SIDES, t)]])
@@ -175,23 +191,23 @@ def _shell(R: float, h: float, t: float, rb: float, bulge: float, bands: int, se
 
 def _plate(p: dict) -> list[np.ndarray]:
     R, h = float(p["radius"]), float(p["height"])
-    return _shell(R, h, float(p["thickness"]), R * float(p["base_ratio"]), bulge=0.3, bands=2, sectors=16)
+    return _shell(R, h, float(p["thickness"]), R * float(p["base_ratio"]), bulge=0.3, **_cells("plate", p))
 
 
 def _cup(p: dict) -> list[np.ndarray]:
     R, h = float(p["radius"]), float(p["height"])
-    return _shell(R, h, float(p["thickness"]), R * float(p["base_ratio"]), bulge=0.0, bands=1, sectors=12)
+    return _shell(R, h, float(p["thickness"]), R * float(p["base_ratio"]), bulge=0.0, **_cells("cup", p))
 
 
 def _glass(p: dict) -> list[np.ndarray]:
     R, h = float(p["radius"]), float(p["height"])
-    return _shell(R, h, float(p["thickness"]), R * float(p["base_ratio"]), bulge=0.0, bands=1, sectors=12, base_t=0.008)
+    return _shell(R, h, float(p["thickness"]), R * float(p["base_ratio"]), bulge=0.0, **_cells("glass", p), base_t=0.008)
 
 
 def _mug(p: dict) -> list[np.ndarray]:
     """Straight-walled cup plus a C-shaped handle of three boxes on +x."""
     R, h, t = float(p["radius"]), float(p["height"]), float(p["thickness"])
-    body = _shell(R, h, t, R, bulge=0.0, bands=1, sectors=12)
+    body = _shell(R, h, t, R, bulge=0.0, **_cells("mug", p))
     reach, w, bar = float(p["handle_reach"]), 0.012, 0.008  # handle reach beyond the wall (m), width, bar thickness
     zt, zb = h / 2 - 0.015, -h / 2 + 0.015
 
@@ -320,6 +336,8 @@ CATEGORIES: dict[str, Category] = {
 
 # Every category takes these physical overrides besides its shape (``mesh`` too); unset, the category's own.
 MATERIAL_PARAMS = {"density": "kg/m^3, > 0", "friction": ">= 0"}
+# The shells also take their wall decomposition (SHELL_CELLS): the least of each.
+CELL_PARAMS = {"sectors": MIN_SECTORS, "bands": 1}
 MESH_PARAMS = ("path", "size", "density", "friction", "sha256", "category")
 _UNIT_RATIOS = ("base_ratio", "shoulder", "squash")  # fractions in (0, 1]
 
@@ -352,9 +370,10 @@ def check_params(category: str, params: dict) -> None:
         raise ValueError(f"unknown object category {category!r}; expected one of {sorted(CATEGORIES)} or 'mesh'")
     else:
         shape = shape_params(category)
-        unknown = sorted(set(params) - set(shape) - set(MATERIAL_PARAMS))
+        optional = [*MATERIAL_PARAMS, *(CELL_PARAMS if category in SHELL_CELLS else ())]
+        unknown = sorted(set(params) - set(shape) - set(optional))
         if unknown:
-            raise ValueError(f"unknown parameter {unknown[0]!r}; a {category} takes {', '.join([*shape, *MATERIAL_PARAMS])}")
+            raise ValueError(f"unknown parameter {unknown[0]!r}; a {category} takes {', '.join([*shape, *optional])}")
         missing = [k for k in shape if k not in params]
         if missing:
             raise ValueError(f"missing parameter {missing[0]!r}; a {category} takes {', '.join(shape)}")
@@ -369,6 +388,10 @@ def check_params(category: str, params: dict) -> None:
             raise ValueError(f"parameter {k!r} must be a fraction in (0, 1], got {v!r}")
     if "thickness" in shape and "radius" in shape and params["thickness"] >= params["radius"]:
         raise ValueError(f"parameter 'thickness' ({params['thickness']!r}) must be less than 'radius' ({params['radius']!r})")
+    for k, least in CELL_PARAMS.items():
+        v = params.get(k, least)
+        if not (isinstance(v, int) and not isinstance(v, bool) and v >= least):
+            raise ValueError(f"parameter {k!r} must be an integer of at least {least} (cells of the wall), got {v!r}")
     if "density" in params and not _positive_number(params["density"]):
         raise ValueError(f"parameter 'density' must be a positive number in kg/m^3, got {params['density']!r}")
     f = params.get("friction", 0.5)
@@ -401,3 +424,14 @@ def build_geometry(spec: ObjectSpec) -> ObjectGeometry:
 
 def sample_spec(category: str, rng: np.random.Generator) -> ObjectSpec:
     return ObjectSpec(category=category, params=CATEGORIES[category].sample(rng))
+
+
+def with_cells(spec: ObjectSpec, cells: str) -> ObjectSpec:
+    """``spec`` with the wall decomposition ``cells`` (a key of :data:`CELLS`) in its params; the fine
+    one leaves the params as they are (what every release before the option records)."""
+    if cells not in CELLS:
+        raise ValueError(f"unknown cells {cells!r}; expected one of {', '.join(CELLS)}")
+    if cells == "fine" or spec.category not in CELLS[cells]:
+        return spec
+    sectors, bands = CELLS[cells][spec.category]
+    return ObjectSpec(spec.category, {**spec.params, "sectors": sectors, "bands": bands})

@@ -60,6 +60,7 @@ from ..datasets.loaders import particles_key
 from ..datasets.reader import iter_raw, read_samples
 from ..datasets.shards import ShardSetWriter, encode_tar
 from .clutter import SCENARIOS, ClutterSpec, UnstableClutter, generate_clutter, get_scenario
+from .objects import CELLS
 from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe, visible_points
 from .probe import choose_target, graph_hops, longest_chain, null_probe, sweep, transitive_closure
 from .sim import PHYSX_DEFAULTS, MovementThresholds, PhysicsConfig, PullConfig, Sim
@@ -75,21 +76,24 @@ PARENTS = {"clutters": (), "directions": ("clutters",), "dynamics": ("clutters",
            "certificates": ("clutters", "directions")}
 STAGE_FIELDS = {
     "clutters": ("scenario", "train_clutters", "test_clutters", "seed", "num_points", "adjacency_eps", "observation",
-                 "depth_noise", "views", "shard_size", "labels"),
-    "directions": ("directions", "first", "split", "shard_size", "labels", "contact_offset", "solver_iterations", "pull_hold",
+                 "depth_noise", "views", "shard_size", "labels", "cells"),
+    "directions": ("directions", "first", "split", "shard_size", "labels", "contact_offset", "solver_iterations", "timestep", "pull_hold",
                    "pull_settle"),
     "dynamics": ("particles", "first", "split", "shard_size", "labels", "dynamics_format"),
     "grasps": ("grasps", "first", "split", "shard_size", "labels", "gripper"),
     "certificates": ("certify_rollouts", "first", "split", "shard_size", "labels", "episode_settle", "contact_offset",
-                     "solver_iterations", "pull_hold", "pull_settle"),
+                     "solver_iterations", "timestep", "pull_hold", "pull_settle"),
 }
 # The PhysX setting of new directions and certificates (and so of their dynamics and episodes):
-# the contact offset from 1 cm to 6 mm ran kitchen probes 1.8x faster with labels that agree with
-# the default's as well as the default agrees with itself under a 1 um shift (bench/labels.py;
-# README.md, "Cheaper labels"). Datasets made before record no setting and ran PhysX's defaults.
-GEN_PULL = PullConfig(hold=30, settle=30, physics=PhysicsConfig(contact_offset=0.006))
+# contact offset 6 mm (from PhysX's 1 cm) and a 1/120 s time step (from 1/240 s), the pull as fast
+# as before (20 cm in 60 steps) and hold and settle 1/8 s each (from 1/4 s). On kitchen piles it
+# ran 3.2x the old step's rollouts/s with labels that agree with the old step's about as well as
+# that step agrees with itself under a 1 um shift (bench/labels.py; README.md, "Cheaper labels").
+# Datasets made before the fields record none and read back as the old step; the 1.1.0 training
+# data of desk and sundries was made with 6 mm and 30 + 30 steps of 1/240 s, which they record.
+GEN_PULL = PullConfig(steps=60, hold=15, settle=15, physics=PhysicsConfig(contact_offset=0.006, timestep=1 / 120))
 # the step settings of datasets that do not record them
-LEGACY_STEP = {**PHYSX_DEFAULTS.to_json(), "pull_hold": PullConfig().hold, "pull_settle": PullConfig().settle}
+LEGACY_STEP = {**dataclasses.asdict(PHYSX_DEFAULTS), "pull_hold": PullConfig().hold, "pull_settle": PullConfig().settle}
 # certificates made before the field was recorded certified episodes that settled this long first
 LEGACY_EPISODE_SETTLE = 60
 # kept for readers of older code: the record kinds are the stage names
@@ -149,6 +153,9 @@ class GenConfig:
                                    "(datagen/sim.py PhysicsConfig; bench/labels.py measures a setting)", check=positive_number)
     solver_iterations: int = option(GEN_PULL.physics.solver_iterations, "PhysX solver position iterations per object "
                                     "in the probes' and episodes' scenes", check=positive_int)
+    timestep: float = option(GEN_PULL.physics.timestep, "PhysX time step (s) of the probes' and episodes' scenes; the "
+                             "pull keeps its speed (20 cm in 0.5 s), and the hold and settle are counted in steps of it; "
+                             f"datasets before this option ran {PHYSX_DEFAULTS.timestep:.6g}", check=positive_number)
     pull_hold: int = option(GEN_PULL.hold, "physics steps the pulled object is held still after the pull, before it is "
                             f"taken away; datasets before this option held {PullConfig().hold}", check=nonnegative_int)
     pull_settle: int = option(GEN_PULL.settle, "physics steps the scene settles after the object is taken away, before "
@@ -156,6 +163,9 @@ class GenConfig:
     gripper: int = option(3, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 3, a "
                           "20 cm stroke whose wrist settles before closing (README.md, \"Gripper\"); 2, the 14 cm hand of "
                           "the 1.1.0 grasps datasets; 1, the 9 cm hand of the 0.x ones", choices=(1, 2, 3))
+    cells: str = option("fine", "wall decomposition of the concave shells (bowl, plate, mug, cup, glass) in new "
+                        "piles: fine (every release so far: bowl 37 convex cells, plate 33) or coarse (bowl 17, "
+                        "plate 11; datagen/objects.py CELLS; README.md, \"Cheaper labels\")", choices=tuple(CELLS))
     episode_settle: int = 0  # certificates: settle steps of the certified episodes before their first step (EpisodeConfig.settle_steps)
 
     def __post_init__(self) -> None:
@@ -170,7 +180,7 @@ class GenConfig:
         # ``first`` and ``split`` are recorded only when set, so full derived datasets keep the same config;
         # label rule 1, dynamics format 1 and the legacy episode settle are not recorded (what manifests
         # without the fields were made with)
-        legacy = {"labels": 1, "dynamics_format": 1, "episode_settle": LEGACY_EPISODE_SETTLE, "gripper": 1,
+        legacy = {"labels": 1, "dynamics_format": 1, "episode_settle": LEGACY_EPISODE_SETTLE, "gripper": 1, "cells": "fine",
                   **LEGACY_STEP}  # nor the retrieval step of the datasets before the step's settings
         return {f: getattr(self, f) for f in STAGE_FIELDS[stage]
                 if not (f in ("first", "split") and not getattr(self, f)) and not (f in legacy and getattr(self, f) == legacy[f])}
@@ -178,7 +188,7 @@ class GenConfig:
     @property
     def physics(self) -> PhysicsConfig:
         """The PhysX settings of the probes and episodes of this config's stages."""
-        return PhysicsConfig(self.contact_offset, self.solver_iterations)
+        return PhysicsConfig(self.contact_offset, self.solver_iterations, self.timestep)
 
     def pull(self, stage: str = "directions") -> PullConfig:
         """The retrieval step of a stage: the label rule's, in this config's physics (the clutters
@@ -186,7 +196,8 @@ class GenConfig:
         if stage in ("clutters", "grasps"):
             return pull_config(self.labels)
         pull = pull_config(self.labels, self.physics)  # rule 1 refuses any physics but PhysX's own
-        return pull if pull.measured_held else dataclasses.replace(pull, hold=self.pull_hold, settle=self.pull_settle)
+        return pull if pull.measured_held else dataclasses.replace(pull, steps=self.physics.steps(pull.steps), hold=self.pull_hold,
+                                                                   settle=self.pull_settle)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -241,7 +252,7 @@ def _key(seed: int) -> str:
 def clutters_unit(cfg: GenConfig, seed: int) -> dict:
     """Drop a pile, reject it if unstable, observe it."""
     try:
-        spec = generate_clutter(cfg.scenario, seed)
+        spec = generate_clutter(cfg.scenario, seed, cells=cfg.cells)
     except UnstableClutter as e:
         return {"status": "rejected", "reason": str(e)}
     geoms = spec.geometries()

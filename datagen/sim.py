@@ -42,12 +42,17 @@ class PhysicsConfig:
     built with them makes no PhysX setter call, so those datasets regenerate byte for byte.
     ``contact_offset`` must stay above the pull's ``clearance``: the pull asks PhysX whether a
     neighbour is still within it, and PhysX reports only pairs within the contact offset.
+    ``timestep`` (s): the scene's physics step (1/240 s, what every dataset before the field ran); a
+    retrieval's step counts (:class:`PullConfig`) are steps of it.
     """
 
     contact_offset: float = 0.01
     solver_iterations: int = 10
+    timestep: float = TIMESTEP
 
     def validate(self) -> None:
+        if not (isinstance(self.timestep, (int, float)) and 1 / 1000 <= self.timestep <= 1 / 60):
+            raise ValueError(f"physics timestep must be in [1/1000, 1/60] s, got {self.timestep!r}")
         if not (isinstance(self.contact_offset, (int, float)) and 0 < self.contact_offset <= 0.05):
             raise ValueError(f"physics contact_offset must be in (0, 0.05] m, got {self.contact_offset!r}")
         if not isinstance(self.solver_iterations, int) or not 1 <= self.solver_iterations <= 255:
@@ -58,7 +63,15 @@ class PhysicsConfig:
         return self == PhysicsConfig()
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        """The fields; the time step only when it is not 1/240 s (manifests from before the field)."""
+        d = dataclasses.asdict(self)
+        if self.timestep == TIMESTEP:
+            d.pop("timestep")
+        return d
+
+    def steps(self, n: int) -> int:
+        """Physics steps of this config's time step that last as long as ``n`` steps of 1/240 s."""
+        return max(1, int(round(n * TIMESTEP / self.timestep)))
 
 
 PHYSX_DEFAULTS = PhysicsConfig()
@@ -103,6 +116,16 @@ class PullConfig:
             if not isinstance(v, int) or v < (1 if name == "steps" else 0):
                 raise ValueError(f"pull {name} must be a {'positive' if name == 'steps' else 'non-negative'} step count, got {v!r}")
 
+    def at_timestep(self, timestep: float) -> "PullConfig":
+        """The same step in another physics time step: every phase lasts as long (and the pull keeps
+        its speed), counted in steps of ``timestep``."""
+        if timestep == self.physics.timestep:
+            return self
+        per = self.physics.timestep / timestep
+        n = lambda k: max(1, int(round(k * per))) if k else 0
+        return dataclasses.replace(self, steps=n(self.steps), hold=n(self.hold), settle=n(self.settle),
+                                   physics=dataclasses.replace(self.physics, timestep=timestep))
+
     @property
     def measured_held(self) -> bool:
         """Label rule 1: measured while the object is still held, before it is taken away."""
@@ -112,6 +135,7 @@ class PullConfig:
         """The manifest's ``pull`` field; rule 1 manifests carry the three fields that rule had, and
         ``physics`` is named only when it is not the default (what manifests without it were made with)."""
         d = dataclasses.asdict(self)
+        d["physics"] = self.physics.to_json()
         if self.physics.is_default:
             d.pop("physics")
         return {k: d[k] for k in ("distance", "steps", "hold")} if self == RULE1_PULL else d
@@ -193,7 +217,7 @@ class Sim:
     def __init__(self, physics: PhysicsConfig = PHYSX_DEFAULTS) -> None:
         self.physics = physics
         self.scene = sapien.Scene([physx.PhysxCpuSystem()])
-        self.scene.set_timestep(TIMESTEP)
+        self.scene.set_timestep(physics.timestep)
         self.bodies: list[physx.PhysxRigidDynamicComponent | None] = []
         self.entities: list[sapien.Entity | None] = []
         self._add_table()

@@ -38,6 +38,7 @@ from ..datasets.loaders import load_episodes
 from ..datasets.manifest import write_bytes_atomic, write_json_atomic, write_text_atomic
 from ..datasets.registry import open_dataset
 from ..datagen.episode import EpisodeConfig, RetrievalEnv
+from ..datagen.sim import TIMESTEP
 from ..common.configs import check_options, nonnegative_int, optional, option, positive_int
 from ..common.executors import EXECUTORS
 from .methods import METHODS, Policy, create_method, method_needs, unused_settings
@@ -270,12 +271,13 @@ def _cfg_json(cfg) -> dict:
 
 def _episode_config(d: dict) -> dict:
     """:func:`_cfg_json`'s rules on an episode config already in JSON (as older records hold it)."""
-    from ..datagen.sim import PHYSX_DEFAULTS
+    from ..datagen.sim import PHYSX_DEFAULTS, PhysicsConfig
 
     default = PHYSX_DEFAULTS.to_json()
 
-    def strip(v):
+    def strip(v):  # physics as its to_json (no time step at 1/240 s), and none at all where it is the default
         if isinstance(v, dict):
+            v = {k: PhysicsConfig(**x).to_json() if k == "physics" else x for k, x in v.items()}
             return {k: strip(x) for k, x in v.items() if not (k == "physics" and x == default)}
         return v
 
@@ -737,6 +739,8 @@ def evaluate(data, methods: list[str], out: str | Path, checkpoints: dict[str, s
     scenario = ds.name.rsplit("-", 1)[0]
     checkpoints, models = _prepare_checkpoints(methods, cfg, config.with_affordance, checkpoints, scenario)
     pull = _dataset_pull(ds)
+    if pull is not None and cfg.execution == "gripper":  # the hand's drive is tuned at 1/240 s: the same step in it
+        pull = pull.at_timestep(TIMESTEP)
     if pull is not None and pull != cfg.pull:  # episodes run the retrieval step their labels and certificates ran
         cfg = dataclasses.replace(cfg, pull=pull)
         config = dataclasses.replace(config, episode=cfg)

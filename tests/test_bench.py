@@ -16,8 +16,9 @@ ROOT = Path(__file__).resolve().parents[1]
     ("models.py", ["--archs", "ldp-object", "--steps", "1", "--repeats", "1"],
      ["| ldp-object |", "| farthest point sampling |", "| ball query |"]),
     ("labels.py", ["--scenarios", "demo", "--clutters", "1", "--directions", "3", "--candidate", "contact_offset=0.006",
-                   "--overhead", "1"],
-     ["| demo | default | ", "| demo | floor | ", "| demo | contact_offset=0.006 | ", "same final poses: True"]),
+                   "--candidate", "timestep=1/120,hold=15", "--overhead", "1"],
+     ["| demo | default | ", "| demo | floor | ", "| demo | contact_offset=0.006 | ",
+      "| demo | timestep=1/120,steps=60,hold=15,settle=30 | ", "same final poses: True"]),
     ("loader.py", ["--num-shards", "2", "--per-shard", "20", "--repeats", "1"],
      ["raw read", "| reader.read_samples |", "reader samples equal webdataset's: True"]),
 ])
@@ -47,7 +48,9 @@ def test_models_bench_trains_through_the_real_trainer(tiny_store):
 
 
 @pytest.mark.parametrize("candidate, message", [
-    ("friction=1", "expected KEY=VALUE pairs with KEY one of contact_offset, solver_iterations, steps, hold, settle"),
+    ("friction=1", "expected KEY=VALUE pairs with KEY one of contact_offset, solver_iterations, timestep, steps, hold, settle, cells"),
+    ("timestep=1/30", "physics timestep must be in [1/1000, 1/60] s, got 0.0333"),
+    ("cells=medium", "cells must be one of fine, coarse, got 'medium'"),
     ("contact_offset=abc", "contact_offset must be a number, got 'abc'"),
     ("settle=0", "settle must be at least 1 step"),
     ("contact_offset=0.003", "must exceed the pull clearance 0.005 m"),

@@ -76,17 +76,18 @@ def test_a_setting_is_recorded_where_labels_are_made_and_episodes_run_it(tiny, t
     cfg = GenConfig(directions=3, contact_offset=FAST.contact_offset, solver_iterations=FAST.solver_iterations)
     d = generate_stage("directions", cfg, "0.3.0", store, {"clutters": tiny["clutters"]}, progress=False)
     assert d.manifest["generator"]["contact_offset"] == 0.006 and d.manifest["generator"]["solver_iterations"] == 4
-    assert d.manifest["pull"] == dataclasses.replace(GEN_PULL, physics=FAST).to_json()
+    made = dataclasses.replace(FAST, timestep=GEN_PULL.physics.timestep)  # the generator's time step, FAST's others
+    assert d.manifest["pull"] == dataclasses.replace(GEN_PULL, physics=made).to_json()
     parents = {"clutters": tiny["clutters"], "directions": d}
     # certificates and pair labels follow their sweep's physics, whatever the config says
     certs = generate_stage("certificates", GenConfig(certify_rollouts=60, split="test"), "0.3.0", store, parents, progress=False)
-    assert certs.manifest["generator"]["contact_offset"] == 0.006 and certs.manifest["pull"]["physics"] == FAST.to_json()
+    assert certs.manifest["generator"]["contact_offset"] == 0.006 and certs.manifest["pull"]["physics"] == made.to_json()
     dyn = generate_stage("dynamics", GenConfig(particles=64), "0.3.0", store, parents, progress=False)
-    assert dyn.manifest["pull"]["physics"] == FAST.to_json()
+    assert dyn.manifest["pull"]["physics"] == made.to_json()
     r = evaluate(f"{d.name}@{d.version}", ["naive"], tmp_path / "run", config=EvalConfig(store=store, progress=False, rerun=False))
     (rec,) = r["records"]
     assert rec["episode_config"]["pull"] == d.manifest["pull"]  # the episodes ran the labels' step
-    assert r["config"]["episode_config"]["pull"]["physics"] == FAST.to_json()
+    assert r["config"]["episode_config"]["pull"]["physics"] == made.to_json()
     # episodes in PhysX's own setting do not name it (records made before the setting existed resume)
     from clutterbench.eval.runner import _cfg_json
     from clutterbench.datagen.episode import EpisodeConfig

@@ -115,8 +115,13 @@ def test_gripper_1_grasps_regenerate_the_0x_bytes(tiny_store, tmp_path):
     ds = generate_stage("grasps", GenConfig(**TINY, gripper=1), TINY_VERSION, tmp_path, parents={"clutters": clutters},
                         progress=False)
     got = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(ds.dir.glob("grasps-*.tar"))}
-    assert got == {"grasps-test-000000.tar": "e07cc487a28815f894ca05b200d761dfa121241b898041f5ec3d9f5b285f01ce",
-                   "grasps-train-000000.tar": "6993f53877b7f377b955d69ac48ef3ad73b1accd6ac85b563c1b123ef679fed2"}
+    # The hand is a PhysX articulation, and its rollouts are bit-stable on one machine but not across CPU
+    # models (DESIGN.md §2): the 0.x code made the first pair, and the same code (commit 267b639) made the
+    # second on an AMD EPYC machine of this project's kind, where rigid-body stages rebuild byte for byte.
+    assert got in ({"grasps-test-000000.tar": "e07cc487a28815f894ca05b200d761dfa121241b898041f5ec3d9f5b285f01ce",
+                    "grasps-train-000000.tar": "6993f53877b7f377b955d69ac48ef3ad73b1accd6ac85b563c1b123ef679fed2"},
+                   {"grasps-test-000000.tar": "da648bc7a82276011db4d936dfa14f346fe25735b54ebb4ebf730e9f1dc25aac",
+                    "grasps-train-000000.tar": "30340f44e7592f57ea6addb8f6f0665d30992d24556235ec4d44782f88ee65de"})
     assert "gripper" not in ds.manifest["generator"]  # gripper 1 is what manifests without the field were made with
 
 
