@@ -1,14 +1,16 @@
-"""Label agreement of a physics setting: rollouts/s and the labels it makes, against today's default.
+"""Label agreement of a physics setting: rollouts/s and the labels it makes, against the old step
+(PhysX's own 1 cm contact offset, 1/240 s, 60 + 60 steps: what every dataset before the settings ran).
 
     .venv/bin/python bench/labels.py [--scenarios kitchen,desk] [--clutters 3] [--directions 17]
-        [--candidate contact_offset=0.005] [--candidate contact_offset=0.005,solver_iterations=6] [--certificates]
+        [--candidate contact_offset=0.006,timestep=1/120,hold=15,settle=15] [--candidate cells=coarse] [--certificates]
     .venv/bin/python bench/labels.py --data kitchen-clutters@1.0.0 --store runs/store --split test --clutters 4
 
 For each clutter (made by the clutters stage in a temporary store, or read from ``--data``) the full
 directions sweep (every object x every direction: one fresh-scene probe each, datagen/probe.py) runs
 under every setting, interleaved clutter by clutter so the machine's noise falls on all of them:
 
-- ``default``: the PhysX setting every dataset so far was made with (datagen/sim.py PhysicsConfig);
+- ``default``: that old step (datagen/sim.py PhysicsConfig, PullConfig; new datasets default to
+  datagen/pipeline.py GEN_PULL, one of the candidates this bench measured);
 - ``floor``: the default again, with every pose shifted 1 um along x. Nothing physical changes, so
   whatever disagrees here is the simulator's own sensitivity: no setting can agree with the default
   better than the default agrees with itself. Read each candidate's agreement against this row;
