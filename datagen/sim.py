@@ -69,9 +69,10 @@ class PhysicsConfig:
             d.pop("timestep")
         return d
 
-    def steps(self, n: int) -> int:
-        """Physics steps of this config's time step that last as long as ``n`` steps of 1/240 s."""
-        return max(1, int(round(n * TIMESTEP / self.timestep)))
+    def steps(self, n: int, timestep: float = TIMESTEP) -> int:
+        """Physics steps of this config's time step that last as long as ``n`` steps of ``timestep``
+        (1/240 s unless given); a phase of 0 steps stays 0, any other lasts at least one step."""
+        return max(1, int(round(n * timestep / self.timestep))) if n else 0
 
 
 PHYSX_DEFAULTS = PhysicsConfig()
@@ -121,10 +122,9 @@ class PullConfig:
         its speed), counted in steps of ``timestep``."""
         if timestep == self.physics.timestep:
             return self
-        per = self.physics.timestep / timestep
-        n = lambda k: max(1, int(round(k * per))) if k else 0
-        return dataclasses.replace(self, steps=n(self.steps), hold=n(self.hold), settle=n(self.settle),
-                                   physics=dataclasses.replace(self.physics, timestep=timestep))
+        physics = dataclasses.replace(self.physics, timestep=timestep)
+        n = lambda k: physics.steps(k, self.physics.timestep)
+        return dataclasses.replace(self, steps=n(self.steps), hold=n(self.hold), settle=n(self.settle), physics=physics)
 
     @property
     def measured_held(self) -> bool:
