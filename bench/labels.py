@@ -27,7 +27,9 @@ under every setting, interleaved clutter by clutter so the machine's noise falls
 
 Agreement with ``default`` (share of equal labels; 95% CI from a bootstrap over whole clutters):
 moved labels of every (pulled, direction, other) triple and of the adjacent pairs alone (the local
-dynamics predictor's data); the ground-truth support graph's entries and whole graphs; each object's
+dynamics predictor's data); ``moved_stable``: the moved labels of the triples whose label the floor
+reproduced (a 1 um shift did not flip it), so a candidate's disagreement there is its own and not
+the simulator's sensitivity (empty for the default row, which defines them); the ground-truth support graph's entries and whole graphs; each object's
 best direction; with ``--certificates``, the certificate's track (standard / hard / uncertified) of
 the baseline's target, searched and replayed live in each setting.
 
@@ -276,7 +278,7 @@ def main() -> None:
         visible = np.zeros(n, bool)
         visible[meta["visible"]] = True
         off = ~np.eye(n, dtype=bool)
-        base = base_graph = target = None
+        base = base_graph = target = stable = None
         piles = {cells: pile_in(spec, cells) for cells in sorted({st.cells for st in settings})}
         for cells, pile in piles.items():
             if cells != "fine":
@@ -297,10 +299,13 @@ def main() -> None:
             if base is None:
                 base, base_graph, target = sw, graph, choose_target(graph, visible, meta["seed"])
             same = sw.moved == base.moved  # (pulled, direction, other)
+            if name == "floor":  # the triples a 1 um shift does not flip: the default's reproducible labels
+                stable = same & np.broadcast_to(off[:, None, :], same.shape)
             row = {"clutter": f"{scenario}/{key}", "scenario": scenario,
                    "moved_all": float(same[np.broadcast_to(off[:, None, :], same.shape)].mean()),
                    "moved_adjacent": float(same[np.broadcast_to((adj & off)[:, None, :], same.shape)].mean())
                    if (adj & off).any() else None,
+                   "moved_stable": float(same[stable].mean()) if stable is not None and stable.any() else None,
                    "graph_entries": float((graph == base_graph)[off].mean()),
                    "graph_whole": float((graph == base_graph).all()),
                    "best_direction": float((sw.best_direction == base.best_direction).mean()),
@@ -315,7 +320,7 @@ def main() -> None:
                 rows[name][-1]["certificate"] = float(rows[name][-1]["track"] == rows["default"][-1]["track"])
         print(f"  {rows['default'][-1]['clutter']}: {n} objects, {n * len(dirs)} rollouts per setting", flush=True)
 
-    cols = ["moved_all", "moved_adjacent", "graph_entries", "graph_whole", "best_direction"] + (["certificate"] if args.certificates else []) \
+    cols = ["moved_all", "moved_adjacent", "moved_stable", "graph_entries", "graph_whole", "best_direction"] + (["certificate"] if args.certificates else []) \
         + ["moved_share"]
     scen = sorted({r["scenario"] for r in rows["default"]})
     print(f"\nLabel agreement with the default physics ({len(clutters)} clutters, {args.directions} directions; "

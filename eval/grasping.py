@@ -8,6 +8,10 @@ the methods' choices of object and direction, not between grippers.
 - :class:`TopGrasp`: the analytic planner (top-down at the middle of the object seen from above,
   closing across its narrower middle slice), turned or tilted where the observed neighbours leave
   no room, used when no affordance model is given.
+
+``attempt`` counts the failed grasps of the same object earlier in the episode: a failed grasp can
+leave the pile as it was, so the same choice would fail again; each retry takes the planner's next
+candidate instead (cycling when they run out).
 """
 
 from __future__ import annotations
@@ -33,15 +37,15 @@ class TopGrasp:
     def __init__(self, grasp: GraspConfig = GRASPS[GRIPPER]):
         self.grasp = grasp
 
-    def plan(self, obs: Observation, obj: int, seed: int) -> dict:
+    def plan(self, obs: Observation, obj: int, seed: int, attempt: int = 0) -> dict:
         pts = obs.object_points(obj).astype(np.float64)
         if len(pts) < 3:
             raise ValueError(f"object {obj} has {len(pts)} observed points; a grasp needs at least 3")
-        grasps = pile_grasps(obs.points, obs.labels, obj, 1, self.grasp)
-        if not grasps or grasps[0][1] > 0:  # no room in the cloud: the planner's own first choice
+        grasps = pile_grasps(obs.points, obs.labels, obj, attempt + 1, self.grasp)
+        if not grasps or grasps[0][1] > 0:  # no room in the cloud: the planner's own choices
             grasps = [(g, None) for g in analytic_grasps(pts, self.grasp.hand)]
         if grasps:
-            g = grasps[0][0]
+            g = grasps[attempt % len(grasps)][0]
             return {"point": g.point, "rotation": g.rotation, "opening": g.opening, "planner": self.name}
         # wider than the hand across every axis: the widest top-down grasp, which will not close on it
         middle, minor, _, _ = principal_axes(pts)
@@ -63,7 +67,7 @@ class AffordanceGrasp:
     def __init__(self, model, k: int = 32, grasp: GraspConfig = GRASPS[GRIPPER], rank: bool = True):
         self.model, self.k, self.grasp, self.rank = model, int(k), grasp, bool(rank)
 
-    def plan(self, obs: Observation, obj: int, seed: int) -> dict:
+    def plan(self, obs: Observation, obj: int, seed: int, attempt: int = 0) -> dict:
         import torch
 
         from .methods import _torch_generator, scene_tensors
@@ -81,7 +85,7 @@ class AffordanceGrasp:
                                             torch.tensor(np.stack([c.point for c, _ in cands]), dtype=torch.float32),
                                             torch.tensor(np.stack([c.rotation for c, _ in cands]), dtype=torch.float32)[:, None],
                                             torch.zeros(k, dtype=torch.long)).reshape(-1)
-            best = int(torch.argmax(p))
+            best = int(torch.argsort(p, descending=True, stable=True)[attempt % k])  # attempt 0: the best
             c = cands[best][0]
             return {"point": c.point, "rotation": c.rotation, "opening": c.opening, "planner": self.name,
                     "ranked": k, "score": float(p[best])}

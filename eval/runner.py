@@ -177,15 +177,19 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
     policy.reset(env)
     plan_s = check_s = 0.0
     steps = []
+    failed_grasps: dict[int, int] = {}  # object -> its failed grasps so far: a retry takes the planner's next candidate
     while not env.done:
         obs = env.observe()
         t = time.perf_counter()
         action = policy.act(obs)
         if cfg.execution == "gripper" and action.grasp is None:
+            attempt = failed_grasps.get(int(action.obj), 0)
             try:
-                action.grasp = grasps.plan(obs, action.obj, seed * 1000 + len(steps))
+                action.grasp = grasps.plan(obs, action.obj, seed * 1000 + len(steps), attempt=attempt)
             except ValueError as e:  # nothing observed to grasp: the step fails, the episode goes on
                 action.info.setdefault("log", []).append(f"no grasp: {e}")
+            if attempt:
+                action.info.setdefault("log", []).append(f"grasp attempt {attempt + 1} on object {action.obj}: the planner's next candidate")
         plan_s += time.perf_counter() - t
         t = time.perf_counter()
         rel = check_relations(env, policy, cache, len(steps))
@@ -198,6 +202,8 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
             res = env.steps[-1]
         else:
             res = env.step(action)
+        if cfg.execution == "gripper" and not res.retrieved:
+            failed_grasps[int(action.obj)] = failed_grasps.get(int(action.obj), 0) + 1
         steps.append({**res.to_json(), "log": action.info.get("log", []), "relations": rel, "direction_check": dcheck,
                       "graph": action.info.get("graph"), "neighbours": neighbours})
         if recorder is not None:

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
      ["| ldp-object |", "| farthest point sampling |", "| ball query |"]),
     ("labels.py", ["--scenarios", "demo", "--clutters", "1", "--directions", "3", "--candidate", "contact_offset=0.006",
                    "--candidate", "timestep=1/120,hold=15", "--overhead", "1"],
-     ["| demo | default | ", "| demo | floor | ", "| demo | contact_offset=0.006 | ",
+     ["| moved_stable |", "| demo | default | ", "| demo | floor | ", "| demo | contact_offset=0.006 | ",
       "| demo | timestep=1/120,steps=60,hold=15,settle=30 | ", "same final poses: True"]),
     ("loader.py", ["--num-shards", "2", "--per-shard", "20", "--repeats", "1"],
      ["raw read", "| reader.read_samples |", "reader samples equal webdataset's: True"]),

@@ -149,6 +149,40 @@ def test_gripper_execution_grasps_the_top_box_and_refuses_a_covered_one(stack):
         env.step(Action(1, M.UP.copy()))
 
 
+def test_a_failed_grasp_is_retried_with_the_planners_next_candidate(stack):
+    """A failed grasp can leave the pile as it was, so the policy asks for the same object again;
+    the runner counts the object's failed grasps and the planner takes its next candidate, so the
+    retry is not the same failure again."""
+
+    class MissesFirst(TopGrasp):  # the first grasp closes on the air 30 cm above the box
+        def __init__(self):
+            super().__init__()
+            self.asked = []
+
+        def plan(self, obs, obj, seed, attempt=0):
+            self.asked.append((int(obj), attempt))
+            g = super().plan(obs, obj, seed, attempt)
+            if attempt == 0:
+                g["point"] = np.asarray(g["point"]) + [0.0, 0.0, 0.3]
+            return g
+
+    env = RetrievalEnv(stack, 2, EpisodeConfig(execution="gripper"), seed=1)
+    obs = env.observe()
+    cands = [TopGrasp().plan(obs, 2, 0, attempt=a) for a in range(3)]
+    closing = [np.asarray(c["rotation"])[:, 1] for c in cands]  # the pads' closing axis
+    assert abs(closing[0] @ closing[1]) < 0.1  # the next candidate closes across the other axis
+    planner = MissesFirst()
+    rec = run_episode(create_method("naive", {}), stack, target=2, cfg=EpisodeConfig(execution="gripper", max_steps=3), seed=1,
+                      grasps=planner, checks=ChecksConfig(relation_sources=1, direction_q=3))
+    assert planner.asked == [(2, 0), (2, 1)]
+    first, second = rec["step_records"]
+    assert not first["retrieved"] and second["retrieved"] and rec["success"] and rec["grasp_failures"] == 1
+    # the failed grasp nudged the pile by micrometres, so the retry's view differs a little
+    assert np.allclose(second["grasp"]["point"], cands[1]["point"], atol=1e-3)
+    assert abs(np.asarray(second["grasp"]["rotation"])[:, 1] @ closing[1]) > 0.99
+    assert "grasp attempt 2 on object 2: the planner's next candidate" in second["log"]
+
+
 def test_affordance_planner_takes_its_best_scored_pile_candidate(zoo_models, stack):
     """The affordance planner scores the pile candidates (what its grasps data holds) and takes the
     best; with rank=False, or where the pile offers none, the paper's cVAE rule."""
