@@ -59,3 +59,19 @@ def test_labels_bench_refuses_a_bad_candidate_in_one_sentence(candidate, message
     r = subprocess.run([sys.executable, str(ROOT / "bench" / "labels.py"), "--scenarios", "demo", "--clutters", "1",
                         "--candidate", candidate], capture_output=True, text=True, timeout=300)
     assert r.returncode != 0 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_label_versions_compares_two_directions_datasets_and_refuses_another_kind(tiny_store):
+    from conftest import TINY_VERSION
+
+    script = [sys.executable, str(ROOT / "bench" / "label_versions.py")]
+    ref = f"demo-directions@{TINY_VERSION}"
+    r = subprocess.run([*script, ref, ref, "--store", str(tiny_store)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    row = [x for x in r.stdout.splitlines() if x.startswith("| 1.000")]
+    assert row and row[0].split(" | ")[:3] == ["| 1.000", "1.000", "1.000"], r.stdout  # a dataset agrees with itself
+    assert "moved share b − a: 0.000" in r.stdout
+    r = subprocess.run([*script, ref, f"demo-dynamics@{TINY_VERSION}", "--store", str(tiny_store)], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode != 0 and r.stderr.strip() == (f"bench/label_versions.py: demo-dynamics@{TINY_VERSION} holds dynamics "
+                                                       "records, expected a directions dataset")
