@@ -6,6 +6,8 @@
 # rerun the same command after a kill; a later call with more METHODS adds them to the same table.
 #   scripts/benchmark_rerun.sh SCENARIO FROM TO [EPISODES] [METHODS]
 #   e.g. scripts/benchmark_rerun.sh kitchen runs/bench-1.1/kitchen/standard runs/bench-1.2/kitchen/standard 100 ours,wo-dp,wo-ga,oracle,naive
+# CHECKPOINTS="ARCH=REF ..." pins checkpoints (a resume must load the same ones: pin what the first
+# call chose when the zoo may gain a better-rated one meanwhile); WORKERS (default 2), STORE.
 set -euo pipefail
 s=${1:?scenario}; from=${2:?earlier run folder}; to=${3:?new run folder}; episodes=${4:-100}
 methods=${5:-ours,wo-dp,wo-pr,wo-rb,wo-ga,rd-gnn,safepicking,oracle,naive}
@@ -18,5 +20,6 @@ for m in oracle naive; do
   done
 done
 $cb eval --scenarios "$s" --version 1.0.0 --store "$store" --track standard --episodes "$episodes" --methods "$methods" \
-  --relation-sources 2 --workers "${WORKERS:-2}" --quiet --out "$to"
+  --relation-sources 2 --workers "${WORKERS:-2}" --quiet --out "$to" \
+  $(for c in ${CHECKPOINTS:-}; do printf -- '--checkpoint %s ' "$c"; done)
 $cb report "$to" --paper --failures > /dev/null
