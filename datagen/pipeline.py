@@ -204,10 +204,12 @@ class GenConfig:
 
     @staticmethod
     def from_manifests(*manifests: dict) -> "GenConfig":
-        """The config that made a dataset, from its manifest and its parents' manifests."""
+        """The config that made a dataset, from its parents' manifests and then its own (the last).
+        ``first`` and ``split`` are the dataset's own: a dynamics dataset of a ``--first 80``
+        directions dataset covers those 80 clutters without recording ``first`` itself."""
         fields = {}
         for m in manifests:
-            fields.update(m["generator"])
+            fields.update({k: v for k, v in m["generator"].items() if m is manifests[-1] or k not in ("first", "split")})
         fields.setdefault("labels", 1)  # manifests from before label rule 2 do not name their rule
         fields.setdefault("dynamics_format", 1)  # nor those from before dynamics format 2 their layout
         fields.setdefault("gripper", 1)  # nor grasps datasets from before gripper 2 their hand

@@ -154,6 +154,11 @@ def test_first_n_clutters_of_a_parent(tiny, tmp_path, tiny_cfg):
     full = {s["__key__"].split("_")[0] for s in read_samples(tiny["dynamics"].shards("dynamics", "train"))}
     assert len(keys) == 1 and keys < full
     assert "first" not in tiny["directions"].manifest["generator"]
+    # it regenerates from its manifest as it was made: ``first`` is its own, not its parent's
+    from clutterbench.datagen.pipeline import compare_manifests, regenerate
+
+    again = regenerate("demo-dynamics@0.2.0", dyn.manifest, store, out=tmp_path / "again", progress=False)
+    assert compare_manifests(again.manifest, dyn.manifest) == []
     from clutterbench.datasets.loaders import load_clutters, load_episodes
 
     eps = load_episodes(d, "train")  # the evaluator's episodes: the prefix the directions cover
