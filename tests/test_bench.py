@@ -75,3 +75,20 @@ def test_label_versions_compares_two_directions_datasets_and_refuses_another_kin
                        timeout=600)
     assert r.returncode != 0 and r.stderr.strip() == (f"bench/label_versions.py: demo-dynamics@{TINY_VERSION} holds dynamics "
                                                        "records, expected a directions dataset")
+
+
+def test_compare_dynamics_pairs_two_checkpoints_on_the_same_pairs(tiny_store):
+    from conftest import TINY_VERSION
+
+    script = [sys.executable, str(ROOT / "bench" / "compare_dynamics.py")]
+    data = ["--data", f"demo-dynamics@{TINY_VERSION}", "--store", str(tiny_store)]
+    r = subprocess.run([*script, "ldp-object.demo", "ldp-object.demo", *data], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "paired A - B: +0.0000 (no CI: 1 clutter); A right where B wrong 0, the reverse 0, McNemar p = 1" in r.stdout
+    r = subprocess.run([*script, "ldp-particle.demo", "ldp-object.demo", *data], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and "| ldp-particle.demo | " in r.stdout, r.stderr[-2000:]
+    r = subprocess.run([*script, "ldp-object.demo", "allpairs.demo", *data], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and "are scored on different pairs" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    r = subprocess.run([*script, "rd-gnn.demo", "ldp-object.demo", *data], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and r.stderr.strip() == ("compare_dynamics.py: error: rd-gnn.demo is a graph checkpoint (rd-gnn); "
+                                                      "expected a dynamics one (ldp-particle, ldp-object, allpairs)")
