@@ -1,7 +1,9 @@
 """Which module's error caused each failed episode.
 
 For every failed episode, the first step that moved another object is blamed on
-- "direction": the chosen direction was not as good as the best probed one;
+- "direction": the chosen direction moved another object while one of the probed directions moved
+  none (where every probed direction moves something, no direction could have saved the step: the
+  object was not free to go yet, and the step is blamed on the relations below);
 - "missed relation": an object that moved was not in the method's graph as supported by the object
   retrieved, split by why (each step records the retrieved object's neighbours in the view):
   - "mutual": the moved object supports the retrieved one in the graph (an ancestor), so the query
@@ -32,7 +34,7 @@ def blame(rec: dict) -> str:
         if s.get("grasp") is not None and not s["grasp"].get("success", True):
             return "grasp"
         dc = s.get("direction_check")
-        if dc is not None and not dc["ok"]:
+        if dc is not None and not dc["ok"] and dc.get("best_moved", 0) == 0:
             return "direction"
         graph = s.get("graph") or {}
         edges = [tuple(e) for e in graph.get("edges", [])]
