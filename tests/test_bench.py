@@ -92,3 +92,24 @@ def test_compare_dynamics_pairs_two_checkpoints_on_the_same_pairs(tiny_store):
     r = subprocess.run([*script, "rd-gnn.demo", "ldp-object.demo", *data], capture_output=True, text=True, timeout=600)
     assert r.returncode == 2 and r.stderr.strip() == ("compare_dynamics.py: error: rd-gnn.demo is a graph checkpoint (rd-gnn); "
                                                       "expected a dynamics one (ldp-particle, ldp-object, allpairs)")
+
+
+def test_direction_labels_scores_one_checkpoint_on_several_directions_datasets(tiny_store):
+    from conftest import TINY_VERSION
+
+    script = [sys.executable, str(ROOT / "bench" / "direction_labels.py")]
+    data = f"demo-directions@{TINY_VERSION}"
+    r = subprocess.run([*script, "direction-cvae.demo", data, data, "--store", str(tiny_store), "--first", "1"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = [line for line in r.stdout.splitlines() if line.startswith(f"| {data} |")]
+    assert len(rows) == 2 and rows[0] == rows[1], r.stdout  # the same labels score the same
+    r = subprocess.run([*script, "direction-cvae.demo", data, "--store", str(tiny_store), "--first", "99"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and r.stderr.strip().startswith("direction_labels.py: error: --first 99 is more than the "), r.stderr
+    r = subprocess.run([*script, "direction-cvae.demo", f"demo-dynamics@{TINY_VERSION}", "--store", str(tiny_store)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and r.stderr.strip() == (f"direction_labels.py: error: demo-dynamics@{TINY_VERSION} holds "
+                                                      "dynamics records, expected a directions dataset")
+    r = subprocess.run([*script, "ldp-object.demo", data, "--store", str(tiny_store)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and "is a dynamics checkpoint (ldp-object); expected a direction one" in r.stderr
