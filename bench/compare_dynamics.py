@@ -23,20 +23,21 @@ from clutterbench.zoo.checkpoint import CheckpointError, load_checkpoint
 from clutterbench.zoo.tasks import task_for
 
 
-def correctness(ref: str, ds, split: str) -> tuple[np.ndarray, list[str], str]:
-    """Per-pair correctness (1/0) of one checkpoint on the split, the pair keys, and its architecture."""
+def correctness(ref: str, ds, split: str) -> tuple[np.ndarray, list[str], np.ndarray, str]:
+    """Per-pair correctness (1/0) of one checkpoint on the split, the pair keys, each pair's clutter,
+    and the checkpoint's architecture."""
     model = load_checkpoint(ref)
     task = task_for(model)
     if task.role != "dynamics":
         raise ValueError(f"{ref} is a {task.role} checkpoint ({model.arch}); expected a dynamics one (ldp-particle, ldp-object, allpairs)")
     data = task.load(ds, split)
     pred = task.predict(model, data) >= 0.5
-    return (pred == (data["moved"] > 0.5)).astype(float), list(data["keys"]), model.arch
+    return (pred == (data["moved"] > 0.5)).astype(float), list(data["keys"]), task.relation_groups(data), model.arch
 
 
 def ci(iv, sign: str = "") -> str:
     """`[low, high]`, or why there is none (a bootstrap over one clutter has no spread)."""
-    if not (np.isfinite(iv.low) and np.isfinite(iv.high)):
+    if iv.bounds() is None:
         return f"(no CI: {iv.n} clutter{'s' if iv.n != 1 else ''})"
     return f"[{iv.low:{sign}.{4 if sign else 3}f}, {iv.high:{sign}.{4 if sign else 3}f}]"
 
@@ -55,8 +56,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"{args.data} holds {ds.kind} records, expected a dynamics dataset")
         if args.split not in ds.manifest["splits"]:
             raise ValueError(f"{args.data} has no split {args.split!r}; its splits: {', '.join(sorted(ds.manifest['splits']))}")
-        ca, keys_a, arch_a = correctness(args.a, ds, args.split)
-        cb, keys_b, arch_b = correctness(args.b, ds, args.split)
+        ca, keys_a, clutters, arch_a = correctness(args.a, ds, args.split)
+        cb, keys_b, _, arch_b = correctness(args.b, ds, args.split)
     except (ValueError, CheckpointError, DatasetError) as e:
         print(f"compare_dynamics.py: error: {e}", file=sys.stderr)
         return 2
@@ -64,7 +65,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"compare_dynamics.py: error: {args.a} ({arch_a}) and {args.b} ({arch_b}) are scored on different pairs "
               f"({len(keys_a)} against {len(keys_b)}); compare two adjacent-pair models or two all-pairs models", file=sys.stderr)
         return 2
-    clutters = np.array([k.split("_")[0] for k in keys_a])
     ia, ib, d = cluster_bootstrap(ca, clutters), cluster_bootstrap(cb, clutters), cluster_bootstrap(ca - cb, clutters)
     wins, losses = int(((ca == 1) & (cb == 0)).sum()), int(((cb == 1) & (ca == 0)).sum())
     print(f"{args.data} {args.split}: {len(ca):,} pairs of {ia.n} clutters")

@@ -21,9 +21,10 @@ from clutterbench.zoo.tasks import task_for
 
 
 def cell(r: dict, name: str, sign: str = "") -> str:
+    """A metric of :meth:`DirectionTask.evaluate` with its interval (``<name>_ci``, None where there is none)."""
     lo_hi = r.get(name + "_ci")
     mean = f"{r[name]:{sign}.3f}"
-    return f"{mean} [{lo_hi[0]:{sign}.3f}, {lo_hi[1]:{sign}.3f}]" if lo_hi and None not in lo_hi else mean
+    return f"{mean} [{lo_hi[0]:{sign}.3f}, {lo_hi[1]:{sign}.3f}]" if lo_hi else mean
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"{ref} has no split {args.split!r}; its splits: {', '.join(sorted(ds.manifest['splits']))}")
             data = task.load(ds, args.split)
             if args.first is not None:
-                have = len({str(k).split("_", 1)[0] for k in data["keys"]})
+                have = len(set(task.relation_groups(data)))
                 if args.first > have:
                     raise ValueError(f"--first {args.first} is more than the {have} clutters of {ref}'s {args.split} split")
                 data = task.first_clutters(data, args.first, ref)
