@@ -59,7 +59,7 @@ def _open(ref, store):
 
 
 def cmd_datagen(a) -> int:
-    from .datagen.pipeline import PARENTS, generate_all, generate_stage, regenerate, compare_manifests
+    from .datagen.pipeline import PARENTS, generate_all, generate_stage, regenerate_checked
     from .datasets.registry import committed_manifest_path, parse_ref
 
     run = dict(workers=a.workers, executor=a.executor, progress=not a.quiet)
@@ -82,13 +82,15 @@ def cmd_datagen(a) -> int:
         if not src.is_file():
             raise UsageError(f"no committed manifest for {a.ref} at {src}; pass --manifest FILE")
         expected = json.loads(src.read_text())
-        ds = regenerate(a.ref, expected, a.store, **run)
-        problems = compare_manifests(ds.manifest, expected)
+        ds, problems = regenerate_checked(a.ref, expected, a.store, **run)
         _print_summary(ds)
         for p in problems:
             print(f"DIFF {p}", file=sys.stderr)
         if problems:
-            print(f"{a.ref}: the rebuild differs from {src} in {len(problems)} places", file=sys.stderr)
+            where = (f"the store's copy at {ds.dir} differs from {src}; remove it to rebuild" if ds.dir.name == version
+                     else f"the rebuild differs from {src}; it is kept at {ds.dir} for inspection, and the store does "
+                          f"not hold {a.ref}")
+            print(f"{a.ref}: {where} ({len(problems)} differences)", file=sys.stderr)
             return 1
         print(f"{a.ref}: rebuilt byte for byte ({len(expected['shards'])} shards match {src})")
         return 0

@@ -758,6 +758,35 @@ def regenerate(ref: str, manifest: dict, store: str | os.PathLike | None = None,
                           executor=executor, progress=progress)
 
 
+def regenerate_checked(ref: str, manifest: dict, store: str | os.PathLike | None = None, workers: int = 1,
+                       executor: str = "local", progress: bool = True) -> tuple[Dataset, list[str]]:
+    """Rebuild ``ref`` from ``manifest`` and compare it byte for byte (:func:`compare_manifests`).
+
+    Only a rebuild that matches takes the release's place ``<store>/<name>/<version>``: it is made
+    in ``<version>.rebuild`` beside it (a killed run resumes there) and moved in when it matches. A
+    rebuild that differs (another machine's float bits, or other code) is moved to
+    ``<version>.mismatch`` instead, so the store never holds, under the release's name, bytes that
+    are not the release. A dataset the store already holds is compared as it is and left in place.
+
+    Returns the dataset (where it now lies) and the differences (empty = byte for byte).
+    """
+    name, version = ref.split("@", 1)
+    final = store_dir(store, name, version)
+    if (final / MANIFEST).is_file():
+        ds = open_dataset(final, check_lineage=False)
+        return ds, compare_manifests(ds.manifest, manifest)
+    staging = final.with_name(final.name + ".rebuild")
+    ds = regenerate(ref, manifest, store, out=staging, workers=workers, executor=executor, progress=progress)
+    problems = compare_manifests(ds.manifest, manifest)
+    dest = final if not problems else final.with_name(final.name + ".mismatch")
+    if dest.exists() and dest != final:
+        shutil.rmtree(dest)  # an earlier mismatching rebuild: this one replaces it
+    if final.exists() and not any(final.iterdir()):
+        final.rmdir()  # an empty folder left by a killed run of the old layout
+    staging.rename(dest)
+    return open_dataset(dest, check_lineage=False), problems
+
+
 def compare_manifests(built: dict, expected: dict) -> list[str]:
     """Differences between a rebuilt manifest and the expected one, one sentence each (empty = identical).
 

@@ -139,7 +139,20 @@ def test_regenerate_from_a_manifest_byte_for_byte(tiny, tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(m))
     assert main(["datagen", "regenerate", "demo-dynamics@0.1.0", "--manifest", str(bad), *st]) == 1
-    assert f"shard {m['shards'][0]['file']} rebuilt with sha256" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"shard {m['shards'][0]['file']} rebuilt with sha256" in err
+    # ... and the rebuild that differs is kept beside the release's place, never in it
+    assert "the store does not hold demo-dynamics@0.1.0" in err
+    assert not (fresh / "demo-dynamics" / "0.1.0").exists()
+    assert (fresh / "demo-dynamics" / "0.1.0.mismatch" / "manifest.json").is_file()
+    with pytest.raises(DatasetError, match="is not in the store"):
+        open_dataset("demo-dynamics@0.1.0", store=fresh)
+    # the release's own manifest then rebuilds into its place, byte for byte
+    assert main(["datagen", "regenerate", "demo-dynamics@0.1.0", "--manifest", str(tiny["dynamics"].dir / "manifest.json"), *st]) == 0
+    assert open_dataset("demo-dynamics@0.1.0", store=fresh).manifest["shards"] == tiny["dynamics"].manifest["shards"]
+    # a store that already holds a copy is compared as it is, and a differing copy is named, not moved
+    assert main(["datagen", "regenerate", "demo-dynamics@0.1.0", "--manifest", str(bad), *st]) == 1
+    assert "the store's copy at" in capsys.readouterr().err and (fresh / "demo-dynamics" / "0.1.0" / "manifest.json").is_file()
 
 
 def test_the_committed_registry_is_consistent(real_registry):
