@@ -713,7 +713,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_options(r, ReportConfig, ["paper", "failures", "track"])
     r.add_argument("--out", help="where to write the report (default: the run folder)")
-    add_options(r, ReportConfig, ["seed", "reference"])
+    add_options(r, ReportConfig, ["seed", "reference", "against"])
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.set_defaults(fn=cmd_report)
 

@@ -325,6 +325,63 @@ def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: 
     return rep
 
 
+def against(run: str | Path, other: str | Path, track: str = "auto", seed: int = 0) -> dict:
+    """This run − ``other``, each method against itself on the episodes both runs hold (paired
+    bootstrap; McNemar's exact test for success): what a new checkpoint, solver setting or code
+    change did to the same episodes. An episode counts as the same only when both records were made
+    from the same clutter (its sha256) and target; otherwise it is refused, naming the episode.
+    ``track`` standard or hard keeps that track's episodes; auto or all keeps every shared one.
+
+    Returns scenario -> method -> {"success_rate", "displacement_cm": Paired, "checkpoints": {arch:
+    [here, there]} for the checkpoints that differ}."""
+    mine, theirs = load_run(run), load_run(other)
+    out: dict = {}
+    for scenario, per in mine.items():
+        there = theirs.get(scenario, {})
+        if track in TRACKS:
+            per, there = select(per, track), select(there, track)
+        rows = {}
+        for k, m in enumerate(x for x in per if there.get(x)):
+            a, b = per[m], there[m]
+            for e in sorted(set(a) & set(b)):
+                ia, ib = a[e].get("inputs", {}), b[e].get("inputs", {})
+                for key in ("clutter_sha256", "target"):
+                    if ia.get(key) != ib.get(key):
+                        raise ValueError(f"episode {e} of {m} is not the same episode in {run} and {other}: its {key} "
+                                         f"is {str(ia.get(key))[:16]} here and {str(ib.get(key))[:16]} there")
+            shared = set(a) & set(b)
+            if not shared:
+                continue
+            ck_a, ck_b = next(iter(a.values())).get("checkpoints") or {}, next(iter(b.values())).get("checkpoints") or {}
+            rows[m] = {key: paired({e: value_of(key)(r) for e, r in a.items() if e in shared},
+                                   {e: value_of(key)(r) for e, r in b.items() if e in shared},
+                                   seed=seed * 1000 + 900 + k, binary=binary) for key, binary in PAIRED}
+            rows[m]["checkpoints"] = {x: [ck_a.get(x), ck_b.get(x)] for x in sorted(set(ck_a) | set(ck_b))
+                                      if ck_a.get(x) != ck_b.get(x)}
+        if rows:
+            out[scenario] = rows
+    if not out:
+        raise ValueError(f"runs {run} and {other} share no episode of any method")
+    return out
+
+
+def against_markdown(report: dict) -> list[str]:
+    """The ``--against`` section: this run − the other, per method."""
+    if not report.get("against"):
+        return []
+    lines = [f"## Against {report['against_run']}", "",
+             "This run − that run, each method against itself on the episodes both hold (95% paired bootstrap CI; "
+             "McNemar's exact p for success; * where the CI excludes zero, for success with p < 0.05 too).", "",
+             "| scenario | method | episodes | Δ success | better / worse here | Δ displacement (cm) | checkpoints here → there |",
+             "|---|---|---|---|---|---|---|"]
+    for scenario, rows in report["against"].items():
+        for m, p in rows.items():
+            sr, dc = p["success_rate"], p["displacement_cm"]
+            ck = ", ".join(f"{x}: {h or '–'} → {t or '–'}" for x, (h, t) in p["checkpoints"].items()) or "the same"
+            lines.append(f"| {scenario} | {m} | {sr.diff.n} | {sr.fmt(2)} | {sr.wins} / {sr.losses} | {dc.fmt(2)} | {ck} |")
+    return lines + [""]
+
+
 def report_json(report: dict) -> dict:
     def conv(x):
         if isinstance(x, dict):
@@ -346,6 +403,8 @@ class ReportConfig:
                         choices=("auto", "all", *TRACKS))
     seed: int = option(0, "bootstrap seed", check=nonnegative_int)
     reference: str = option(REFERENCE, "the method every other is paired against")
+    against: str = option("", "another run of the same episodes: pair each method here with itself there "
+                              "(this run − that run), e.g. new checkpoints against old")
     plots: bool = True
 
     def __post_init__(self) -> None:
@@ -356,10 +415,14 @@ def write_report(run: str | Path, out: str | Path | None = None, config: ReportC
     """Build the report and write ``report.md``, ``report.csv``, ``report.json`` and plots (each atomically)."""
     c = config or ReportConfig()
     rep = build_report(run, c.track, c.seed, c.failures, c.reference)
+    if c.against:
+        if not Path(c.against).is_dir():
+            raise ValueError(f"--against {c.against}: expected another eval run folder, and there is none there")
+        rep["against_run"], rep["against"] = str(c.against), against(run, c.against, c.track, c.seed)
     out = Path(out) if out is not None else Path(run)
     out.mkdir(parents=True, exist_ok=True)
     paper, failures, with_plots = c.paper, c.failures, c.plots
-    md = markdown(rep, paper, failures)
+    md = markdown(rep, paper, failures) + "\n".join(against_markdown(rep))
     for name, text in (("report.md", md), ("report.csv", csv_text(rep))):
         write_text_atomic(out / name, text)
     write_json_atomic(out / "report.json", report_json(rep))

@@ -105,3 +105,49 @@ def test_report_gives_grasp_hold_and_safe_rates_for_gripper_runs(tmp_path):
     assert "Grasps (gripper execution)" in md and "| ours | top | 12 | 48 | 0.75" in md
     write_report(tmp_path / "run", config=ReportConfig(plots=False))
     assert "grasp_hold_rate" in (tmp_path / "run" / "report.csv").read_text()
+
+
+def _write_run(root, recs):
+    for r in recs:
+        p = root / "desk" / "episodes" / r["method"] / f"{r['episode']}.json"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(r))
+
+
+def test_report_against_another_run_pairs_each_method_with_itself(tmp_path, capsys):
+    """--against: this run − another run of the same episodes, per method, with the checkpoints
+    that differ; an episode made from another clutter or target is refused, naming it."""
+    from clutterbench.cli import main
+    from clutterbench.eval.report import against
+
+    def rec(ep, method, success, ckpt, disp=0.0):
+        r = _record(ep, method, success, disp=disp, track="standard", plan=3)
+        r["inputs"] = {"clutter_sha256": f"sha-{ep}", "target": 0}
+        r["checkpoints"] = {"ldp-particle": ckpt} if method == "ours" else {}
+        return r
+
+    new, old = tmp_path / "new", tmp_path / "old"
+    # ours: 9 episodes won and 1 lost on the same 30 episodes with the new checkpoint; oracle the same
+    _write_run(new, [rec(f"c{k}", "ours", k < 20, "ldp-particle.desk", disp=1.0) for k in range(30)]
+               + [rec(f"c{k}", "oracle", True, None) for k in range(30)])
+    _write_run(old, [rec(f"c{k}", "ours", 8 <= k < 19 or k == 25, "ldp-particle.demo", disp=3.0) for k in range(30)]
+               + [rec(f"c{k}", "oracle", True, None) for k in range(30)] + [rec("c99", "ours", False, "ldp-particle.demo")])
+    res = against(new, old)["desk"]
+    sr = res["ours"]["success_rate"]
+    assert sr.diff.n == 30 and (sr.wins, sr.losses) == (9, 1) and sr.diff.mean == pytest.approx(8 / 30)
+    assert res["ours"]["displacement_cm"].diff.mean == pytest.approx(-2.0)
+    assert res["ours"]["checkpoints"] == {"ldp-particle": ["ldp-particle.desk", "ldp-particle.demo"]}
+    assert res["oracle"]["checkpoints"] == {} and res["oracle"]["success_rate"].diff.mean == 0
+    assert main(["report", str(new), "--against", str(old), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert f"## Against {old}" in out and "| desk | ours | 30 | +0.27" in out and "| 9 / 1 |" in out
+    assert "ldp-particle: ldp-particle.desk → ldp-particle.demo" in out and "| desk | oracle | 30 |" in out
+    assert json.loads((new / "report.json").read_text())["against"]["desk"]["ours"]["success_rate"]["wins"] == 9
+    # another clutter under the same episode name is not the same episode
+    bad = json.loads((old / "desk" / "episodes" / "ours" / "c3.json").read_text())
+    bad["inputs"]["clutter_sha256"] = "other"
+    (old / "desk" / "episodes" / "ours" / "c3.json").write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="episode c3 of ours is not the same episode .* its clutter_sha256 is sha-c3 here and other there"):
+        against(new, old)
+    assert main(["report", str(new), "--against", str(tmp_path / "nowhere"), "--no-plots"]) == 2
+    assert "--against" in capsys.readouterr().err
