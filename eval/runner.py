@@ -154,9 +154,13 @@ def check_direction(env: RetrievalEnv, obj: int, d: np.ndarray, cache: ProbeCach
         return int(count), float(dist)
 
     chosen = rank(np.asarray(d, float) / np.linalg.norm(d))
-    best = min([rank(v) for v in hemisphere_directions(checks.direction_q)] + [chosen])
+    probed = [rank(v) for v in hemisphere_directions(checks.direction_q)]
+    best = min(probed + [chosen])
     ok = chosen[0] == best[0] and chosen[1] <= best[1] + DIRECTION_TOLERANCE
-    return {"ok": bool(ok), "chosen": chosen[1], "best": best[1], "chosen_moved": chosen[0], "best_moved": best[0]}
+    # every probed direction's [objects moved, disturbance], in hemisphere_directions order (up first):
+    # what another direction would have done on this very state, for analyses after the run
+    return {"ok": bool(ok), "chosen": chosen[1], "best": best[1], "chosen_moved": chosen[0], "best_moved": best[0],
+            "probed": [[c, dist] for c, dist in probed]}
 
 
 def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConfig = EpisodeConfig(), seed: int = 0,

@@ -30,6 +30,10 @@ def test_evaluate_two_methods_with_recordings_and_resume(tiny, tmp_path):
     assert not list(out.glob("**/*.partial"))
     rec = json.loads(next(out.glob("episodes/oracle-up/*.json")).read_text())
     assert rec["seed"] == rec["clutter_seed"] and rec["step_records"]
+    # every probed direction's outcome is kept: oracle-up pulls up, the first of them
+    dc = rec["step_records"][0]["direction_check"]
+    assert len(dc["probed"]) == rec["checks"]["direction_q"] == 9
+    assert dc["probed"][0] == [dc["chosen_moved"], dc["chosen"]] and [dc["best_moved"], dc["best"]] == min(dc["probed"])
     assert "| naive |" in (out / "results.md").read_text()
     res = json.loads((out / "results.json").read_text())
     assert res["config"]["methods"] == ["naive", "oracle-up"]
