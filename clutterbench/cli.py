@@ -221,7 +221,8 @@ def _data_list(a) -> int:
     from .datasets.manifest import MANIFEST, verify
 
     store = Path(a.store) if a.store else registry.default_store()
-    names = sorted(set(registry.committed()) | set(registry.in_store(store)))
+    aside = {(p.parent.parent.name, p.parent.name[:-len(".mismatch")]) for p in store.glob(f"*/*.mismatch/{MANIFEST}")}
+    names = sorted(set(registry.committed()) | set(registry.in_store(store)) | aside)
     if not names:
         print(f"no datasets committed in {registry.registry_dir()} or present in the store {store}")
         return 0
@@ -229,10 +230,12 @@ def _data_list(a) -> int:
     for name, version in names:
         cm = registry.committed_manifest_path(name, version)
         sd = registry.store_dir(store, name, version)
-        m = json.loads((cm if cm.is_file() else sd / MANIFEST).read_text())
+        m = json.loads(next(p for p in (cm, sd / MANIFEST, sd.with_name(sd.name + ".mismatch") / MANIFEST) if p.is_file()).read_text())
         here = (sd / MANIFEST).is_file()
         if here and cm.is_file() and (sd / MANIFEST).read_bytes() != cm.read_bytes():
             stored = "other build"
+        elif not here and (sd.with_name(sd.name + ".mismatch") / MANIFEST).is_file():
+            stored = f"no (a rebuild that differs is in {sd.name}.mismatch)"
         else:
             stored = "yes" if here else "no"
         verified = ("yes" if not verify(sd) else "FAILED") if (here and a.verify) else ("-" if not here else "not checked")

@@ -147,6 +147,9 @@ def test_regenerate_from_a_manifest_byte_for_byte(tiny, tmp_path, capsys):
     assert (fresh / "demo-dynamics" / "0.1.0.mismatch" / "manifest.json").is_file()
     with pytest.raises(DatasetError, match="is not in the store"):
         open_dataset("demo-dynamics@0.1.0", store=fresh)
+    assert main(["data", "list", "--store", str(fresh)]) == 0
+    listed = capsys.readouterr().out
+    assert "no (a rebuild that differs is in 0.1.0.mismatch)" in listed, listed
     # the release's own manifest then rebuilds into its place, byte for byte
     assert main(["datagen", "regenerate", "demo-dynamics@0.1.0", "--manifest", str(tiny["dynamics"].dir / "manifest.json"), *st]) == 0
     assert open_dataset("demo-dynamics@0.1.0", store=fresh).manifest["shards"] == tiny["dynamics"].manifest["shards"]
