@@ -352,7 +352,7 @@ def against(run: str | Path, other: str | Path, track: str = "auto", seed: int =
             shared = set(a) & set(b)
             if not shared:
                 continue
-            ck_a, ck_b = next(iter(a.values())).get("checkpoints") or {}, next(iter(b.values())).get("checkpoints") or {}
+            ck_a, ck_b = _checkpoints_of(next(iter(a.values()))), _checkpoints_of(next(iter(b.values())))
             rows[m] = {key: paired({e: value_of(key)(r) for e, r in a.items() if e in shared},
                                    {e: value_of(key)(r) for e, r in b.items() if e in shared},
                                    seed=seed * 1000 + 900 + k, binary=binary) for key, binary in PAIRED}
@@ -362,6 +362,17 @@ def against(run: str | Path, other: str | Path, track: str = "auto", seed: int =
             out[scenario] = rows
     if not out:
         raise ValueError(f"runs {run} and {other} share no episode of any method")
+    return out
+
+
+def _checkpoints_of(rec: dict) -> dict[str, str]:
+    """arch -> the checkpoint an episode record ran with: its zoo name, and its weights' hash where
+    the record's inputs give one (a zoo name can be re-published with other weights)."""
+    ids = (rec.get("inputs") or {}).get("checkpoints") or {}
+    out = {a: str(n) for a, n in (rec.get("checkpoints") or {}).items()}
+    for a, ident in ids.items():
+        if isinstance(ident, dict) and ident.get("weights_sha256"):
+            out[a] = f"{ident.get('name') or out.get(a, a)} (weights {ident['weights_sha256'][:8]})"
     return out
 
 

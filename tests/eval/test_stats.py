@@ -124,20 +124,25 @@ def test_report_against_another_run_pairs_each_method_with_itself(tmp_path, caps
         r = _record(ep, method, success, disp=disp, track="standard", plan=3)
         r["inputs"] = {"clutter_sha256": f"sha-{ep}", "target": 0}
         r["checkpoints"] = {"ldp-particle": ckpt} if method == "ours" else {}
+        if method == "oracle-up":  # the same zoo name, re-published with other weights
+            r["checkpoints"] = {"ldp-particle": "ldp-particle.desk"}
+            r["inputs"]["checkpoints"] = {"ldp-particle": {"name": "ldp-particle.desk", "weights_sha256": ckpt * 8}}
         return r
 
     new, old = tmp_path / "new", tmp_path / "old"
     # ours: 9 episodes won and 1 lost on the same 30 episodes with the new checkpoint; oracle the same
     _write_run(new, [rec(f"c{k}", "ours", k < 20, "ldp-particle.desk", disp=1.0) for k in range(30)]
-               + [rec(f"c{k}", "oracle", True, None) for k in range(30)])
+               + [rec(f"c{k}", "oracle", True, None) for k in range(30)] + [rec("c0", "oracle-up", True, "aa")])
     _write_run(old, [rec(f"c{k}", "ours", 8 <= k < 19 or k == 25, "ldp-particle.demo", disp=3.0) for k in range(30)]
-               + [rec(f"c{k}", "oracle", True, None) for k in range(30)] + [rec("c99", "ours", False, "ldp-particle.demo")])
+               + [rec(f"c{k}", "oracle", True, None) for k in range(30)] + [rec("c99", "ours", False, "ldp-particle.demo")]
+               + [rec("c0", "oracle-up", True, "bb")])
     res = against(new, old)["desk"]
     sr = res["ours"]["success_rate"]
     assert sr.diff.n == 30 and (sr.wins, sr.losses) == (9, 1) and sr.diff.mean == pytest.approx(8 / 30)
     assert res["ours"]["displacement_cm"].diff.mean == pytest.approx(-2.0)
     assert res["ours"]["checkpoints"] == {"ldp-particle": ["ldp-particle.desk", "ldp-particle.demo"]}
     assert res["oracle"]["checkpoints"] == {} and res["oracle"]["success_rate"].diff.mean == 0
+    assert res["oracle-up"]["checkpoints"] == {"ldp-particle": ["ldp-particle.desk (weights aaaaaaaa)", "ldp-particle.desk (weights bbbbbbbb)"]}
     assert main(["report", str(new), "--against", str(old), "--no-plots"]) == 0
     out = capsys.readouterr().out
     assert f"## Against {old}" in out and "| desk | ours | 30 | +0.27" in out and "| 9 / 1 |" in out
