@@ -195,7 +195,7 @@ def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
                 lines.append("| " + " | ".join(cells) + " |")
             if s["summary"]["paired"]:
                 lines += ["", f"Paired differences, {report['reference']} − method:", "",
-                          "| method | episodes | Δ success | ours better / worse | Δ displacement (cm) |", "|---|---|---|---|---|"]
+                          f"| method | episodes | Δ success | {report['reference']} better / worse | Δ displacement (cm) |", "|---|---|---|---|---|"]
                 for m, p in s["summary"]["paired"].items():
                     sr, dc = p["success_rate"], p["displacement_cm"]
                     lines.append(f"| {m} | {sr.diff.n} | {sr.fmt(2)} | {sr.wins} / {sr.losses} | {dc.fmt(2)} |")
