@@ -8,8 +8,10 @@ For every failed episode, the first step that moved another object is blamed on
   retrieved, split by why (each step records the retrieved object's neighbours in the view):
   - "mutual": the moved object supports the retrieved one in the graph (an ancestor), so the query
     was skipped under the paper's no-mutual-support assumption; no leaf-first order avoids it;
-  - "not adjacent": it was not within the adjacency distance of the retrieved object in the view,
-    so it was never asked about;
+  - "hidden": it had no point in the view at all, so no method that reads the view could ask
+    about it (records from before steps kept what was visible count these as "not adjacent");
+  - "not adjacent": it was seen, but not within the adjacency distance of the retrieved object in
+    the view, so it was never asked about;
   - "said no": it was asked about and the dynamics answer was "does not move" (for the oracle:
     the probe on the rebuilt state and the live execution disagree);
 - "target too early": the step retrieved the target itself (split by why, as above);
@@ -42,12 +44,12 @@ def blame(rec: dict) -> str:
         missed = [m for m in s["moved"] if m not in children]
         kind = "target too early" if s["obj"] == rec["target"] else "missed relation"
         if missed:
-            return f"{kind}: " + _why_missed(missed[0], s["obj"], edges, s.get("neighbours"))
+            return f"{kind}: " + _why_missed(missed[0], s["obj"], edges, s.get("neighbours"), s.get("visible"))
         return kind if kind == "target too early" else "other"
     return "step limit" if not rec["target_retrieved"] else "other"
 
 
-def _why_missed(m: int, obj: int, edges: list[tuple[int, int]], neighbours) -> str:
+def _why_missed(m: int, obj: int, edges: list[tuple[int, int]], neighbours, visible=None) -> str:
     graph = SupportGraph(obj)
     for i, j in edges:
         graph.children.setdefault(i, set()).add(j)
@@ -55,7 +57,9 @@ def _why_missed(m: int, obj: int, edges: list[tuple[int, int]], neighbours) -> s
         return "mutual"
     if neighbours is None:
         return "unknown"
-    return "said no" if m in neighbours else "not adjacent"
+    if m in neighbours:
+        return "said no"
+    return "hidden" if visible is not None and m not in visible else "not adjacent"
 
 
 def failure_counts(records) -> Counter:

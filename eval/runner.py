@@ -200,6 +200,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
         dcheck = check_direction(env, action.obj, action.direction, cache)
         # what the view offered as neighbours of the retrieved object (failure attribution)
         neighbours = np.flatnonzero(env.adjacency(obs)[action.obj]).tolist()
+        visible = [int(k) for k in obs.visible()]  # objects with any point in this view
         check_s += time.perf_counter() - t
         if cfg.execution == "gripper" and action.grasp is None:
             env.steps.append(_failed_step(env, action))
@@ -209,7 +210,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
         if cfg.execution == "gripper" and not res.retrieved:
             failed_grasps[int(action.obj)] = failed_grasps.get(int(action.obj), 0) + 1
         steps.append({**res.to_json(), "log": action.info.get("log", []), "relations": rel, "direction_check": dcheck,
-                      "graph": action.info.get("graph"), "neighbours": neighbours})
+                      "graph": action.info.get("graph"), "neighbours": neighbours, "visible": visible})
         if recorder is not None:
             recorder.step(len(steps) - 1, obs, action, action.info.get("graph"), res, action.info.get("log"))
     rel_c = sum(s["relations"][0] for s in steps)

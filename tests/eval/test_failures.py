@@ -21,6 +21,12 @@ def test_a_worse_direction_is_blamed_only_where_a_probed_direction_moved_nothing
     assert blame(episode(step(3, [2], ok=False, best_moved=1))) == "missed relation: said no"
     # the same for the target taken too early, and for a moved object the view did not put beside it
     assert blame(episode(step(0, [5], ok=False, best_moved=2))) == "target too early: not adjacent"
+    # a moved object with no point in the view was hidden, not merely far from the retrieved one
+    hidden = step(0, [5], ok=False, best_moved=2)
+    hidden["visible"] = [0, 1, 2, 3]
+    assert blame(episode(hidden)) == "target too early: hidden"
+    hidden["visible"].append(5)
+    assert blame(episode(hidden)) == "target too early: not adjacent"
     # records written before best_moved was recorded keep their old reading
     old = step(3, [2], ok=False)
     del old["direction_check"]["best_moved"]
