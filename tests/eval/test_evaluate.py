@@ -34,6 +34,8 @@ def test_evaluate_two_methods_with_recordings_and_resume(tiny, tmp_path):
     dc = rec["step_records"][0]["direction_check"]
     assert len(dc["probed"]) == rec["checks"]["direction_q"] == 9
     assert dc["probed"][0] == [dc["chosen_moved"], dc["chosen"]] and [dc["best_moved"], dc["best"]] == min(dc["probed"])
+    # and what the view showed: a neighbour in the view is a visible object
+    assert all(s["visible"] and set(s["neighbours"]) <= set(s["visible"]) for s in rec["step_records"])
     assert "| naive |" in (out / "results.md").read_text()
     res = json.loads((out / "results.json").read_text())
     assert res["config"]["methods"] == ["naive", "oracle-up"]
