@@ -775,14 +775,16 @@ def regenerate_checked(ref: str, manifest: dict, store: str | os.PathLike | None
     if (final / MANIFEST).is_file():
         ds = open_dataset(final, check_lineage=False)
         return ds, compare_manifests(ds.manifest, manifest)
+    if final.exists() and (not final.is_dir() or any(final.iterdir())):
+        raise DatasetError(f"{final} holds files but no manifest (not a finished dataset); remove it to regenerate {ref}")
     staging = final.with_name(final.name + ".rebuild")
     ds = regenerate(ref, manifest, store, out=staging, workers=workers, executor=executor, progress=progress)
     problems = compare_manifests(ds.manifest, manifest)
     dest = final if not problems else final.with_name(final.name + ".mismatch")
     if dest.exists() and dest != final:
         shutil.rmtree(dest)  # an earlier mismatching rebuild: this one replaces it
-    if final.exists() and not any(final.iterdir()):
-        final.rmdir()  # an empty folder left by a killed run of the old layout
+    if final.exists():
+        final.rmdir()  # an empty folder (checked above)
     staging.rename(dest)
     return open_dataset(dest, check_lineage=False), problems
 

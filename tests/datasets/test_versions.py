@@ -150,6 +150,13 @@ def test_regenerate_from_a_manifest_byte_for_byte(tiny, tmp_path, capsys):
     assert main(["data", "list", "--store", str(fresh)]) == 0
     listed = capsys.readouterr().out
     assert "no (a rebuild that differs is in 0.1.0.mismatch)" in listed, listed
+    # a folder in the release's place that is no finished dataset is named, and nothing is built
+    (fresh / "demo-dynamics" / "0.1.0").mkdir()
+    (fresh / "demo-dynamics" / "0.1.0" / "stray.txt").write_text("x")
+    assert main(["datagen", "regenerate", "demo-dynamics@0.1.0", "--manifest", str(bad), *st]) == 2
+    assert "holds files but no manifest" in capsys.readouterr().err
+    assert not (fresh / "demo-dynamics" / "0.1.0.rebuild").exists()
+    shutil.rmtree(fresh / "demo-dynamics" / "0.1.0")
     # the release's own manifest then rebuilds into its place, byte for byte
     assert main(["datagen", "regenerate", "demo-dynamics@0.1.0", "--manifest", str(tiny["dynamics"].dir / "manifest.json"), *st]) == 0
     assert open_dataset("demo-dynamics@0.1.0", store=fresh).manifest["shards"] == tiny["dynamics"].manifest["shards"]
