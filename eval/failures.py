@@ -14,6 +14,9 @@ For every failed episode, the first step that moved another object is blamed on
     the view, so it was never asked about;
   - "said no": it was asked about and the dynamics answer was "does not move" (for the oracle:
     the probe on the rebuilt state and the live execution disagree);
+  where several missed objects moved, the most direct reason any of them has is named (mutual,
+  then said no, then hidden, then not adjacent: a distant object most often moved through a
+  neighbour that was asked about);
 - "target too early": the step retrieved the target itself (split by why, as above);
 - "other": the relation was predicted and the direction was fine;
 plus "step limit" (nothing moved but the target was not out) and "grasp" (gripper execution).
@@ -26,6 +29,10 @@ from collections import Counter
 from .solver import SupportGraph
 
 FAILURE_KINDS = ["missed relation", "direction", "target too early", "grasp", "step limit", "other"]
+# where several missed objects moved in one step, the reason named is the first of these that any of
+# them has: a mutual pair, then a neighbour the model was asked about, then a hidden object, then a
+# seen but distant one (most often pushed through one of the others)
+WHY_ORDER = ["mutual", "said no", "hidden", "not adjacent", "unknown"]
 
 
 def blame(rec: dict) -> str:
@@ -44,7 +51,10 @@ def blame(rec: dict) -> str:
         missed = [m for m in s["moved"] if m not in children]
         kind = "target too early" if s["obj"] == rec["target"] else "missed relation"
         if missed:
-            return f"{kind}: " + _why_missed(missed[0], s["obj"], edges, s.get("neighbours"), s.get("visible"))
+            # several objects can move in one step, one of them pushed through another: the
+            # cause is the most direct one (module docstring, WHY_ORDER)
+            whys = [_why_missed(m, s["obj"], edges, s.get("neighbours"), s.get("visible")) for m in missed]
+            return f"{kind}: " + min(whys, key=WHY_ORDER.index)
         return kind if kind == "target too early" else "other"
     return "step limit" if not rec["target_retrieved"] else "other"
 

@@ -27,6 +27,10 @@ def test_a_worse_direction_is_blamed_only_where_a_probed_direction_moved_nothing
     assert blame(episode(hidden)) == "target too early: hidden"
     hidden["visible"].append(5)
     assert blame(episode(hidden)) == "target too early: not adjacent"
+    # two missed objects moved: 7, far from the target in the view, and 2, a neighbour the model said
+    # would stay; 7 was most likely pushed through 2, so the model's "no" is the cause named
+    assert blame(episode(step(0, [7, 2], ok=False, best_moved=1))) == "target too early: said no"
+    assert blame(episode(step(0, [7], ok=False, best_moved=1))) == "target too early: not adjacent"
     # records written before best_moved was recorded keep their old reading
     old = step(3, [2], ok=False)
     del old["direction_check"]["best_moved"]
