@@ -60,6 +60,7 @@ def _open(ref, store):
 
 def cmd_datagen(a) -> int:
     from .datagen.pipeline import PARENTS, generate_all, generate_stage, regenerate_checked
+    from .datasets import registry
     from .datasets.registry import committed_manifest_path, parse_ref
 
     run = dict(workers=a.workers, executor=a.executor, progress=not a.quiet)
@@ -87,7 +88,7 @@ def cmd_datagen(a) -> int:
         for p in problems:
             print(f"DIFF {p}", file=sys.stderr)
         if problems:
-            where = (f"the store's copy at {ds.dir} differs from {src}; remove it to rebuild" if ds.dir.name == version
+            where = (f"the store's copy at {ds.dir} differs from {src}; remove it to rebuild" if not ds.dir.name.endswith(registry.MISMATCH)
                      else f"the rebuild differs from {src}; it is kept at {ds.dir} for inspection, and the store does "
                           f"not hold {a.ref}")
             print(f"{a.ref}: {where} ({len(problems)} differences)", file=sys.stderr)
@@ -221,7 +222,7 @@ def _data_list(a) -> int:
     from .datasets.manifest import MANIFEST, verify
 
     store = Path(a.store) if a.store else registry.default_store()
-    aside = {(p.parent.parent.name, p.parent.name[:-len(".mismatch")]) for p in store.glob(f"*/*.mismatch/{MANIFEST}")}
+    aside = {(p.parent.parent.name, p.parent.name[:-len(registry.MISMATCH)]) for p in store.glob(f"*/*{registry.MISMATCH}/{MANIFEST}")}
     names = sorted(set(registry.committed()) | set(registry.in_store(store)) | aside)
     if not names:
         print(f"no datasets committed in {registry.registry_dir()} or present in the store {store}")
@@ -230,12 +231,13 @@ def _data_list(a) -> int:
     for name, version in names:
         cm = registry.committed_manifest_path(name, version)
         sd = registry.store_dir(store, name, version)
-        m = json.loads(next(p for p in (cm, sd / MANIFEST, sd.with_name(sd.name + ".mismatch") / MANIFEST) if p.is_file()).read_text())
+        kept = registry.mismatch_dir(sd)
+        m = json.loads(next(p for p in (cm, sd / MANIFEST, kept / MANIFEST) if p.is_file()).read_text())
         here = (sd / MANIFEST).is_file()
         if here and cm.is_file() and (sd / MANIFEST).read_bytes() != cm.read_bytes():
             stored = "other build"
-        elif not here and (sd.with_name(sd.name + ".mismatch") / MANIFEST).is_file():
-            stored = f"no (a rebuild that differs is in {sd.name}.mismatch)"
+        elif not here and (kept / MANIFEST).is_file():
+            stored = f"no (a rebuild that differs is in {kept.name})"
         else:
             stored = "yes" if here else "no"
         verified = ("yes" if not verify(sd) else "FAILED") if (here and a.verify) else ("-" if not here else "not checked")

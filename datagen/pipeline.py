@@ -55,7 +55,7 @@ from ..common.configs import check_options, nonnegative_int, nonnegative_number,
 from ..common.executors import make_executor
 from ..datasets.manifest import (DYNAMICS_FORMAT_VERSION, FORMAT_VERSION, MANIFEST, DatasetError, load_manifest,
                                  write_bytes_atomic, write_json_atomic)
-from ..datasets.registry import Dataset, check_version, dataset_name, lineage_entry, open_dataset, store_dir
+from ..datasets.registry import Dataset, check_version, dataset_name, lineage_entry, mismatch_dir, open_dataset, parse_ref, store_dir
 from ..datasets.loaders import particles_key
 from ..datasets.reader import iter_raw, read_samples
 from ..datasets.shards import ShardSetWriter, encode_tar
@@ -770,8 +770,7 @@ def regenerate_checked(ref: str, manifest: dict, store: str | os.PathLike | None
 
     Returns the dataset (where it now lies) and the differences (empty = byte for byte).
     """
-    name, version = ref.split("@", 1)
-    final = store_dir(store, name, version)
+    final = store_dir(store, *parse_ref(ref))
     if (final / MANIFEST).is_file():
         ds = open_dataset(final, check_lineage=False)
         return ds, compare_manifests(ds.manifest, manifest)
@@ -780,7 +779,7 @@ def regenerate_checked(ref: str, manifest: dict, store: str | os.PathLike | None
     staging = final.with_name(final.name + ".rebuild")
     ds = regenerate(ref, manifest, store, out=staging, workers=workers, executor=executor, progress=progress)
     problems = compare_manifests(ds.manifest, manifest)
-    dest = final if not problems else final.with_name(final.name + ".mismatch")
+    dest = final if not problems else mismatch_dir(final)
     if dest.exists() and dest != final:
         shutil.rmtree(dest)  # an earlier mismatching rebuild: this one replaces it
     if final.exists():

@@ -84,6 +84,14 @@ def store_dir(store: str | os.PathLike | None, name: str, version: str) -> Path:
     return Path(store if store is not None else default_store()) / check_name(name) / check_version(version)
 
 
+MISMATCH = ".mismatch"
+
+
+def mismatch_dir(release_dir: Path) -> Path:
+    """Where `datagen regenerate` keeps a rebuild whose bytes differ from the release at ``release_dir``."""
+    return release_dir.with_name(release_dir.name + MISMATCH)
+
+
 def committed() -> list[tuple[str, str]]:
     """(name, version) of every manifest committed in the repository, sorted."""
     out = []

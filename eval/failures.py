@@ -53,17 +53,19 @@ def blame(rec: dict) -> str:
         if missed:
             # several objects can move in one step, one of them pushed through another: the
             # cause is the most direct one (module docstring, WHY_ORDER)
-            whys = [_why_missed(m, s["obj"], edges, s.get("neighbours"), s.get("visible")) for m in missed]
+            graph = SupportGraph(s["obj"])
+            for i, j in edges:
+                graph.children.setdefault(i, set()).add(j)
+            parents = graph.ancestors(s["obj"])
+            whys = [_why_missed(m, parents, s.get("neighbours"), s.get("visible")) for m in missed]
             return f"{kind}: " + min(whys, key=WHY_ORDER.index)
         return kind if kind == "target too early" else "other"
     return "step limit" if not rec["target_retrieved"] else "other"
 
 
-def _why_missed(m: int, obj: int, edges: list[tuple[int, int]], neighbours, visible=None) -> str:
-    graph = SupportGraph(obj)
-    for i, j in edges:
-        graph.children.setdefault(i, set()).add(j)
-    if m in graph.ancestors(obj):
+def _why_missed(m: int, ancestors: set[int], neighbours, visible=None) -> str:
+    """Why moved object ``m`` was missed; ``ancestors``: the retrieved object's ancestors in the method's graph."""
+    if m in ancestors:
         return "mutual"
     if neighbours is None:
         return "unknown"

@@ -343,18 +343,18 @@ def against(run: str | Path, other: str | Path, track: str = "auto", seed: int =
         rows = {}
         for k, m in enumerate(x for x in per if there.get(x)):
             a, b = per[m], there[m]
-            for e in sorted(set(a) & set(b)):
+            shared = sorted(set(a) & set(b))
+            if not shared:
+                continue
+            for e in shared:
                 ia, ib = a[e].get("inputs", {}), b[e].get("inputs", {})
                 for key in ("clutter_sha256", "target"):
                     if ia.get(key) != ib.get(key):
                         raise ValueError(f"episode {e} of {m} is not the same episode in {run} and {other}: its {key} "
                                          f"is {str(ia.get(key))[:16]} here and {str(ib.get(key))[:16]} there")
-            shared = set(a) & set(b)
-            if not shared:
-                continue
-            ck_a, ck_b = _checkpoints_of(next(iter(a.values()))), _checkpoints_of(next(iter(b.values())))
-            rows[m] = {key: paired({e: value_of(key)(r) for e, r in a.items() if e in shared},
-                                   {e: value_of(key)(r) for e, r in b.items() if e in shared},
+            ck_a, ck_b = _checkpoints_of(a[shared[0]]), _checkpoints_of(b[shared[0]])
+            # paired() pairs on the episodes both hold
+            rows[m] = {key: paired({e: value_of(key)(r) for e, r in a.items()}, {e: value_of(key)(r) for e, r in b.items()},
                                    seed=seed * 1000 + 900 + k, binary=binary) for key, binary in PAIRED}
             rows[m]["checkpoints"] = {x: [ck_a.get(x), ck_b.get(x)] for x in sorted(set(ck_a) | set(ck_b))
                                       if ck_a.get(x) != ck_b.get(x)}
