@@ -527,7 +527,7 @@ def cmd_zoo(a) -> int:
         return 0
     if not a.checkpoint or not a.to:
         raise UsageError("zoo push needs --checkpoint FOLDER and --to DIR (e.g. zoo/weights for an embedded default)")
-    e = hub.push(a.checkpoint, a.name, a.to)
+    e = hub.push(a.checkpoint, a.name, a.to, replace=a.replace)
     print(f"{a.name}: {len(e['files'])} files published to {e['url']}; index {hub.index_path()} updated")
     return 0
 
@@ -766,6 +766,9 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--from", dest="base_url", metavar="URL", help="pull: base URL other than the index's")
     z.add_argument("--checkpoint", help="push: the checkpoint folder to publish")
     z.add_argument("--to", help="push: destination directory (inside this repository: an embedded default, at most 5 MB)")
+    z.add_argument("--replace", action="store_true",
+                   help="push: publish other weights under a name the index already has (the entry records the old "
+                        "weights' sha256 as superseded); without it such a push is refused")
     z.add_argument("--quiet", action="store_true", help="no progress bars")
     z.set_defaults(fn=cmd_zoo)
 

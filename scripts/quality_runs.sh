@@ -18,7 +18,7 @@ run() {  # arch data epochs [extra]
   if [ -n "$ONLY" ] && [[ " $ONLY " != *" $arch "* ]]; then return 0; fi
   echo "== $arch.$S on $data, $epochs epochs ($(date +%T))"
   $CB train "$arch" --data "$data" --store "$STORE" --out "runs/zoo/$arch.$S" --epochs "$epochs" --force --quiet "$@"
-  $CB zoo push "$arch.$S" --checkpoint "runs/zoo/$arch.$S" --to zoo/weights
+  $CB zoo push "$arch.$S" --checkpoint "runs/zoo/$arch.$S" --to zoo/weights --replace
 }
 run ldp-object "$S-dynamics@0.1.0" ${LDP_OBJECT_EPOCHS:-10} --lr 3e-3
 run ldp-particle "$S-dynamics@0.1.0" ${LDP_EPOCHS:-2} --batch-size 64 --lr 3e-3 "${COMPACT[@]}"

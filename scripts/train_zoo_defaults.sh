@@ -14,7 +14,7 @@ train() {  # arch tag data epochs [extra args]
   if [ "$ONLY" != "  " ] && [[ "$ONLY" != *" $arch "* ]]; then return 0; fi
   echo "== $arch.$tag on $data ($(date +%T))"
   $CB train "$arch" --data "$data" --store "$STORE" --out "runs/zoo/$arch.$tag" --epochs "$epochs" --force --quiet "$@"
-  $CB zoo push "$arch.$tag" --checkpoint "runs/zoo/$arch.$tag" --to zoo/weights
+  $CB zoo push "$arch.$tag" --checkpoint "runs/zoo/$arch.$tag" --to zoo/weights --replace
 }
 # ldp-particle.demo is the compact PointNet++ that `clutterbench demo` trains (clutterbench/demo.py)
 train ldp-particle demo demo-dynamics@0.1.0 7 --batch-size 32 --lr 3e-3 --set 'sa_centers=[64,16]' \

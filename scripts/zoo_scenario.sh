@@ -26,7 +26,7 @@ train() {  # arch data epochs [train args]
     [ -d "$out.train/last" ] || [ -d "$out.train/last.old" ] && resume=(--resume)
     $cb train "$arch" --data "$data" --store "$store" --out "$out" --epochs "$epochs" --quiet "${resume[@]}" "$@"
   fi
-  $cb zoo push "$arch.$s" --checkpoint "$out" --to zoo/weights
+  $cb zoo push "$arch.$s" --checkpoint "$out" --to zoo/weights --replace
 }
 train direction-corridor "$s-directions@$v" 15 --batch-size 16 --lr 3e-3 --val-fraction 0.2
 train rd-gnn "$s-directions@$v" 30 --batch-size 4 --lr 1e-3

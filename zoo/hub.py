@@ -118,9 +118,14 @@ def pull(name: str, base_url: str | None = None, progress: bool = True, retries:
     return resolve(name)
 
 
-def push(checkpoint: str | os.PathLike, name: str, dest: str, summary: dict | None = None) -> dict:
+def push(checkpoint: str | os.PathLike, name: str, dest: str, summary: dict | None = None, replace: bool = False) -> dict:
     """Publish a checkpoint folder as zoo model ``name``: copy its files to ``dest`` (a directory;
-    a path inside this repository is recorded as ``repo:``) and write the index entry."""
+    a path inside this repository is recorded as ``repo:``) and write the index entry.
+
+    A name stands for one set of weights: publishing other weights under a name the index already has
+    is refused unless ``replace``; the new entry then lists the weights it supersedes (``superseded``:
+    their sha256 and training data, oldest first), so that a run that names the old sha256 can be
+    traced. The same weights again (a refreshed card) need no ``replace``."""
     from .checkpoint import load_checkpoint
 
     _check_name(name)
@@ -130,6 +135,16 @@ def push(checkpoint: str | os.PathLike, name: str, dest: str, summary: dict | No
     if name.split(".")[0] != arch:
         raise ValueError(f"zoo name {name!r} must start with the checkpoint's architecture {arch!r}")
     files = {f: {"sha256": sha256_file(src / f), "bytes": (src / f).stat().st_size} for f in FILES if (src / f).is_file()}
+    old = load_index()["models"].get(name)
+    old_weights = (old or {}).get("files", {}).get(WEIGHTS, {}).get("sha256")
+    superseded = list((old or {}).get("superseded", []))
+    if old_weights and old_weights != files[WEIGHTS]["sha256"]:
+        if not replace:
+            raise ValueError(f"zoo model {name!r} is already published with other weights (sha256 {old_weights[:12]}, "
+                             f"trained on {old.get('data') or 'unknown data'}); publish these under another tag, or "
+                             f"replace it on purpose (zoo push --replace), which records the old weights as superseded")
+        superseded.append({"weights_sha256": old_weights, "data": old.get("data", ""),
+                           "manifest_sha256": old.get("manifest_sha256", "")})
     dest_dir = Path(dest).resolve()
     try:
         rel = dest_dir.relative_to(REPO_ROOT)
@@ -156,6 +171,8 @@ def push(checkpoint: str | os.PathLike, name: str, dest: str, summary: dict | No
              "params": sum(p.numel() for p in model.parameters()), "data": cfg.get("training", {}).get("data", ""),
              "manifest_sha256": cfg.get("training", {}).get("manifest_sha256", ""),
              "summary": summary if summary is not None else _summary(metrics)}
+    if superseded:
+        entry["superseded"] = superseded
     idx = load_index()
     idx["models"][name] = entry
     idx["models"] = dict(sorted(idx["models"].items()))

@@ -77,6 +77,29 @@ def test_bad_names_and_limits(tiny, zoo_env, monkeypatch, capsys):
     assert e["url"] == "repo:weights" and hub.resolve("ldp-particle.small") == zoo_env / "weights" / "ldp-particle.small"
 
 
+def test_a_name_keeps_its_weights_unless_replaced_on_purpose(tiny, zoo_env, capsys):
+    """Other weights under a published name are refused; --replace publishes them and the entry lists
+    the weights it superseded; the same weights again (a refreshed card) need no --replace."""
+    one, two = zoo_env / "one", zoo_env / "two"
+    train("ldp-particle", tiny["dynamics"], one, TrainConfig(max_steps=1, batch_size=4, seed=0), overrides=SMALL, progress=False)
+    train("ldp-particle", tiny["dynamics"], two, TrainConfig(max_steps=1, batch_size=4, seed=1), overrides=SMALL, progress=False)
+    remote = str(zoo_env / "remote")
+    first = hub.push(one, "ldp-particle.t", remote)["files"]["model.safetensors"]["sha256"]
+    assert main(["zoo", "push", "ldp-particle.t", "--checkpoint", str(two), "--to", remote]) == 2
+    err = capsys.readouterr().err
+    assert f"'ldp-particle.t' is already published with other weights (sha256 {first[:12]}" in err and "--replace" in err
+    entry = hub.load_index()["models"]["ldp-particle.t"]
+    assert entry["files"]["model.safetensors"]["sha256"] == first and "superseded" not in entry
+    assert hub.sha256_file(zoo_env / "remote" / "ldp-particle.t" / "model.safetensors") == first  # files untouched
+    assert main(["zoo", "push", "ldp-particle.t", "--checkpoint", str(two), "--to", remote, "--replace"]) == 0
+    entry = hub.load_index()["models"]["ldp-particle.t"]
+    second = entry["files"]["model.safetensors"]["sha256"]
+    assert second != first and [s["weights_sha256"] for s in entry["superseded"]] == [first]
+    assert entry["superseded"][0]["data"] == "demo-dynamics@0.1.0"
+    again = hub.push(two, "ldp-particle.t", remote)  # same weights: allowed, history kept
+    assert [s["weights_sha256"] for s in again["superseded"]] == [first]
+
+
 def test_every_committed_zoo_model_verifies_and_loads():
     """The embedded defaults in zoo/weights match the committed index and load with their cards."""
     idx = hub.load_index()["models"]
