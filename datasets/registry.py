@@ -189,9 +189,10 @@ def open_dataset(ref_or_dir: str | os.PathLike, store: str | os.PathLike | None 
         name, version = parse_ref(s)
         d = _locate(name, version, store, near)
         if not (d / MANIFEST).is_file():
-            how = (f"`clutterbench data download {s}`" if committed_manifest_path(name, version).is_file()
-                   else f"`clutterbench datagen {name.rsplit('-', 1)[-1]} ... --version {version}`")
-            raise DatasetError(f"dataset {s} is not in the store {d.parent.parent}; fetch or make it with {how}")
+            how = (f"download it (`clutterbench data download {s}`) or rebuild it from the committed manifest "
+                   f"(`clutterbench datagen regenerate {s}`)" if committed_manifest_path(name, version).is_file()
+                   else f"make it with `clutterbench datagen {name.rsplit('-', 1)[-1]} ... --version {version}`")
+            raise DatasetError(f"dataset {s} is not in the store {d.parent.parent}; {how}")
     else:
         d = Path(s)
         if not d.exists():

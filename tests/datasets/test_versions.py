@@ -75,6 +75,11 @@ def test_list_commit_and_refuse_rewriting_a_committed_version(store_copy, regist
     out = capsys.readouterr().out
     assert "| demo-clutters@0.1.0 | clutters | yes | yes | yes |" in out
     assert "| demo-grasps@0.1.0 | grasps | no | yes | yes |" in out
+    # a committed dataset that a store lacks: the error names both ways to get it
+    with pytest.raises(DatasetError, match=r"demo-clutters@0.1.0 is not in the store .*; download it \(`clutterbench "
+                                           r"data download demo-clutters@0.1.0`\) or rebuild it from the committed "
+                                           r"manifest \(`clutterbench datagen regenerate demo-clutters@0.1.0`\)"):
+        open_dataset("demo-clutters@0.1.0", store=store_copy / "empty")
     # a different build under a committed version is refused: bump the version instead
     pm = store_copy / "demo-clutters" / "0.1.0" / "manifest.json"
     original = pm.read_bytes()
@@ -145,7 +150,7 @@ def test_regenerate_from_a_manifest_byte_for_byte(tiny, tmp_path, capsys):
     assert "the store does not hold demo-dynamics@0.1.0" in err
     assert not (fresh / "demo-dynamics" / "0.1.0").exists()
     assert (fresh / "demo-dynamics" / "0.1.0.mismatch" / "manifest.json").is_file()
-    with pytest.raises(DatasetError, match="is not in the store"):
+    with pytest.raises(DatasetError, match=r"is not in the store .*; make it with `clutterbench datagen dynamics"):
         open_dataset("demo-dynamics@0.1.0", store=fresh)
     assert main(["data", "list", "--store", str(fresh)]) == 0
     listed = capsys.readouterr().out
