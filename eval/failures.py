@@ -13,7 +13,8 @@ For every failed episode, the first step that moved another object is blamed on
   - "not adjacent": it was seen, but not within the adjacency distance of the retrieved object in
     the view, so it was never asked about;
   - "said no": it was asked about and the dynamics answer was "does not move" (for the oracle:
-    the probe on the rebuilt state and the live execution disagree);
+    the probe on the rebuilt state and the live execution disagree); step records' ``asked`` keep
+    the P(moved) a learned predictor gave, so the report says what another threshold would decide;
   where several missed objects moved, the most direct reason any of them has is named (mutual,
   then said no, then hidden, then not adjacent: a distant object most often moved through a
   neighbour that was asked about);
@@ -37,14 +38,31 @@ WHY_ORDER = ["mutual", "said no", "hidden", "not adjacent", "unknown"]
 
 def blame(rec: dict) -> str:
     """The cause of a failed episode's first disturbing step (module docstring)."""
+    return _first_disturbing(rec)[0]
+
+
+def said_no_probability(rec: dict) -> float | None:
+    """For a failure blamed on a neighbour the predictor "said no" about: the largest P(moved) it gave,
+    in that step, for the retrieved object moving any of the neighbours that moved unpredicted (a
+    relation threshold below it would have put that relation in the graph). None for other failures
+    and for records that predate step records' ``asked``."""
+    why, s, said_no = _first_disturbing(rec)
+    if not why.endswith("said no") or "asked" not in s:
+        return None
+    p = [pk for i, j, pk in s["asked"] if i == s["obj"] and j in said_no]
+    return max(p) if p else None
+
+
+def _first_disturbing(rec: dict) -> tuple[str, dict | None, list[int]]:
+    """(the blame, the first step that moved another object, the movers missed as "said no" there)."""
     for s in rec["step_records"]:
         if not s["moved"]:
             continue
         if s.get("grasp") is not None and not s["grasp"].get("success", True):
-            return "grasp"
+            return "grasp", s, []
         dc = s.get("direction_check")
         if dc is not None and not dc["ok"] and dc.get("best_moved", 0) == 0:
-            return "direction"
+            return "direction", s, []
         graph = s.get("graph") or {}
         edges = [tuple(e) for e in graph.get("edges", [])]
         children = {j for i, j in edges if i == s["obj"]}
@@ -58,9 +76,9 @@ def blame(rec: dict) -> str:
                 graph.children.setdefault(i, set()).add(j)
             parents = graph.ancestors(s["obj"])
             whys = [_why_missed(m, parents, s.get("neighbours"), s.get("visible")) for m in missed]
-            return f"{kind}: " + min(whys, key=WHY_ORDER.index)
-        return kind if kind == "target too early" else "other"
-    return "step limit" if not rec["target_retrieved"] else "other"
+            return f"{kind}: " + min(whys, key=WHY_ORDER.index), s, [m for m, w in zip(missed, whys) if w == "said no"]
+        return (kind if kind == "target too early" else "other"), s, []
+    return ("step limit" if not rec["target_retrieved"] else "other"), None, []
 
 
 def _why_missed(m: int, ancestors: set[int], neighbours, visible=None) -> str:
@@ -76,6 +94,21 @@ def _why_missed(m: int, ancestors: set[int], neighbours, visible=None) -> str:
 
 def failure_counts(records) -> Counter:
     return Counter(blame(r) for r in records if not r["success"])
+
+
+SAID_NO_CUTS = (0.4, 0.3, 0.2, 0.1)
+
+
+def said_no_summary(records) -> dict | None:
+    """The P(moved) of :func:`said_no_probability` over the failed episodes that record it: n, median,
+    quartiles, and how many lie above each of :data:`SAID_NO_CUTS` (None when none records it)."""
+    import numpy as np
+
+    p = np.array([q for r in records if not r["success"] for q in [said_no_probability(r)] if q is not None])
+    if not len(p):
+        return None
+    return {"n": int(len(p)), "median": float(np.median(p)), "q25": float(np.quantile(p, 0.25)),
+            "q75": float(np.quantile(p, 0.75)), "above": {str(c): int((p > c).sum()) for c in SAID_NO_CUTS}}
 
 
 def failure_cell(c: Counter, kind: str) -> str:

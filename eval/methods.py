@@ -57,6 +57,9 @@ class Policy(abc.ABC):
     def reset(self, env: RetrievalEnv) -> None:
         self.env = env
         self.relations: list[tuple[int, int, np.ndarray, bool]] = []
+        # every relation a learned predictor was asked about in this step, with the P(moved) it gave
+        # (step records' ``asked``: what another relation threshold would have decided)
+        self.asked: list[tuple[int, int, float]] = []
         self._queries = 0
 
     @abc.abstractmethod
@@ -276,11 +279,12 @@ class SolverPolicy(Policy):
         self.direction.bind(env, obs)
         self.dynamics.bind(env, obs)
         heights = _heights(obs)
-        self.relations = []
+        self.relations, self.asked = [], []
 
         def dynamics(queries):
             p = np.asarray(self.dynamics(queries), dtype=np.float64).reshape(-1)
             self.relations.extend((i, j, np.asarray(d, float), bool(pk > self.cfg.relation_threshold)) for (i, j, d), pk in zip(queries, p))
+            self.asked.extend((int(i), int(j), float(pk)) for (i, j, _), pk in zip(queries, p))
             return p
 
         def run(start):
@@ -374,11 +378,13 @@ class AllPairsPolicy(Policy):
         dirs = {i: np.asarray(self.direction(i), float) for i in vis}
         queries = [(i, j, dirs[i]) for i in vis for j in vis if i != j]
         moves = np.zeros((env.n, env.n), bool)
+        self.asked = []
         if queries:
             p = np.asarray(self.dynamics(queries)).reshape(-1)
             self._queries += len(queries)
             for (i, j, _), pk in zip(queries, p):
                 moves[i, j] = pk > self.cfg.relation_threshold
+            self.asked = [(int(i), int(j), float(pk)) for (i, j, _), pk in zip(queries, p)]
         self.relations = [(i, j, d, bool(moves[i, j])) for i, j, d in queries]
         k, edges = plan_from_relations(moves, env.target, np.array(vis), _heights(obs))
         d = dirs.get(k, UP)
@@ -405,10 +411,12 @@ class GraphModelPolicy(Policy):
         vis = [int(k) for k in obs.visible() if env.present[k]]
         moves = np.zeros((env.n, env.n), bool)
         m = p.shape[0]
+        self.asked = []
         for i in vis:
             for j in vis:
                 if i != j and i < m and j < m:
                     moves[i, j] = p[i, j] > self.cfg.relation_threshold
+                    self.asked.append((i, j, float(p[i, j])))
         self.relations = [(i, j, UP.copy(), bool(moves[i, j])) for i in vis for j in vis if i != j]
         k, edges = plan_from_relations(moves, env.target, np.array(vis), _heights(obs))
         graph = {"target": env.target, "edges": [list(e) for e in edges], "queries": self.queries}

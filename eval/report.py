@@ -21,7 +21,7 @@ import numpy as np
 from ..common.configs import check_options, nonnegative_int, option
 from ..datagen.certify import TRACKS
 from ..datasets.manifest import write_json_atomic, write_text_atomic
-from .failures import FAILURE_KINDS, failure_cell, failure_counts
+from .failures import FAILURE_KINDS, SAID_NO_CUTS, failure_cell, failure_counts, said_no_summary
 from .paper import paper_cell
 from ..common.stats import Interval, bootstrap_mean, cluster_bootstrap, paired
 
@@ -216,6 +216,15 @@ def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
                 for m, c in s["failures"].items():
                     lines.append(f"| {m} | {s['summary']['methods'][m]['episodes']} | {sum(c.values())} | "
                                  + " | ".join(failure_cell(c, k) for k in FAILURE_KINDS) + " |")
+                if s.get("said_no"):
+                    cuts = " | ".join(f"above {c}" for c in SAID_NO_CUTS)
+                    lines += ["", "Where the predictor said a neighbour would not move and it did (\"said no\"): the P(moved) it "
+                                  "gave, the largest over those neighbours in that step (a relation threshold below it would "
+                                  "have kept the relation):", "",
+                              f"| method | failures | median P | quartiles | {cuts} |", "|---|---|---|---|" + "---|" * len(SAID_NO_CUTS)]
+                    for m, q in s["said_no"].items():
+                        lines.append(f"| {m} | {q['n']} | {q['median']:.2f} | {q['q25']:.2f}–{q['q75']:.2f} | "
+                                     + " | ".join(str(q["above"][str(c)]) for c in SAID_NO_CUTS) + " |")
             lines.append("")
     return "\n".join(lines)
 
@@ -321,7 +330,9 @@ def build_report(run: str | Path, track: str = "auto", seed: int = 0, failures: 
                 continue
             rep["scenarios"][scenario][t] = {"summary": summarise(sel, seed, reference), "plans": plan_lengths(sel, seed),
                                              "grasps": grasp_rates(sel, seed),
-                                             "failures": {m: failure_counts(recs.values()) for m, recs in sel.items()} if failures else {}}
+                                             "failures": {m: failure_counts(recs.values()) for m, recs in sel.items()} if failures else {},
+                                             "said_no": {m: q for m, recs in sel.items() for q in [said_no_summary(recs.values())]
+                                                         if q is not None} if failures else {}}
     return rep
 
 

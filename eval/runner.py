@@ -209,8 +209,11 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
             res = env.step(action)
         if cfg.execution == "gripper" and not res.retrieved:
             failed_grasps[int(action.obj)] = failed_grasps.get(int(action.obj), 0) + 1
-        steps.append({**res.to_json(), "log": action.info.get("log", []), "relations": rel, "direction_check": dcheck,
-                      "graph": action.info.get("graph"), "neighbours": neighbours, "visible": visible})
+        step = {**res.to_json(), "log": action.info.get("log", []), "relations": rel, "direction_check": dcheck,
+                "graph": action.info.get("graph"), "neighbours": neighbours, "visible": visible}
+        if getattr(policy, "asked", None):  # [i, j, P(moved)] of every relation a learned predictor was asked about
+            step["asked"] = [[i, j, round(pk, 4)] for i, j, pk in policy.asked]
+        steps.append(step)
         if recorder is not None:
             recorder.step(len(steps) - 1, obs, action, action.info.get("graph"), res, action.info.get("log"))
     rel_c = sum(s["relations"][0] for s in steps)

@@ -46,3 +46,25 @@ def test_the_first_disturbing_step_is_blamed_and_successes_are_not_counted():
     c = failure_counts(eps)
     assert c == {"direction": 1, "missed relation: said no": 1, "missed relation: mutual": 1}
     assert failure_cell(c, "missed relation") == "2 (mutual 1, said no 1)"
+
+
+def test_said_no_records_the_probability_the_predictor_gave():
+    """A "said no" failure names the largest P(moved) the predictor gave the retrieved object's
+    unpredicted movers in that step; other failures, and records without ``asked``, give none."""
+    from clutterbench.eval.failures import said_no_probability, said_no_summary
+
+    s = step(0, [2, 3, 7], ok=False, best_moved=1, neighbours=(1, 2, 3))
+    # 2 and 3 were asked about (0 -> 2 twice, along two directions); 7 was never a neighbour
+    s["asked"] = [[0, 1, 0.9], [0, 2, 0.12], [0, 2, 0.31], [0, 3, 0.05], [1, 2, 0.99]]
+    ep = episode(s)
+    assert blame(ep) == "target too early: said no"
+    assert said_no_probability(ep) == 0.31  # not 0.9 (1 did not move) nor 0.99 (not the retrieved object)
+    del s["asked"]
+    assert said_no_probability(ep) is None
+    assert said_no_probability(episode(step(3, [2], ok=False, best_moved=0))) is None  # a direction failure
+    a = episode(step(0, [2], ok=False, best_moved=1, neighbours=(2,)))
+    b = episode(step(0, [2], ok=False, best_moved=1, neighbours=(2,)))
+    a["step_records"][0]["asked"], b["step_records"][0]["asked"] = [[0, 2, 0.35]], [[0, 2, 0.05]]
+    q = said_no_summary([a, b, {**b, "success": True}])
+    assert q["n"] == 2 and abs(q["median"] - 0.2) < 1e-12 and q["above"] == {"0.4": 0, "0.3": 1, "0.2": 1, "0.1": 1}
+    assert said_no_summary([episode(step(3, [2], ok=False, best_moved=0))]) is None

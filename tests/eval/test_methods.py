@@ -69,6 +69,10 @@ def test_ours_takes_the_corridor_direction_predictor_in_the_direction_slot(zoo_m
     grid = hemisphere_directions(17)
     for s in rec["step_records"]:
         assert np.abs(grid @ np.asarray(s["direction"]) - 1).min() < 1e-6, s["direction"]
+    # every relation the LDP was asked about is kept with its P(moved); the first step's graph is those above 0.5
+    first = rec["step_records"][0]
+    assert first["asked"] and all(i != j and 0.0 <= pk <= 1.0 for i, j, pk in first["asked"])
+    assert {tuple(e) for e in first["graph"]["edges"]} <= {(i, j) for i, j, pk in first["asked"] if pk > 0.5}
 
 
 def test_allpairs_asks_every_pair_and_broadcasting_asks_fewer(zoo_models, stack):
