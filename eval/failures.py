@@ -14,7 +14,8 @@ For every failed episode, the first step that moved another object is blamed on
     the view, so it was never asked about;
   - "said no": it was asked about and the dynamics answer was "does not move" (for the oracle:
     the probe on the rebuilt state and the live execution disagree); step records' ``asked`` keep
-    the P(moved) a learned predictor gave, so the report says what another threshold would decide;
+    the P(moved) the dynamics gave (the oracle's probe: 0 or 1), so the report says what another
+    relation threshold would decide;
   where several missed objects moved, the most direct reason any of them has is named (mutual,
   then said no, then hidden, then not adjacent: a distant object most often moved through a
   neighbour that was asked about);

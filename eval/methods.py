@@ -57,8 +57,8 @@ class Policy(abc.ABC):
     def reset(self, env: RetrievalEnv) -> None:
         self.env = env
         self.relations: list[tuple[int, int, np.ndarray, bool]] = []
-        # every relation a learned predictor was asked about in this step, with the P(moved) it gave
-        # (step records' ``asked``: what another relation threshold would have decided)
+        # every relation the dynamics was asked about in this step, with the P(moved) it gave (the
+        # oracle's probe: 0 or 1) (step records' ``asked``: what another relation threshold would decide)
         self.asked: list[tuple[int, int, float]] = []
         self._queries = 0
 

@@ -211,7 +211,7 @@ def run_episode(policy: Policy, spec: ClutterSpec, target: int, cfg: EpisodeConf
             failed_grasps[int(action.obj)] = failed_grasps.get(int(action.obj), 0) + 1
         step = {**res.to_json(), "log": action.info.get("log", []), "relations": rel, "direction_check": dcheck,
                 "graph": action.info.get("graph"), "neighbours": neighbours, "visible": visible}
-        if getattr(policy, "asked", None):  # [i, j, P(moved)] of every relation a learned predictor was asked about
+        if getattr(policy, "asked", None):  # [i, j, P(moved)] of every relation the dynamics was asked about (oracle: 0 or 1)
             step["asked"] = [[i, j, round(pk, 4)] for i, j, pk in policy.asked]
         steps.append(step)
         if recorder is not None:
