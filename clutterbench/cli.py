@@ -519,7 +519,10 @@ def cmd_zoo(a) -> int:
         raise UsageError(f"zoo {a.action} needs a model name (ARCH.TAG)" + (" and a checkpoint folder" if a.action == "push" else ""))
     if a.action == "info":
         d = hub.resolve(a.name)
-        print((d / "card.md").read_text() if (d / "card.md").is_file() else json.dumps(hub.load_index()["models"][a.name], indent=2))
+        entry = hub.load_index()["models"][a.name]
+        print((d / "card.md").read_text() if (d / "card.md").is_file() else json.dumps(entry, indent=2))
+        for old in entry.get("superseded", []):  # the weights this name stood for before (zoo push --replace)
+            print(f"supersedes weights sha256 {old['weights_sha256']} (trained on {old.get('data') or 'unknown data'})")
         return 0
     if a.action == "pull":
         d = hub.pull(a.name, a.base_url, progress=not a.quiet)

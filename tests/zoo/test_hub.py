@@ -98,6 +98,10 @@ def test_a_name_keeps_its_weights_unless_replaced_on_purpose(tiny, zoo_env, caps
     assert entry["superseded"][0]["data"] == "demo-dynamics@0.1.0"
     again = hub.push(two, "ldp-particle.t", remote)  # same weights: allowed, history kept
     assert [s["weights_sha256"] for s in again["superseded"]] == [first]
+    hub.pull("ldp-particle.t", progress=False)
+    capsys.readouterr()
+    assert main(["zoo", "info", "ldp-particle.t"]) == 0
+    assert f"supersedes weights sha256 {first} (trained on demo-dynamics@0.1.0)" in capsys.readouterr().out
 
 
 def test_every_committed_zoo_model_verifies_and_loads():
