@@ -705,7 +705,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "stroke, 2: the 14 cm one) (default: %(default)s)")
     add_options(e, EpisodeConfig, ["observation"])
     add_options(e, ChecksConfig)
-    add_options(e, SolverConfig, ["relation_threshold"])
+    add_options(e, SolverConfig, ["relation_threshold", "miss_cost"])
     add_options(e, EvalConfig, ["workers", "executor"])
     e.add_argument("--no-rerun", action="store_true", help="do not write .rrd recordings")
     e.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -497,6 +497,31 @@ def unused_settings(methods, solver: SolverConfig) -> list[str]:
     return out
 
 
+def method_solver(name: str, models: dict, solver: SolverConfig) -> tuple[SolverConfig, str | None]:
+    """The solver method ``name`` runs with, and a sentence when it does not get what was asked.
+
+    With ``solver.miss_cost`` set, its relation threshold is the one that its relation model's
+    checkpoint (the first of its models whose ``metrics.json`` ``calibration`` has a
+    ``relation_threshold``) was calibrated to on validation clutters for that cost of a missed
+    relation (``by_miss_cost``; cost 1 is also the plain ``relation_threshold``). A method without such
+    a model keeps ``solver.relation_threshold``; the sentence says so."""
+    if solver.miss_cost is None or name not in METHODS or "miss_cost" not in METHODS[name].uses or not METHODS[name].needs:
+        return solver, None  # (the oracles answer from the simulator: 0 or 1, the same at any threshold)
+    k = solver.miss_cost
+    for arch in METHODS[name].needs:
+        cal = (getattr(models.get(arch), "checkpoint_metrics", None) or {}).get("calibration") or {}
+        if "relation_threshold" not in cal:
+            continue
+        t = ((cal.get("by_miss_cost") or {}).get(str(k)) or {}).get("relation_threshold")
+        if t is None and k == 1:
+            t = cal["relation_threshold"]
+        if t is None:
+            return solver, (f"{name}: the {arch} checkpoint was calibrated before thresholds per miss cost were recorded; "
+                            f"it keeps --relation-threshold {solver.relation_threshold}")
+        return dataclasses.replace(solver, relation_threshold=float(t)), None
+    return solver, f"{name}: no checkpoint of its models carries a relation threshold calibration; it keeps --relation-threshold {solver.relation_threshold}"
+
+
 def list_methods() -> list[str]:
     return list(METHODS)
 
@@ -542,7 +567,7 @@ def _wo_pr(m, solver):
     return SolverPolicy("wo-pr", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-object"]), cfg=solver)
 
 
-@register_method("wo-rb", needs=("allpairs", "direction-cvae"), group="ablation", uses=("relation_threshold",))
+@register_method("wo-rb", needs=("allpairs", "direction-cvae"), group="ablation", uses=("relation_threshold", "miss_cost"))
 def _wo_rb(m, solver):
     """Ours w/o RB: one model predicts every pair's relation (direct or indirect); no recursion."""
     return AllPairsPolicy("wo-rb", m["allpairs"], CVAEDirection(m["direction-cvae"]), solver)
@@ -554,7 +579,7 @@ def _wo_ga(m, solver):
     return SolverPolicy("wo-ga", CVAEDirection(m["direction-cvae"]), LDPDynamics(m["ldp-particle"]), ga=False, cfg=solver)
 
 
-@register_method("rd-gnn", needs=("rd-gnn",), group="baseline", uses=("relation_threshold",))
+@register_method("rd-gnn", needs=("rd-gnn",), group="baseline", uses=("relation_threshold", "miss_cost"))
 def _rd_gnn(m, solver):
     """RD-GNN baseline: a GNN predicts the whole relation graph; plan from it; retrieve straight up."""
     return GraphModelPolicy("rd-gnn", m["rd-gnn"], solver)

@@ -41,7 +41,7 @@ from ..datagen.episode import EpisodeConfig, RetrievalEnv
 from ..datagen.sim import TIMESTEP
 from ..common.configs import check_options, nonnegative_int, optional, option, positive_int
 from ..common.executors import EXECUTORS
-from .methods import METHODS, Policy, create_method, method_needs, unused_settings
+from .methods import METHODS, Policy, create_method, method_needs, method_solver, unused_settings
 from .solver import SolverConfig
 
 
@@ -482,7 +482,7 @@ class EpisodeJob:
     target: int
     cfg: EpisodeConfig
     checks: ChecksConfig
-    solver: SolverConfig
+    solvers: dict[str, SolverConfig]  # method -> its solver (its relation threshold may come from its checkpoint: --miss-cost)
     checkpoints: dict[str, str]  # architecture -> checkpoint folder or zoo name
     inputs: dict[str, dict]  # method -> what its record must have been made from (the resume check)
     rerun: bool = True
@@ -514,7 +514,7 @@ def _episode_job(job: EpisodeJob) -> list[tuple[dict, bytes | None]]:
         if done is not None:  # a resubmitted job (its worker died): this method's episode was written before
             out.append(done)
             continue
-        policy = create_method(m, models, job.solver)
+        policy = create_method(m, models, job.solvers[m])
         rrd = None
         with tempfile.TemporaryDirectory(prefix="clutterbench-rrd-") as tmp:
             rec = None
@@ -597,6 +597,8 @@ def episode_inputs(method: str, episode: str, clutter: dict, target: int, cfg: E
 # inputs renamed since records were first written: (part, old name) -> new name. A record whose inputs
 # equal the current ones under the new names was made from the same settings.
 RENAMED_INPUTS = {("solver", "threshold"): "relation_threshold"}
+# inputs added since records were first written: (part, name) -> the value that records without it were made with
+ADDED_INPUTS = {("solver", "miss_cost"): None}
 
 
 def _renamed(inputs: dict) -> dict:
@@ -606,6 +608,9 @@ def _renamed(inputs: dict) -> dict:
     for (part, old), new in RENAMED_INPUTS.items():
         if isinstance(out.get(part), dict) and old in out[part]:
             out[part] = {(new if k == old else k): v for k, v in out[part].items()}
+    for (part, name), value in ADDED_INPUTS.items():
+        if isinstance(out.get(part), dict) and name not in out[part]:
+            out[part] = {**out[part], name: value}
     if isinstance(out.get("episode_config"), dict):
         out["episode_config"] = _episode_config(out["episode_config"])
     return out
@@ -890,6 +895,11 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
     cfg, checks, solver, workers = config.episode, config.checks, config.solver, config.workers
     for w in unused_settings(methods, solver):
         print(f"clutterbench eval: warning: {w}", file=sys.stderr)
+    solvers = {}
+    for m in methods:
+        solvers[m], note = method_solver(m, models, solver)
+        if note:
+            print(f"clutterbench eval: warning: {note}", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     for p in [*out.glob("episodes/*/*.partial"), *out.glob("recordings/*/*.partial"), *out.glob("*.partial")]:
         p.unlink()  # left by a killed run; never read
@@ -898,7 +908,8 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
     ids = {a: checkpoint_identity(ref) for a, ref in checkpoints.items()}
     planner = ("affordance" if "affordance" in checkpoints else "top") if cfg.execution == "gripper" else None
     resolved = {**{k: v for k, v in source.items() if not k.endswith("_of")}, "methods": methods, "episodes": len(eps), "episode_config": _cfg_json(cfg),
-                "checks": dataclasses.asdict(checks), "solver": dataclasses.asdict(solver), "checkpoints": ids,
+                "checks": dataclasses.asdict(checks), "solver": dataclasses.asdict(solver),
+                "relation_thresholds": {m: s.relation_threshold for m, s in solvers.items()}, "checkpoints": ids,
                 "checkpoint_data": {a: getattr(m, "checkpoint_config", {}).get("training", {}).get("data", "")
                                     for a, m in models.items()},
                 "grasp_planner": planner, "provenance": provenance()}
@@ -917,7 +928,7 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
         ep_cfg = dataclasses.replace(cfg, max_steps=plan) if plan > cfg.max_steps else cfg
         todo, inputs = [], {}
         for m in methods:
-            inputs[m] = episode_inputs(m, ep, clutter, target, ep_cfg, checks, solver,
+            inputs[m] = episode_inputs(m, ep, clutter, target, ep_cfg, checks, solvers[m],
                                        {a: ids[a] for a in _method_archs(m, checkpoints)}, planner)
             path = out / "episodes" / m / f"{ep}.json"
             if path.is_file():
@@ -927,7 +938,7 @@ def _evaluate_episodes(eps: list[tuple[str, dict, int]], source: dict, scenario:
             else:
                 todo.append(m)
         if todo:
-            jobs.append(EpisodeJob(ep, tuple(todo), clutter, target, ep_cfg, checks, solver, checkpoints, inputs,
+            jobs.append(EpisodeJob(ep, tuple(todo), clutter, target, ep_cfg, checks, {m: solvers[m] for m in todo}, checkpoints, inputs,
                                    rerun=config.rerun, threads=1 if workers > 1 else None, certificate=cert,
                                    out=str(out.resolve()), ground_truth=source.get("ground_truth_of", {}).get(ep)))
     write_json_atomic(out / "config.json", resolved)  # after every finished episode passed its check

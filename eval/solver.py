@@ -17,7 +17,15 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from ..common.configs import check_options, open_probability, option
+from ..common.configs import check_options, open_probability, option, optional
+
+# the costs of a missed relation that the trainer calibrates a threshold for (zoo/tasks.py imports it)
+MISS_COSTS = (1, 2, 3, 4)
+
+
+def miss_cost_int(label: str, v) -> None:
+    if isinstance(v, bool) or v not in MISS_COSTS:
+        raise ValueError(f"{label} must be one of {', '.join(map(str, MISS_COSTS))} (the costs a checkpoint is calibrated for), got {v!r}")
 
 Query = tuple[int, int, np.ndarray]
 
@@ -112,6 +120,11 @@ class SolverConfig:
 
     relation_threshold: float = option(0.5, "P(moved) above which a predicted relation counts as support",
                                        check=open_probability)
+    miss_cost: int | None = option(None, "take each method's relation threshold from its relation model's checkpoint: "
+                                         "the threshold calibrated on validation clutters for this cost of a missed "
+                                         "relation, in false ones (1: the most accurate; metrics.json calibration "
+                                         "by_miss_cost); models without a calibration keep --relation-threshold",
+                                   check=optional(miss_cost_int), default_text="off")
     max_levels: int = 32
     fallback: str = "none"
     fallback_q: int = 9

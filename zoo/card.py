@@ -82,6 +82,11 @@ def model_card(model, config: dict, metrics: dict) -> str:
         lines += ["", f"Relation threshold calibrated on the validation clutters: **{t:.2f}** (validation "
                       f"accuracy {cal['accuracy']:.3f} there, {cal['accuracy_at_0.5']:.3f} at 0.5; n={cal['samples']}); "
                       "`test_calibrated` is the held-out split at that threshold."]
+        by = cal.get("by_miss_cost") or {}
+        if by:
+            lines += ["", "Where a missed relation costs K false ones (K · missed + false, minimised on the same validation "
+                          "predictions): " + "; ".join(f"K = {k}: **{v['relation_threshold']:.2f}** (recall {v['recall']:.3f}, "
+                                                       f"false positive rate {v['false_positive_rate']:.3f})" for k, v in by.items()) + "."]
     lines += ["", "## Intended use", "", card.get("intended_use", ROLE_USE.get(role, "")),
               "", "## Limits", "", card.get("limits", "Trained on simulated clutters of the scenario named above; "
                                             "other scenarios, real sensors and other object sets are out of distribution."), ""]

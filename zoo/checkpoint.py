@@ -101,6 +101,8 @@ def load_checkpoint(directory: str | os.PathLike) -> torch.nn.Module:
         raise CheckpointError(f"weights in {directory} do not fit architecture {config['arch']!r}: {e}") from None
     model.eval()
     model.checkpoint_config = config
+    metrics = directory / "metrics.json"  # what training measured, calibrations included (the evaluator reads those)
+    model.checkpoint_metrics = json.loads(metrics.read_text()) if metrics.is_file() else {}
     return model
 
 

@@ -43,17 +43,36 @@ def relation_metrics(prob: np.ndarray, label: np.ndarray, groups: np.ndarray, re
     return {**out, "accuracy_ci": iv.bounds(), "clutters": iv.n}
 
 
-def calibrate_relation_threshold(prob: np.ndarray, label: np.ndarray) -> dict:
+from ..eval.solver import MISS_COSTS  # noqa: E402  (the costs of a missed relation the calibration fits)
+
+
+def calibrate_relation_threshold(prob: np.ndarray, label: np.ndarray, miss_costs: tuple = MISS_COSTS) -> dict:
     """The relation threshold (P(moved) above which a relation counts) in [0.05, 0.95] (steps of 0.01)
     with the highest accuracy on these validation predictions; ties go to the one nearest 0.5. Returns
-    it and the accuracy at it and at 0.5, with the sample count."""
+    it and the accuracy at it and at 0.5, with the sample count.
+
+    ``by_miss_cost`` gives, for each cost K of ``miss_costs``, the threshold that minimises
+    K · (missed relations) + (false relations) on the same predictions (K = 1 is the most accurate
+    one). In an episode the two errors do not cost the same: a missed relation leaves a neighbour that
+    the removal disturbs (a failed episode), a false one only adds a removal the solver did not need.
+    ``recall`` and ``false_positive_rate`` are at each of those thresholds."""
     grid = np.round(np.arange(0.05, 0.951, 0.01), 2)
     lab = label > 0.5
-    acc = np.array([np.mean((prob > t) == lab) for t in grid]) if len(lab) else np.zeros(len(grid))
+    pred = prob[None, :] > grid[:, None] if len(lab) else np.zeros((len(grid), 0), bool)
+    fn, fp = (~pred & lab).sum(axis=1), (pred & ~lab).sum(axis=1)
+    acc = 1.0 - (fn + fp) / len(lab) if len(lab) else np.zeros(len(grid))
     best = np.flatnonzero(acc == acc.max())
     t = float(grid[best[np.argmin(np.abs(grid[best] - 0.5))]])
+    by_cost = {}
+    for k in miss_costs:
+        cost = k * fn + fp
+        cand = np.flatnonzero(cost == cost.min())
+        i = int(cand[np.argmin(np.abs(grid[cand] - 0.5))])
+        by_cost[str(k)] = {"relation_threshold": float(grid[i]),
+                           "recall": float(pred[i][lab].mean()) if lab.any() else 0.0,
+                           "false_positive_rate": float(pred[i][~lab].mean()) if (~lab).any() else 0.0}
     return {"relation_threshold": t, "accuracy": float(acc.max()), "accuracy_at_0.5": float(np.mean((prob > 0.5) == lab)) if len(lab) else 0.0,
-            "samples": int(len(lab))}
+            "samples": int(len(lab)), "by_miss_cost": by_cost}
 
 
 def is_validation_clutter(clutter_key: str, fraction: float) -> bool:

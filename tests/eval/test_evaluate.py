@@ -107,3 +107,37 @@ def test_a_certified_plan_longer_than_the_step_limit_gets_its_steps(tiny, tiny_s
                  config=EvalConfig(episode=EpisodeConfig(settle_steps=30), store=store, progress=False, rerun=False,
                                    track="standard"))
     assert not (tmp_path / "run60").exists()
+
+
+def test_miss_cost_takes_each_method_s_threshold_from_its_checkpoint(tiny, tmp_path, capsys):
+    """--miss-cost K: ours and wo-dp run at the threshold their LDP checkpoint was calibrated to for
+    cost K (metrics.json), which the run's config and every episode's inputs record; the oracle,
+    which answers from the simulator, keeps --relation-threshold; a checkpoint without a calibration
+    keeps it too and the run says so."""
+    from pathlib import Path
+
+    from clutterbench.cli import main
+    from clutterbench.zoo.train import TrainConfig, train
+
+    ck = tmp_path / "ldp"
+    small = dict(sa_centers=[32, 8], sa_neighbors=[16, 8], sa_mlps=[[16, 32], [32, 64]], global_mlp=[64],
+                 fp_mlps=[[64], [64], [64]], head_hidden=[32])
+    m = train("ldp-particle", tiny["dynamics"], ck, TrainConfig(max_steps=2, batch_size=4, val_fraction=0.8), overrides=small, progress=False)
+    want = m["calibration"]["by_miss_cost"]["3"]["relation_threshold"]
+    spec = str(Path(__file__).resolve().parents[2] / "examples" / "cube-under-tray.json")
+    common = ["eval", "--spec", spec, "--target", "0", "--quiet", "--no-rerun", "--relation-sources", "0", "--direction-q", "0",
+              "--max-steps", "2"]
+    out = tmp_path / "run"
+    assert main([*common, "--out", str(out), "--methods", "ours,wo-dp,oracle", "--checkpoint", f"ldp-particle={ck}",
+                 "--miss-cost", "3", "--relation-threshold", "0.45"]) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["relation_thresholds"] == {"ours": want, "wo-dp": want, "oracle": 0.45}
+    for method, t in cfg["relation_thresholds"].items():
+        rec = json.loads((out / "episodes" / method / "cube-under-tray.json").read_text())
+        assert rec["inputs"]["solver"]["relation_threshold"] == t and rec["inputs"]["solver"]["miss_cost"] == 3
+    capsys.readouterr()
+    # ldp-particle.demo carries no calibration: ours keeps --relation-threshold, and the run says so
+    out2 = tmp_path / "run2"
+    assert main([*common, "--out", str(out2), "--methods", "ours", "--miss-cost", "2"]) == 0
+    assert "keeps --relation-threshold 0.5" in capsys.readouterr().err
+    assert json.loads((out2 / "config.json").read_text())["relation_thresholds"] == {"ours": 0.5}

@@ -107,8 +107,8 @@ def test_a_spec_run_explains_its_table_and_records_hold_the_ground_truth(tmp_pat
 
 
 def test_records_under_the_old_name_of_a_setting_still_resume(tmp_path, capsys):
-    """`solver.threshold` became `solver.relation_threshold`: a record made before the rename, with the same
-    value, is read back; with another value it is refused."""
+    """`solver.threshold` became `solver.relation_threshold`, and `solver.miss_cost` is new: a record made
+    before, with the same value, is read back; with another value, or another miss cost, it is refused."""
     from clutterbench.eval.runner import _sha256_json
 
     out = tmp_path / "run"
@@ -117,6 +117,7 @@ def test_records_under_the_old_name_of_a_setting_still_resume(tmp_path, capsys):
     rec = json.loads(path.read_text())
     solver = rec["inputs"]["solver"]
     solver["threshold"] = solver.pop("relation_threshold")  # as an older clutterbench wrote it
+    del solver["miss_cost"]  # added later: records without it were made without it (None)
     rec["inputs_sha256"] = _sha256_json(rec["inputs"])
     path.write_text(json.dumps(rec))
     before = path.read_bytes()
@@ -124,4 +125,6 @@ def test_records_under_the_old_name_of_a_setting_still_resume(tmp_path, capsys):
     assert path.read_bytes() == before, "read back, not rerun"
     capsys.readouterr()
     assert _eval(out, "--target", "0", "--methods", "naive", "--relation-threshold", "0.7") == 2
+    assert "made from a different solver" in capsys.readouterr().err
+    assert _eval(out, "--target", "0", "--methods", "naive", "--miss-cost", "2") == 2
     assert "made from a different solver" in capsys.readouterr().err

@@ -150,6 +150,24 @@ def test_threshold_calibration_picks_the_most_accurate_cut():
     assert calibrate_relation_threshold(np.array([0.1, 0.2]), np.array([0, 0]))["accuracy"] == 1.0
 
 
+def test_a_costlier_miss_lowers_the_calibrated_threshold():
+    """by_miss_cost: K · missed + false relations, minimised. Here one positive sits at 0.2 among
+    negatives at 0.3 and 0.4: the most accurate cut (K = 1) gives it up, K = 3 keeps it (at the price
+    of both false relations), and a costlier miss never raises the threshold."""
+    from clutterbench.zoo.tasks import calibrate_relation_threshold
+
+    prob = np.array([0.1, 0.2, 0.3, 0.4, 0.7, 0.8])
+    label = np.array([0, 1, 0, 0, 1, 1])
+    by = calibrate_relation_threshold(prob, label, miss_costs=(1, 2, 3))["by_miss_cost"]
+    assert 0.4 <= by["1"]["relation_threshold"] < 0.7 and by["1"]["recall"] == 2 / 3
+    assert 0.1 <= by["3"]["relation_threshold"] < 0.2 and by["3"]["recall"] == 1.0 and by["3"]["false_positive_rate"] == 2 / 3
+    rng = np.random.default_rng(0)
+    p = rng.random(400)
+    lab = rng.random(400) < p
+    ts = [v["relation_threshold"] for v in calibrate_relation_threshold(p, lab, miss_costs=(1, 2, 4, 8))["by_miss_cost"].values()]
+    assert ts == sorted(ts, reverse=True) and ts[0] > ts[-1]
+
+
 def test_lr_defaults_to_the_architecture_s_own(tiny, tmp_path):
     """No --lr: ldp-particle trains at its DEFAULT_LR (3e-4: 1e-3 and above collapse its default
     width), the others at 1e-3; the resolved rate is what the checkpoint records."""
@@ -190,6 +208,8 @@ def test_card_gives_budget_and_clutter_intervals(tiny, tmp_path):
     assert "CPU core-hours" in card
     assert clutters == 1 and m["test"]["accuracy_ci"] is None  # the tiny set's one test clutter: no interval
     assert f"| test | {m['test']['accuracy']:.3f} |" in card
+    k3 = m["calibration"]["by_miss_cost"]["3"]["relation_threshold"]
+    assert f"K = 3: **{k3:.2f}**" in card  # the cost-aware thresholds are on the card
 
 
 def test_relation_metrics_interval_is_over_clutters():
