@@ -528,6 +528,16 @@ def cmd_zoo(a) -> int:
         d = hub.pull(a.name, a.base_url, progress=not a.quiet)
         print(f"{a.name}: verified in {d}")
         return 0
+    if a.action == "calibrate":
+        if not a.out:
+            raise UsageError("zoo calibrate needs --out FOLDER (then `zoo push NAME --checkpoint FOLDER --to DIR` publishes it)")
+        from .zoo.calibrate import recalibrate
+
+        cal = recalibrate(a.name, a.out, store=a.store)
+        by = ", ".join(f"K={k}: {v['relation_threshold']:.2f} (recall {v['recall']:.3f})" for k, v in cal["by_miss_cost"].items())
+        print(f"{a.name}: relation threshold {cal['relation_threshold']:.2f} (most accurate, {cal['samples']} validation pairs); "
+              f"per miss cost {by}; written to {a.out}")
+        return 0
     if not a.checkpoint or not a.to:
         raise UsageError("zoo push needs --checkpoint FOLDER and --to DIR (e.g. zoo/weights for an embedded default)")
     e = hub.push(a.checkpoint, a.name, a.to, replace=a.replace)
@@ -762,9 +772,11 @@ def build_parser() -> argparse.ArgumentParser:
                        description="The zoo index (zoo/index.json) lists trained checkpoints ARCH.TAG with the sha256 of every "
                                    "file. list: every model and whether it is here; info: its model card; pull: fetch it into the "
                                    "cache ($CLUTTERBENCH_ZOO or ~/.cache/clutterbench/zoo), verifying every file; push: publish a "
-                                   "checkpoint folder to a directory and write its index entry. Anything that takes a checkpoint "
+                                   "checkpoint folder to a directory and write its index entry; calibrate: fit a relation model's "
+                                   "thresholds per miss cost again on its own validation clutters, into --out (weights unchanged; "
+                                   "then push that folder under the same name). Anything that takes a checkpoint "
                                    "folder (eval --checkpoint) also takes a zoo name.")
-    z.add_argument("action", choices=["list", "info", "pull", "push"])
+    z.add_argument("action", choices=["list", "info", "pull", "push", "calibrate"])
     z.add_argument("name", nargs="?", help="zoo model name, ARCH.TAG")
     z.add_argument("--from", dest="base_url", metavar="URL", help="pull: base URL other than the index's")
     z.add_argument("--checkpoint", help="push: the checkpoint folder to publish")
@@ -772,6 +784,8 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--replace", action="store_true",
                    help="push: publish other weights under a name the index already has (the entry records the old "
                         "weights' sha256 as superseded); without it such a push is refused")
+    z.add_argument("--out", help="calibrate: the folder to write the recalibrated checkpoint to")
+    z.add_argument("--store", default=None, help="calibrate: the dataset store holding the checkpoint's training data")
     z.add_argument("--quiet", action="store_true", help="no progress bars")
     z.set_defaults(fn=cmd_zoo)
 

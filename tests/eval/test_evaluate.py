@@ -135,9 +135,22 @@ def test_miss_cost_takes_each_method_s_threshold_from_its_checkpoint(tiny, tmp_p
     for method, t in cfg["relation_thresholds"].items():
         rec = json.loads((out / "episodes" / method / "cube-under-tray.json").read_text())
         assert rec["inputs"]["solver"]["relation_threshold"] == t and rec["inputs"]["solver"]["miss_cost"] == 3
-    capsys.readouterr()
-    # ldp-particle.demo carries no calibration: ours keeps --relation-threshold, and the run says so
-    out2 = tmp_path / "run2"
-    assert main([*common, "--out", str(out2), "--methods", "ours", "--miss-cost", "2"]) == 0
-    assert "keeps --relation-threshold 0.5" in capsys.readouterr().err
-    assert json.loads((out2 / "config.json").read_text())["relation_thresholds"] == {"ours": 0.5}
+    # a checkpoint calibrated before thresholds per miss cost, or not at all: ours keeps --relation-threshold, and says so
+    import shutil
+
+    for name, drop, said in (("older", "by_miss_cost", "calibrated before thresholds per miss cost were recorded"),
+                             ("none", None, "no checkpoint of its models carries a relation threshold calibration")):
+        old = tmp_path / name
+        shutil.copytree(ck, old)
+        metrics = json.loads((old / "metrics.json").read_text())
+        if drop:
+            del metrics["calibration"][drop]
+        else:
+            del metrics["calibration"]
+        (old / "metrics.json").write_text(json.dumps(metrics))
+        capsys.readouterr()
+        out2 = tmp_path / f"run-{name}"
+        assert main([*common, "--out", str(out2), "--methods", "ours", "--checkpoint", f"ldp-particle={old}", "--miss-cost", "2"]) == 0
+        err = capsys.readouterr().err
+        assert said in err and "keeps --relation-threshold 0.5" in err, err
+        assert json.loads((out2 / "config.json").read_text())["relation_thresholds"] == {"ours": 0.5}

@@ -233,3 +233,41 @@ def test_cluster_bootstrap_resamples_whole_groups():
     assert cluster_bootstrap(v, g) == iv  # seeded
     one = cluster_bootstrap([1, 0, 1], ["a"] * 3)  # a single clutter gives no interval
     assert one.n == 1 and one.mean == pytest.approx(2 / 3) and np.isnan(one.low) and np.isnan(one.high)
+
+
+def test_zoo_calibrate_refits_thresholds_from_the_checkpoint_s_own_validation_clutters(tiny, tiny_store, tmp_path, capsys):
+    """A checkpoint calibrated before per-miss-cost thresholds were recorded gets them again from the
+    same data and validation clutters: the same most-accurate threshold, the same by_miss_cost as the
+    trainer's, the weights untouched. Other data, roles without a threshold and a missing --out are
+    refused with one sentence."""
+    import shutil
+
+    from clutterbench.cli import main
+    from clutterbench.zoo.calibrate import recalibrate
+
+    ck = tmp_path / "ck"
+    m = train("ldp-particle", tiny["dynamics"], ck, TrainConfig(max_steps=2, batch_size=4, val_fraction=0.8), overrides=SMALL, progress=False)
+    old = ck / "metrics.json"
+    stripped = json.loads(old.read_text())
+    del stripped["calibration"]["by_miss_cost"]  # as the trainer wrote it before
+    old.write_text(json.dumps(stripped))
+    out = tmp_path / "recalibrated"
+    assert main(["zoo", "calibrate", str(ck), "--store", str(tiny_store), "--out", str(out)]) == 0
+    assert "per miss cost K=1" in capsys.readouterr().out
+    cal = json.loads((out / "metrics.json").read_text())["calibration"]
+    assert cal == json.loads(json.dumps(m["calibration"]))
+    assert (out / "model.safetensors").read_bytes() == (ck / "model.safetensors").read_bytes()
+    assert "K = 4: **" in (out / "card.md").read_text()
+    load_checkpoint(out)
+    assert main(["zoo", "calibrate", str(ck), "--store", str(tiny_store)]) == 2
+    assert "zoo calibrate needs --out" in capsys.readouterr().err
+    other = tmp_path / "other"
+    shutil.copytree(ck, other)
+    cfg = json.loads((other / "config.json").read_text())
+    cfg["training"]["manifest_sha256"] = "0" * 64
+    (other / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="calibrate it on the data it was trained on"):
+        recalibrate(other, tmp_path / "x", store=tiny_store)
+    with pytest.raises(ValueError, match="only relation models"):
+        recalibrate("direction-cvae.demo", tmp_path / "y")
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
