@@ -17,15 +17,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from ..common.configs import check_options, open_probability, option, optional
-
-# the costs of a missed relation that the trainer calibrates a threshold for (zoo/tasks.py imports it)
-MISS_COSTS = (1, 2, 3, 4)
-
-
-def miss_cost_int(label: str, v) -> None:
-    if isinstance(v, bool) or v not in MISS_COSTS:
-        raise ValueError(f"{label} must be one of {', '.join(map(str, MISS_COSTS))} (the costs a checkpoint is calibrated for), got {v!r}")
+from ..common.configs import check_options, miss_cost_int, open_probability, option, optional
 
 Query = tuple[int, int, np.ndarray]
 

@@ -14,6 +14,7 @@ import hashlib
 import numpy as np
 import torch
 
+from ..common.configs import MISS_COSTS
 from ..common.directions import DIRECTION_TOLERANCE
 from ..datasets.loaders import load_pairs
 from ..datasets.registry import Dataset
@@ -41,9 +42,6 @@ def relation_metrics(prob: np.ndarray, label: np.ndarray, groups: np.ndarray, re
     out = classification_metrics(prob, label, relation_threshold)
     iv = cluster_bootstrap((prob > relation_threshold) == (label > 0.5), groups)
     return {**out, "accuracy_ci": iv.bounds(), "clutters": iv.n}
-
-
-from ..eval.solver import MISS_COSTS  # noqa: E402  (the costs of a missed relation the calibration fits)
 
 
 def calibrate_relation_threshold(prob: np.ndarray, label: np.ndarray, miss_costs: tuple = MISS_COSTS) -> dict:

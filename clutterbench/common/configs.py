@@ -74,6 +74,16 @@ def fraction(label: str, v) -> None:
         raise ValueError(f"{label} must be in [0, 1), got {v!r}")
 
 
+# the costs of a missed relation (in false ones) that the trainer calibrates a relation threshold for
+# (zoo/tasks.py calibrate_relation_threshold) and that `eval --miss-cost` may name
+MISS_COSTS = (1, 2, 3, 4)
+
+
+def miss_cost_int(label: str, v) -> None:
+    if isinstance(v, bool) or v not in MISS_COSTS:
+        raise ValueError(f"{label} must be one of {', '.join(map(str, MISS_COSTS))} (the costs a checkpoint is calibrated for), got {v!r}")
+
+
 def one_of(*choices) -> Check:
     def run(label: str, v) -> None:
         if v not in choices:
