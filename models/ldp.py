@@ -9,6 +9,10 @@ Pipeline: centre both clouds at the centroid of ``O_i`` -> merge into one
 ``(B, 2r, 3)`` cloud whose per-point features are ``[d, 1, 0]`` on ``O_i``'s
 points and ``[0, 0, 0, 0, 1]`` on ``O_j``'s -> :class:`PointNet2Seg` per-point
 features -> mean over points -> MLP -> one logit.
+
+With ``table_height`` each point also carries its height above the table top (world ``z``, the
+table top is ``z = 0``, divided by 0.1 m): the centring makes the pair translation invariant, which
+also hides whether a neighbour stands on the table or rests on something.
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ __all__ = ["DynamicsPredictor", "LDPParticle", "LDPParticleConfig", "ldp_loss", 
 
 # direction (3) + one-hot source flag (is O_i, is O_j)
 IN_CHANNELS = 5
+# metres: the table-height channel is z / HEIGHT_SCALE (objects are 3-20 cm)
+HEIGHT_SCALE = 0.1
 # the list-valued fields of the pair models' configs, with their nesting depth (JSON gives lists back)
 PAIR_TUPLE_FIELDS = (("sa_centers", 1), ("sa_radii", 1), ("sa_neighbors", 1), ("sa_mlps", 2), ("global_mlp", 1),
                      ("fp_mlps", 2), ("head_hidden", 1))
@@ -56,6 +62,8 @@ class LDPParticleConfig:
             and load so).
         normalize_direction: re-normalise ``direction`` to unit length in
             ``forward`` (guards against slightly non-unit inputs).
+        table_height: add each point's height above the table top (world ``z`` / 0.1 m) as one
+            more input channel (issue 14; off in every checkpoint trained before it).
     """
 
     num_particles: int = 256
@@ -70,6 +78,7 @@ class LDPParticleConfig:
     norm: str = "layer"
     normalize_direction: bool = True
     grouping: str = "nearest"
+    table_height: bool = False
 
     def __post_init__(self) -> None:
         # frozen=True forbids normal assignment; coercion happens once, here.
@@ -135,7 +144,8 @@ class PairCloudPredictor(DynamicsPredictor):
     """What the two point-cloud pair models share (``ldp-particle`` and ``allpairs``): the pair merged into
     one cloud by ``build_cloud`` (each model's own encoding, ``IN_CHANNELS`` per point), a PointNet++
     segmentation backbone, and an MLP head on the mean point feature. A subclass sets ``CONFIG`` and
-    ``IN_CHANNELS`` and defines ``build_cloud(pts_i, pts_j, direction) -> (xyz, feats)``."""
+    ``IN_CHANNELS`` and defines ``build_cloud(pts_i, pts_j, direction) -> (xyz, feats)``; a config with
+    ``table_height`` set appends each point's height above the table top as one more channel."""
 
     CONFIG: type = None  # the model's config dataclass
     IN_CHANNELS: int = 0
@@ -143,7 +153,8 @@ class PairCloudPredictor(DynamicsPredictor):
     def __init__(self, config=None) -> None:
         super().__init__()
         self.config = config = config if config is not None else self.CONFIG()
-        self.backbone = PointNet2Seg.from_config(config, self.IN_CHANNELS)
+        self.table_height = bool(getattr(config, "table_height", False))
+        self.backbone = PointNet2Seg.from_config(config, self.IN_CHANNELS + int(self.table_height))
         self.head = mlp(self.backbone.out_channels, config.head_hidden, 1, config.dropout)
 
     def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
@@ -158,6 +169,9 @@ class PairCloudPredictor(DynamicsPredictor):
             ``(B,)`` logits (apply ``sigmoid`` for probabilities).
         """
         xyz, feats = self.build_cloud(pts_i, pts_j, direction)
+        if self.table_height:  # the clouds are world-frame, the table top at z = 0
+            height = torch.cat([pts_i[..., 2:3], pts_j[..., 2:3].to(pts_i.dtype)], dim=1) / HEIGHT_SCALE
+            feats = torch.cat([feats, height.to(feats.dtype)], dim=-1)
         per_point = self.backbone(xyz, feats)  # (B, r_i + r_j, C)
         return self.head(per_point.mean(dim=1)).squeeze(-1)
 

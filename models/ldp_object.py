@@ -19,7 +19,9 @@ Descriptor of one object (particles ``X``, ``r x 3`` metres, centroid ``c``; ``s
 Pair input of the MLP (42 numbers): ``[desc_i, desc_j, (c_j - c_i) / s, (lo_j - hi_i) / s,
 (lo_i - hi_j) / s, d]`` where ``lo``/``hi`` are the absolute box corners, so the two box-gap terms
 (3 each) say per axis whether and by how much the boxes overlap. Everything is relative, so the
-prediction is invariant to a common translation of both objects.
+prediction is invariant to a common translation of both objects. With ``table_height`` the input
+also has both boxes' bottom and top heights above the table top, ``[lo_i.z, hi_i.z, lo_j.z, hi_j.z] / s``
+(46 numbers): whether a neighbour stands on the table is what the relative features hide.
 """
 
 from __future__ import annotations
@@ -39,6 +41,8 @@ __all__ = ["DESCRIPTOR_DIM", "PAIR_DIM", "LDPObject", "LDPObjectConfig", "ldp_ob
 DESCRIPTOR_DIM = 15
 # desc_i, desc_j, centroid offset (3), two box gaps (3 + 3), direction (3)
 PAIR_DIM = 2 * DESCRIPTOR_DIM + 3 + 6 + 3
+# bottom and top heights of both boxes above the table top (the ``table_height`` option)
+HEIGHT_DIM = 4
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,8 @@ class LDPObjectConfig:
         hidden: hidden widths of the MLP over the pair input.
         dropout: dropout probability after each hidden layer (0 disables it).
         normalize_direction: re-normalise ``direction`` to unit length in ``forward``.
+        table_height: add the boxes' heights above the table top (world ``z``, table top at 0) to
+            the input (issue 14; off in every checkpoint trained before it).
     """
 
     num_particles: int = 256
@@ -59,6 +65,7 @@ class LDPObjectConfig:
     hidden: tuple[int, ...] = (256, 256, 128)
     dropout: float = 0.0
     normalize_direction: bool = True
+    table_height: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -115,7 +122,7 @@ class LDPObject(DynamicsPredictor):
     def __init__(self, config: LDPObjectConfig | None = None) -> None:
         super().__init__()
         self.config = config = config if config is not None else LDPObjectConfig()
-        self.mlp = mlp(PAIR_DIM, config.hidden, 1, config.dropout)
+        self.mlp = mlp(PAIR_DIM + HEIGHT_DIM * int(config.table_height), config.hidden, 1, config.dropout)
 
     def pair_features(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
         """The MLP input: descriptors of both objects, their relative placement and ``d``.
@@ -126,7 +133,7 @@ class LDPObject(DynamicsPredictor):
             direction: ``(B, 3)`` retrieval direction of ``O_i`` (unit vector).
 
         Returns:
-            ``(B, 42)`` float features (layout in the module docstring).
+            ``(B, 42)`` float features, ``(B, 46)`` with ``table_height`` (layout in the module docstring).
         """
         if pts_i.dim() != 3 or pts_i.shape[-1] != 3 or pts_j.dim() != 3 or pts_j.shape[-1] != 3:
             raise ValueError(f"pts_i, pts_j must be (B, r, 3), got {tuple(pts_i.shape)}, {tuple(pts_j.shape)}")
@@ -145,7 +152,10 @@ class LDPObject(DynamicsPredictor):
         s = self.config.length_scale
         desc_i, c_i, lo_i, hi_i = object_descriptor(pts_i, s)
         desc_j, c_j, lo_j, hi_j = object_descriptor(pts_j, s)
-        return torch.cat([desc_i, desc_j, (c_j - c_i) / s, (lo_j - hi_i) / s, (lo_i - hi_j) / s, direction], dim=-1)
+        parts = [desc_i, desc_j, (c_j - c_i) / s, (lo_j - hi_i) / s, (lo_i - hi_j) / s, direction]
+        if self.config.table_height:
+            parts.append(torch.stack([lo_i[:, 2], hi_i[:, 2], lo_j[:, 2], hi_j[:, 2]], dim=-1) / s)
+        return torch.cat(parts, dim=-1)
 
     def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
         """Logit that ``O_j`` moves when ``O_i`` is retrieved along ``direction``.

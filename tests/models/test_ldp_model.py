@@ -189,3 +189,22 @@ def test_sample_particles():
     assert parts.shape == (2, 16, 3)
     assert model.sample_particles(cloud[0]).shape == (16, 3)
     assert torch.equal(parts[0, 0], cloud[0, 0])
+
+
+@pytest.mark.parametrize("arch", ["ldp-particle", "ldp-object"])
+def test_table_height_sees_height_above_the_table_and_only_that(batch, arch):
+    """With ``table_height`` a horizontal shift still changes nothing, a vertical one does (the
+    neighbour on the table or resting on something); the option off is the old model, z-invariant."""
+    pts_i, pts_j, d, _ = batch
+    torch.manual_seed(0)
+    model = create_model(arch, table_height=True)
+    assert model.config.table_height is True
+    base = model.predict_proba(pts_i, pts_j, d)
+    flat = torch.tensor([0.31, -0.22, 0.0])
+    up = torch.tensor([0.0, 0.0, 0.12])
+    assert torch.allclose(base, model.predict_proba(pts_i + flat, pts_j + flat, d), atol=1e-5)
+    assert not torch.allclose(base, model.predict_proba(pts_i + up, pts_j + up, d), atol=1e-4)
+    torch.manual_seed(0)
+    plain = create_model(arch)
+    assert plain.config.table_height is False
+    assert torch.allclose(plain.predict_proba(pts_i, pts_j, d), plain.predict_proba(pts_i + up, pts_j + up, d), atol=1e-5)
