@@ -21,7 +21,9 @@ Pair input of the MLP (42 numbers): ``[desc_i, desc_j, (c_j - c_i) / s, (lo_j - 
 (3 each) say per axis whether and by how much the boxes overlap. Everything is relative, so the
 prediction is invariant to a common translation of both objects. With ``table_height`` the input
 also has both boxes' bottom and top heights above the table top, ``[lo_i.z, hi_i.z, lo_j.z, hi_j.z] / s``
-(46 numbers): whether a neighbour stands on the table is what the relative features hide.
+(46 numbers): whether a neighbour stands on the table is what the relative features hide. With
+``swept_features`` it also has ``O_j``'s place in the corridor ``O_i`` sweeps along ``d`` (7 numbers,
+``swept_descriptor``): a box descriptor says where the neighbour is, not whether it is in the way.
 """
 
 from __future__ import annotations
@@ -36,13 +38,16 @@ from .layers import mlp
 from .ldp import DynamicsPredictor
 from .registry import register_model
 
-__all__ = ["DESCRIPTOR_DIM", "PAIR_DIM", "LDPObject", "LDPObjectConfig", "ldp_object", "object_descriptor"]
+__all__ = ["DESCRIPTOR_DIM", "PAIR_DIM", "LDPObject", "LDPObjectConfig", "ldp_object", "object_descriptor",
+           "swept_descriptor"]
 
 DESCRIPTOR_DIM = 15
 # desc_i, desc_j, centroid offset (3), two box gaps (3 + 3), direction (3)
 PAIR_DIM = 2 * DESCRIPTOR_DIM + 3 + 6 + 3
 # bottom and top heights of both boxes above the table top (the ``table_height`` option)
 HEIGHT_DIM = 4
+# O_j in the corridor O_i sweeps along d (the ``swept_features`` option, ``swept_descriptor``)
+SWEPT_DIM = 7
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,8 @@ class LDPObjectConfig:
         normalize_direction: re-normalise ``direction`` to unit length in ``forward``.
         table_height: add the boxes' heights above the table top (world ``z``, table top at 0) to
             the input (issue 14; off in every checkpoint trained before it).
+        swept_features: add where ``O_j`` lies in the corridor ``O_i`` sweeps along ``d``
+            (:func:`swept_descriptor`; issue 14; off in every checkpoint trained before it).
     """
 
     num_particles: int = 256
@@ -66,6 +73,7 @@ class LDPObjectConfig:
     dropout: float = 0.0
     normalize_direction: bool = True
     table_height: bool = False
+    swept_features: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -104,6 +112,39 @@ def object_descriptor(pts: Tensor, length_scale: float) -> tuple[Tensor, Tensor,
     return desc, centroid, lo, hi
 
 
+def swept_descriptor(pts_i: Tensor, pts_j: Tensor, direction: Tensor, length_scale: float) -> Tensor:
+    """Where ``O_j`` lies in the corridor that ``O_i`` sweeps when pulled along ``direction``.
+
+    With ``a(p) = (p - c_i) . d`` (along the pull, from ``O_i``'s centroid) and ``q(p)`` the distance
+    of ``p`` from the pull's axis, the 7 numbers are: ``min, mean, max`` of ``a`` over ``O_j``,
+    ``min`` of ``q`` over ``O_j``, ``O_i``'s corridor radius ``R = max q`` and front ``max a`` over
+    ``O_i`` (lengths divided by ``length_scale``), and the share of ``O_j``'s points in the corridor
+    ahead (``q < R`` and ``a > 0``).
+
+    Args:
+        pts_i, pts_j: ``(B, r, 3)`` particles, metres, same frame.
+        direction: ``(B, 3)`` unit pull direction of ``O_i``.
+        length_scale: metres.
+
+    Returns:
+        ``(B, 7)`` features.
+    """
+    c_i = pts_i.mean(dim=1, keepdim=True)
+    d = direction.unsqueeze(1)
+
+    def along_and_off_axis(pts: Tensor) -> tuple[Tensor, Tensor]:
+        rel = pts - c_i
+        along = (rel * d).sum(-1)
+        return along, (rel - along.unsqueeze(-1) * d).norm(dim=-1)
+
+    a_i, q_i = along_and_off_axis(pts_i)
+    a_j, q_j = along_and_off_axis(pts_j)
+    radius = q_i.amax(dim=1)
+    ahead = ((q_j < radius.unsqueeze(1)) & (a_j > 0)).to(pts_i.dtype).mean(dim=1)
+    lengths = torch.stack([a_j.amin(1), a_j.mean(1), a_j.amax(1), q_j.amin(1), radius, a_i.amax(1)], dim=-1)
+    return torch.cat([lengths / length_scale, ahead.unsqueeze(-1)], dim=-1)
+
+
 class LDPObject(DynamicsPredictor):
     """Object-level Local Dynamics Predictor (architecture ``"ldp-object"``, role ``dynamics``).
 
@@ -122,7 +163,8 @@ class LDPObject(DynamicsPredictor):
     def __init__(self, config: LDPObjectConfig | None = None) -> None:
         super().__init__()
         self.config = config = config if config is not None else LDPObjectConfig()
-        self.mlp = mlp(PAIR_DIM + HEIGHT_DIM * int(config.table_height), config.hidden, 1, config.dropout)
+        width = PAIR_DIM + HEIGHT_DIM * int(config.table_height) + SWEPT_DIM * int(config.swept_features)
+        self.mlp = mlp(width, config.hidden, 1, config.dropout)
 
     def pair_features(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
         """The MLP input: descriptors of both objects, their relative placement and ``d``.
@@ -133,7 +175,8 @@ class LDPObject(DynamicsPredictor):
             direction: ``(B, 3)`` retrieval direction of ``O_i`` (unit vector).
 
         Returns:
-            ``(B, 42)`` float features, ``(B, 46)`` with ``table_height`` (layout in the module docstring).
+            ``(B, 42)`` float features, 4 more with ``table_height`` and 7 more with ``swept_features``
+            (layout in the module docstring).
         """
         if pts_i.dim() != 3 or pts_i.shape[-1] != 3 or pts_j.dim() != 3 or pts_j.shape[-1] != 3:
             raise ValueError(f"pts_i, pts_j must be (B, r, 3), got {tuple(pts_i.shape)}, {tuple(pts_j.shape)}")
@@ -155,6 +198,8 @@ class LDPObject(DynamicsPredictor):
         parts = [desc_i, desc_j, (c_j - c_i) / s, (lo_j - hi_i) / s, (lo_i - hi_j) / s, direction]
         if self.config.table_height:
             parts.append(torch.stack([lo_i[:, 2], hi_i[:, 2], lo_j[:, 2], hi_j[:, 2]], dim=-1) / s)
+        if self.config.swept_features:
+            parts.append(swept_descriptor(pts_i, pts_j, direction, s))
         return torch.cat(parts, dim=-1)
 
     def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:

@@ -208,3 +208,20 @@ def test_table_height_sees_height_above_the_table_and_only_that(batch, arch):
     plain = create_model(arch)
     assert plain.config.table_height is False
     assert torch.allclose(plain.predict_proba(pts_i, pts_j, d), plain.predict_proba(pts_i + up, pts_j + up, d), atol=1e-5)
+
+
+def test_swept_descriptor_puts_a_neighbour_ahead_in_the_corridor():
+    """A box ahead of O_i along d lies in its corridor; the same box behind it does not, and the
+    option changes the object model's input only by those 7 numbers."""
+    from clutterbench.models.ldp_object import PAIR_DIM, SWEPT_DIM, swept_descriptor
+
+    g = torch.Generator().manual_seed(0)
+    box = (torch.rand(1, 64, 3, generator=g) - 0.5) * 0.06
+    d = torch.tensor([[1.0, 0.0, 0.0]])
+    ahead = swept_descriptor(box, box + torch.tensor([0.07, 0.0, 0.0]), d, 0.1)
+    behind = swept_descriptor(box, box - torch.tensor([0.07, 0.0, 0.0]), d, 0.1)
+    assert ahead.shape == (1, SWEPT_DIM)
+    assert ahead[0, 6] > 0.9 and behind[0, 6] == 0.0          # share of O_j in the corridor ahead
+    assert ahead[0, 1] > 0.5 and behind[0, 1] < -0.5           # mean offset along d, in 0.1 m
+    model = create_model("ldp-object", swept_features=True)
+    assert model.pair_features(box, box, d).shape == (1, PAIR_DIM + SWEPT_DIM)
