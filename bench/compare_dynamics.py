@@ -7,6 +7,11 @@ A checkpoint is a zoo name or a checkpoint folder. Both are scored on the same p
 cards' test accuracy uses. Prints each one's accuracy and the paired difference A - B in
 correctness, with 95% CIs from a bootstrap over whole clutters (a clutter's pairs share its pile),
 and McNemar's exact p over the pairs on which they disagree.
+
+`--by-movement` also splits the pairs by how far the neighbour moved against the dataset's movement
+thresholds (the larger of translation / its threshold and rotation / its threshold: below 1 it did
+not count as moved), with each checkpoint's accuracy per band: whether the errors sit at the
+threshold, where the label is a near thing, or among clear cases.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import numpy as np
 
 from clutterbench.common.stats import cluster_bootstrap, mcnemar_exact
 from clutterbench.datasets.manifest import DatasetError
+from clutterbench.datasets.reader import read_samples
 from clutterbench.datasets.registry import open_dataset
 from clutterbench.zoo.checkpoint import CheckpointError, load_checkpoint
 from clutterbench.zoo.tasks import task_for
@@ -42,6 +48,31 @@ def ci(iv, sign: str = "") -> str:
     return f"[{iv.low:{sign}.{4 if sign else 3}f}, {iv.high:{sign}.{4 if sign else 3}f}]"
 
 
+# bands of movement / threshold (1 = the threshold)
+BANDS = (0.0, 0.1, 0.3, 0.5, 0.8, 1.0, 1.25, 2.0, 4.0, 10.0, float("inf"))
+
+
+def movement_ratio(ds, split: str, keys: list[str]) -> np.ndarray:
+    """Per pair: the larger of the neighbour's translation and rotation, each over its threshold."""
+    th = ds.manifest["thresholds"]
+    meta = {s["__key__"]: s["json"] for s in read_samples(ds.shards("dynamics", split), fields=["json"])}
+    return np.array([max(meta[k]["translation"] / th["translation"], meta[k]["rotation"] / th["rotation"]) for k in keys])
+
+
+def print_by_movement(ratio: np.ndarray, clutters: np.ndarray, named: list[tuple[str, np.ndarray]]) -> None:
+    print("\n| moved / threshold | pairs | share | " + " | ".join(f"{n} accuracy [95% CI]" for n, _ in named) + " |")
+    print("|---|---|---|" + "---|" * len(named))
+    for lo, hi in zip(BANDS[:-1], BANDS[1:]):
+        m = (ratio >= lo) & (ratio < hi)
+        if not m.any():
+            continue
+        cells = [f"{iv.mean:.3f} {ci(iv)}" for iv in (cluster_bootstrap(c[m], clutters[m]) for _, c in named)]
+        print(f"| {lo:g}–{hi:g} | {int(m.sum()):,} | {m.mean():.3f} | " + " | ".join(cells) + " |")
+    near = (ratio >= 0.5) & (ratio < 2.0)
+    print(f"within 0.5–2x of the threshold: {near.mean():.3f} of the pairs; accuracy on the others: "
+          + ", ".join(f"{n} {c[~near].mean():.3f}" for n, c in named))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("a", help="checkpoint A: a zoo name (ldp-particle.kitchen) or a checkpoint folder")
@@ -49,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", required=True, help="dynamics dataset NAME@VERSION")
     ap.add_argument("--store", default=None, help="dataset store (default: the user cache)")
     ap.add_argument("--split", default="test", help="split to score (default: test)")
+    ap.add_argument("--by-movement", action="store_true", help="also: accuracy per band of how far the neighbour moved")
     args = ap.parse_args(argv)
     try:
         ds = open_dataset(args.data, store=args.store)
@@ -73,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"| {args.b} | {ib.mean:.3f} {ci(ib)} |")
     print(f"paired A - B: {d.mean:+.4f} {ci(d, '+')}; A right where B wrong {wins:,}, the reverse {losses:,}, "
           f"McNemar p = {mcnemar_exact(wins, losses):.2g}")
+    if args.by_movement:
+        print_by_movement(movement_ratio(ds, args.split, keys_a), clutters, [(args.a, ca), (args.b, cb)])
     return 0
 
 

@@ -85,8 +85,14 @@ def test_compare_dynamics_pairs_two_checkpoints_on_the_same_pairs(tiny_store):
     r = subprocess.run([*script, "ldp-object.demo", "ldp-object.demo", *data], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "paired A - B: +0.0000 (no CI: 1 clutter); A right where B wrong 0, the reverse 0, McNemar p = 1" in r.stdout
-    r = subprocess.run([*script, "ldp-particle.demo", "ldp-object.demo", *data], capture_output=True, text=True, timeout=600)
+    r = subprocess.run([*script, "ldp-particle.demo", "ldp-object.demo", *data, "--by-movement"], capture_output=True, text=True,
+                       timeout=600)
     assert r.returncode == 0 and "| ldp-particle.demo | " in r.stdout, r.stderr[-2000:]
+    # the movement bands hold every scored pair once
+    total = int(r.stdout.split(" pairs of ")[0].split()[-1].replace(",", ""))
+    bands = [line.split(" | ") for line in r.stdout.splitlines() if line.startswith("| ") and "–" in line.split(" | ")[0]]
+    assert bands and sum(int(b[1].replace(",", "")) for b in bands) == total
+    assert "within 0.5–2x of the threshold" in r.stdout
     r = subprocess.run([*script, "ldp-object.demo", "allpairs.demo", *data], capture_output=True, text=True, timeout=600)
     assert r.returncode == 2 and "are scored on different pairs" in r.stderr and "Traceback" not in r.stderr, r.stderr
     r = subprocess.run([*script, "rd-gnn.demo", "ldp-object.demo", *data], capture_output=True, text=True, timeout=600)
