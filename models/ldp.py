@@ -170,8 +170,8 @@ class PairCloudPredictor(DynamicsPredictor):
         """
         xyz, feats = self.build_cloud(pts_i, pts_j, direction)
         if self.table_height:  # the clouds are world-frame, the table top at z = 0
-            height = torch.cat([pts_i[..., 2:3], pts_j[..., 2:3].to(pts_i.dtype)], dim=1) / HEIGHT_SCALE
-            feats = torch.cat([feats, height.to(feats.dtype)], dim=-1)
+            height = torch.cat([pts_i[..., 2:3], pts_j[..., 2:3]], dim=1).to(feats.dtype) / HEIGHT_SCALE
+            feats = torch.cat([feats, height], dim=-1)
         per_point = self.backbone(xyz, feats)  # (B, r_i + r_j, C)
         return self.head(per_point.mean(dim=1)).squeeze(-1)
 
