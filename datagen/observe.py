@@ -17,6 +17,7 @@ import functools
 import numpy as np
 import trimesh
 
+from ..common.sampling import farthest_point_sample  # noqa: F401  (re-exported: datagen and eval sample particles through it)
 from .objects import ObjectGeometry
 from .sim import transform_points
 
@@ -128,24 +129,6 @@ def adjacency(obs: Observation, n: int, eps: float = 0.04) -> np.ndarray:
             if d2.min() < eps * eps:
                 adj[a, b] = adj[b, a] = True
     return adj
-
-
-def farthest_point_sample(points: np.ndarray, m: int) -> np.ndarray:
-    """(m,3) farthest-point sample starting from index 0; fewer points are tiled up to m."""
-    n = len(points)
-    if n == 0:
-        raise ValueError("cannot sample particles from an object with no observed points")
-    if n <= m:
-        reps = np.resize(np.arange(n), m)
-        return points[reps]
-    chosen = np.zeros(m, dtype=np.int64)
-    dist = np.full(n, np.inf)
-    cur = 0
-    for s in range(m):
-        chosen[s] = cur
-        dist = np.minimum(dist, ((points - points[cur]) ** 2).sum(1))
-        cur = int(np.argmax(dist))
-    return points[chosen]
 
 
 NEAR, FAR = 0.01, 10.0  # m, clip planes of the SAPIEN camera

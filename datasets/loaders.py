@@ -25,12 +25,14 @@ def _open(data, store, kind: str) -> Dataset:
 
 
 def load_pairs(data: str | os.PathLike | Dataset, split: str = "train", check: bool = True, adjacent_only: bool = True,
-               store: str | os.PathLike | None = None) -> dict[str, np.ndarray]:
+               store: str | os.PathLike | None = None, others: bool = False) -> dict[str, np.ndarray]:
     """The dynamics samples of a split as arrays (only pairs adjacent in the observation, the local
     dynamics predictor's view, unless ``adjacent_only`` is False), from either dynamics format.
 
     Returns ``pts_i``, ``pts_j`` (M,r,3) f32 m, ``direction`` (M,3) f32, ``moved`` (M,) f32 in {0,1},
-    and ``keys`` (M,) str. ``check`` verifies every shard's sha256 first.
+    and ``keys`` (M,) str. ``check`` verifies every shard's sha256 first. ``others`` (format 2 only)
+    adds ``others`` (M,) object: per pair, the tuple of the particles of every other object of its
+    clutter's particles stream (its visible objects), in ascending object id (shared, not copied).
     """
     ds = _open(data, store, "dynamics")
     if check:
@@ -38,12 +40,20 @@ def load_pairs(data: str | os.PathLike | Dataset, split: str = "train", check: b
         if problems:
             raise DatasetError(f"dataset {ds.ref} failed verification: {problems[0]}")
     shared = ds.manifest["generator"].get("dynamics_format", 1) >= 2
+    if others and not shared:
+        raise DatasetError(f"dataset {ds.ref} is dynamics format 1, whose pairs do not keep the other objects' "
+                           "particles; regenerate it in format 2 for a model that sees the pair's surroundings")
     if shared:  # format 2: each object's particles once per clutter, pairs name their clutter and objects
         particles = {s["__key__"]: s["particles.npy"] for s in read_samples(ds.shards("particles", split))}
         pairs = read_samples(ds.shards("dynamics", split), fields=["json"])
     else:
         pairs = read_samples(ds.shards("dynamics", split))
     cols: dict[str, list] = {"pts_i": [], "pts_j": [], "direction": [], "moved": [], "keys": []}
+    if others:
+        cols["others"], by_clutter = [], {}
+        for key in sorted(particles):  # c<seed>_o<i:02d>: ascending object id within a clutter
+            clutter, obj = key.rsplit("_o", 1)
+            by_clutter.setdefault(clutter, []).append((int(obj), particles[key]))
     for s in pairs:
         meta = s["json"]
         if adjacent_only and not meta.get("adjacent", True):
@@ -57,6 +67,8 @@ def load_pairs(data: str | os.PathLike | Dataset, split: str = "train", check: b
                 raise DatasetError(f"dataset {ds.ref}: pair {s['__key__']} refers to particles {e.args[0]} that its "
                                    f"{split} particles stream does not hold; regenerate the dataset") from None
             cols["direction"].append(meta["direction"])
+            if others:
+                cols["others"].append(tuple(p for k, p in by_clutter[clutter] if k not in (meta["i"], meta["j"])))
         else:
             cols["pts_i"].append(s["pts_i.npy"])
             cols["pts_j"].append(s["pts_j.npy"])
@@ -65,7 +77,11 @@ def load_pairs(data: str | os.PathLike | Dataset, split: str = "train", check: b
         cols["keys"].append(s["__key__"])
     if not cols["keys"]:
         raise DatasetError(f"dataset {ds.ref} has no dynamics samples in split {split!r}")
-    return {k: np.asarray(v, dtype=np.float32 if k != "keys" else object) for k, v in cols.items()}
+    out = {k: np.asarray(v, dtype=np.float32 if k != "keys" else object) for k, v in cols.items() if k != "others"}
+    if others:
+        out["others"] = np.empty(len(cols["others"]), dtype=object)
+        out["others"][:] = cols["others"]
+    return out
 
 
 def load_clutters(data: str | os.PathLike | Dataset, split: str = "test", store: str | os.PathLike | None = None) -> list[dict]:

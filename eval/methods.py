@@ -148,6 +148,7 @@ class LDPDynamics:
     def __init__(self, model):
         self.model = model
         self.r = int(getattr(model.config, "num_particles", 256))
+        self.context_points = int(getattr(model.config, "context_points", 0))
 
     def bind(self, env: RetrievalEnv, obs: Observation) -> None:
         self.obs = obs
@@ -164,8 +165,17 @@ class LDPDynamics:
         pi = torch.from_numpy(np.stack([self.particles(i) for i, _, _ in queries]))
         pj = torch.from_numpy(np.stack([self.particles(j) for _, j, _ in queries]))
         d = torch.from_numpy(np.stack([np.asarray(q[2], np.float32) for q in queries]))
+        context = None
+        if self.context_points:  # the pair's surroundings, built as the training data's (models/context.py)
+            from ..models.context import context_cloud
+
+            visible = sorted(int(k) for k in self.obs.visible())
+            cfg = self.model.config
+            context = torch.from_numpy(np.stack([
+                context_cloud(self.particles(i), self.particles(j), [self.particles(k) for k in visible if k not in (i, j)],
+                              self.context_points, cfg.context_margin) for i, j, _ in queries]))
         with torch.no_grad():
-            return self.model.predict_proba(pi, pj, d).numpy()
+            return self.model.predict_proba(pi, pj, d, context).numpy()
 
 
 class OracleDynamics:

@@ -13,6 +13,11 @@ features -> mean over points -> MLP -> one logit.
 With ``table_height`` each point also carries its height above the table top (world ``z``, the
 table top is ``z = 0``, divided by 0.1 m): the centring makes the pair translation invariant, which
 also hides whether a neighbour stands on the table or rests on something.
+
+With ``context_points`` (k > 0) the cloud also holds the pair's surroundings: ``k`` points of the
+other visible objects around the pair and a grid of the table top under it
+(:func:`~clutterbench.models.context.context_cloud`, given to ``forward`` as ``context``), flagged ``[0, 0, 0, 0, 0, 1, 0]`` (another object) or
+``[0, 0, 0, 0, 0, 0, 1]`` (the table), so the network can see what else touches the neighbour.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .context import CONTEXT_CHANNELS, context_size
 from .layers import coerce_fields, mlp
 from .pointnet2 import PointNet2Seg, check_pair_config, farthest_point_sample, index_points
 from .registry import register_model
@@ -31,6 +37,8 @@ __all__ = ["DynamicsPredictor", "LDPParticle", "LDPParticleConfig", "ldp_loss", 
 
 # direction (3) + one-hot source flag (is O_i, is O_j)
 IN_CHANNELS = 5
+# the context points' flags (another object, the table), after the pair's IN_CHANNELS
+CONTEXT_FLAGS = 2
 # metres: the table-height channel is z / HEIGHT_SCALE (objects are 3-20 cm)
 HEIGHT_SCALE = 0.1
 # the list-valued fields of the pair models' configs, with their nesting depth (JSON gives lists back)
@@ -64,6 +72,9 @@ class LDPParticleConfig:
             ``forward`` (guards against slightly non-unit inputs).
         table_height: add each point's height above the table top (world ``z`` / 0.1 m) as one
             more input channel (issue 14; off in every checkpoint trained before it).
+        context_points: ``k``, points of the pair's surroundings added to the cloud
+            (:mod:`~clutterbench.models.context`; 0, the default and every checkpoint before it: none).
+        context_margin: metres the pair's box grows to take in its surroundings.
     """
 
     num_particles: int = 256
@@ -79,11 +90,16 @@ class LDPParticleConfig:
     normalize_direction: bool = True
     grouping: str = "nearest"
     table_height: bool = False
+    context_points: int = 0
+    context_margin: float = 0.03
 
     def __post_init__(self) -> None:
         # frozen=True forbids normal assignment; coercion happens once, here.
         coerce_fields(self, PAIR_TUPLE_FIELDS)
         check_pair_config(self)
+        if self.context_points < 0 or self.context_margin < 0:
+            raise ValueError(f"context_points and context_margin must be >= 0, got {self.context_points}, "
+                             f"{self.context_margin}")
 
 
 def ldp_loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
@@ -110,13 +126,14 @@ class DynamicsPredictor(nn.Module):
 
     ROLE = "dynamics"
 
-    def predict_proba(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
-        """``(B,)`` probabilities that ``O_j`` moves; eval mode, no grad, training flag restored."""
+    def predict_proba(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor, context: Tensor | None = None) -> Tensor:
+        """``(B,)`` probabilities that ``O_j`` moves; eval mode, no grad, training flag restored.
+        ``context`` (a model with ``context_points`` only): ``(B, k, 4)`` context clouds."""
         was_training = self.training
         self.eval()
         try:
             with torch.no_grad():
-                return torch.sigmoid(self(pts_i, pts_j, direction))
+                return torch.sigmoid(self(pts_i, pts_j, direction) if context is None else self(pts_i, pts_j, direction, context))
         finally:
             self.train(was_training)
 
@@ -145,7 +162,8 @@ class PairCloudPredictor(DynamicsPredictor):
     one cloud by ``build_cloud`` (each model's own encoding, ``IN_CHANNELS`` per point), a PointNet++
     segmentation backbone, and an MLP head on the mean point feature. A subclass sets ``CONFIG`` and
     ``IN_CHANNELS`` and defines ``build_cloud(pts_i, pts_j, direction) -> (xyz, feats)``; a config with
-    ``table_height`` set appends each point's height above the table top as one more channel."""
+    ``table_height`` set appends each point's height above the table top as one more channel, and one
+    with ``context_points`` appends the context cloud's points, flagged."""
 
     CONFIG: type = None  # the model's config dataclass
     IN_CHANNELS: int = 0
@@ -154,26 +172,49 @@ class PairCloudPredictor(DynamicsPredictor):
         super().__init__()
         self.config = config = config if config is not None else self.CONFIG()
         self.table_height = bool(getattr(config, "table_height", False))
-        self.backbone = PointNet2Seg.from_config(config, self.IN_CHANNELS + int(self.table_height))
+        self.context_points = int(getattr(config, "context_points", 0))
+        channels = self.IN_CHANNELS + int(self.table_height) + (CONTEXT_FLAGS if self.context_points else 0)
+        self.backbone = PointNet2Seg.from_config(config, channels)
         self.head = mlp(self.backbone.out_channels, config.head_hidden, 1, config.dropout)
 
-    def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> Tensor:
+    def forward(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor, context: Tensor | None = None) -> Tensor:
         """Logit that ``O_j`` moves when ``O_i`` is retrieved along ``direction``.
 
         Args:
             pts_i: ``(B, r, 3)`` float32 particles of ``O_i``, metres.
             pts_j: ``(B, r, 3)`` float32 particles of ``O_j``, metres, same frame.
             direction: ``(B, 3)`` unit retrieval direction of ``O_i``.
+            context: ``(B, k, 4)`` context clouds (``[x, y, z, is_table]``, same frame,
+                :func:`~clutterbench.models.context.context_cloud`); required exactly when the
+                config has ``context_points = k``.
 
         Returns:
             ``(B,)`` logits (apply ``sigmoid`` for probabilities).
         """
         xyz, feats = self.build_cloud(pts_i, pts_j, direction)
+        heights = [pts_i[..., 2:3], pts_j[..., 2:3]]
+        if self.context_points:
+            want = (xyz.shape[0], context_size(self.context_points), CONTEXT_CHANNELS)
+            if context is None or tuple(context.shape) != want:
+                raise ValueError(f"{self.arch} with context_points={self.context_points} needs context of shape "
+                                 f"{want}, got {None if context is None else tuple(context.shape)}")
+            context = context.to(xyz.dtype)
+            centroid = pts_i.to(xyz.dtype).mean(dim=1, keepdim=True)
+            table = context[..., 3:4]
+            flags = torch.cat([torch.zeros(*context.shape[:2], self.IN_CHANNELS, dtype=xyz.dtype, device=xyz.device),
+                               1.0 - table, table], dim=-1)
+            feats = torch.cat([torch.cat([feats, torch.zeros(*feats.shape[:2], CONTEXT_FLAGS, dtype=feats.dtype,
+                                                             device=feats.device)], dim=-1), flags], dim=1)
+            xyz = torch.cat([xyz, context[..., :3] - centroid], dim=1)
+            heights.append(context[..., 2:3])
+        elif context is not None:
+            raise ValueError(f"{self.arch} was built without context_points; it takes no context")
         if self.table_height:  # the clouds are world-frame, the table top at z = 0
-            height = torch.cat([pts_i[..., 2:3], pts_j[..., 2:3]], dim=1).to(feats.dtype) / HEIGHT_SCALE
+            height = torch.cat([h.to(feats.dtype) for h in heights], dim=1) / HEIGHT_SCALE
             feats = torch.cat([feats, height], dim=-1)
-        per_point = self.backbone(xyz, feats)  # (B, r_i + r_j, C)
-        return self.head(per_point.mean(dim=1)).squeeze(-1)
+        per_point = self.backbone(xyz, feats)  # (B, r_i + r_j [+ k], C)
+        # the pair's points only: the context informs them through the backbone's neighbourhoods
+        return self.head(per_point[:, :pts_i.shape[1] + pts_j.shape[1]].mean(dim=1)).squeeze(-1)
 
 
 class LDPParticle(PairCloudPredictor):

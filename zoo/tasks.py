@@ -185,20 +185,37 @@ class Task(abc.ABC):
 class DynamicsTask(Task):
     """Pairs -> P(moved). The LDPs train on pairs adjacent in the observation (local dynamics);
     ``allpairs`` trains on every visible pair. Balancing: the positive class is weighted by
-    negatives/positives of the training pairs (BCE ``pos_weight``)."""
+    negatives/positives of the training pairs (BCE ``pos_weight``). A model with ``context_points``
+    also gets each pair's context cloud (``context``), built once at load."""
 
     role, kind = "dynamics", "dynamics"
     ALL_PAIRS = frozenset({"allpairs"})
+    INPUTS = ("pts_i", "pts_j", "direction")
+
+    def __init__(self, arch: str, context_points: int = 0, context_margin: float = 0.03):
+        super().__init__(arch)
+        self.context_points, self.context_margin = int(context_points), float(context_margin)
 
     def load(self, ds: Dataset, split: str) -> dict:
-        d = load_pairs(ds, split, check=(split == "train"), adjacent_only=self.arch not in self.ALL_PAIRS)
-        return {"pts_i": d["pts_i"], "pts_j": d["pts_j"], "direction": d["direction"], "moved": d["moved"], "keys": d["keys"]}
+        d = load_pairs(ds, split, check=(split == "train"), adjacent_only=self.arch not in self.ALL_PAIRS,
+                       others=bool(self.context_points))
+        out = {"pts_i": d["pts_i"], "pts_j": d["pts_j"], "direction": d["direction"], "moved": d["moved"], "keys": d["keys"]}
+        if self.context_points:
+            from ..models.context import context_cloud
+
+            out["context"] = np.stack([context_cloud(pi, pj, o, self.context_points, self.context_margin)
+                                       for pi, pj, o in zip(d["pts_i"], d["pts_j"], d["others"])])
+        return out
+
+    def inputs(self, batch: dict) -> list:
+        """The model's positional inputs from a batch (or a data dict's slice)."""
+        return [batch[k] for k in self.INPUTS + (("context",) if self.context_points else ())]
 
     def pos_weight(self, data: dict) -> torch.Tensor:
         return balance_weight(len(data["moved"]), float(data["moved"].sum()))
 
     def loss(self, model, batch: dict, pos_weight=None) -> torch.Tensor:
-        logits = model(batch["pts_i"], batch["pts_j"], batch["direction"])
+        logits = model(*self.inputs(batch))
         return model.loss(logits, batch["moved"], pos_weight=pos_weight)
 
     @torch.no_grad()
@@ -206,7 +223,7 @@ class DynamicsTask(Task):
         out = []
         for s in range(0, self.size(data), batch):
             sl = slice(s, s + batch)
-            args = [torch.from_numpy(data[k][sl]).to(self.device) for k in ("pts_i", "pts_j", "direction")]
+            args = [torch.from_numpy(v[sl]).to(self.device) for v in self.inputs(data)]
             out.append(model.predict_proba(*args).cpu().numpy())
         return np.concatenate(out) if out else np.zeros(0, np.float32)
 
@@ -619,4 +636,7 @@ def task_for(model, train_objects: str = "all") -> Task:
     if train_objects != "all":
         raise ValueError(f"train-objects {train_objects!r} selects the objects a direction predictor fits; "
                          f"{model.arch} ({role}) trains on whole records")
+    if role == "dynamics":
+        cfg = model.config
+        return TASKS[role](model.arch, getattr(cfg, "context_points", 0), getattr(cfg, "context_margin", 0.03))
     return TASKS[role](model.arch)

@@ -127,3 +127,36 @@ def test_affordance_balances_safe_and_reports_the_pick_against_the_first_candida
     worst = task.pick_metrics(1.0 - safe, data)  # ranks every unsafe candidate first
     assert worst["pick_safe"] == pytest.approx(np.mean([safe[group == g].all() for g in range(task.size(data))]))
     assert worst["first_safe"] == m["first_safe"]
+
+
+def test_context_ldp_trains_and_the_evaluator_builds_the_contexts_it_trained_on(tiny, tmp_path, one_thread):
+    """An ldp-particle with ``context_points`` trains on a format 2 dynamics dataset (each pair's
+    context built from its clutter's other objects' particles), and the evaluator's dynamics source
+    builds the same context, byte for byte, from the clutter's observation."""
+    from clutterbench.datagen.observe import Observation
+    from clutterbench.datasets.loaders import load_clutters
+    from clutterbench.datasets.reader import read_samples
+    from clutterbench.eval.methods import LDPDynamics
+
+    overrides = {"context_points": 16, "num_particles": 64, "sa_centers": [16, 8], "sa_neighbors": [8, 8]}  # the tiny data's r
+    out = tmp_path / "ldp-particle.context"
+    m = train("ldp-particle", tiny["dynamics"], out, TrainConfig(epochs=1, max_steps=2, batch_size=2, val_fraction=0.0),
+              overrides=overrides, progress=False)
+    assert m["steps"] == 2 and "test" in m
+    model = load_checkpoint(out)
+    assert model.config.context_points == 16
+    task = task_for(model)
+    data = task.load(tiny["dynamics"], "test")
+    assert data["context"].shape == (len(data["keys"]), 16 + 64, 4)
+    meta = {s["__key__"]: s["json"] for s in read_samples(tiny["dynamics"].shards("dynamics", "test"), fields=["json"])}
+    clutters = {c["__key__"]: c for c in load_clutters(tiny["clutters"], "test")}
+    src = LDPDynamics(model)
+    for n in (0, len(data["keys"]) - 1):
+        key = data["keys"][n]
+        c = clutters[key.split("_", 1)[0]]
+        src.bind(None, Observation(c["points.npy"], c["labels.npy"]))
+        i, j, d = meta[key]["i"], meta[key]["j"], meta[key]["direction"]
+        p = src([(i, j, d)])
+        assert np.array_equal(data["pts_i"][n], src.particles(i)) and np.array_equal(data["pts_j"][n], src.particles(j))
+        want = task.predict(model, {k: v[n:n + 1] for k, v in data.items()})
+        assert np.allclose(p, want, atol=1e-6)
