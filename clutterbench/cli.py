@@ -663,7 +663,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("arch", help="architecture name (see `clutterbench train --help`)")
     t.add_argument("--data", required=True, help="dataset NAME@VERSION or a directory, of the kind the architecture's "
                    "role trains on: <s>-dynamics (ldp-*, allpairs), <s>-directions (rd-gnn, direction-cvae, "
-                   "safepicking), <s>-grasps (affordance)")
+                   "safepicking), <s>-grasps (affordance); several NAME@VERSION joined by commas train one model on "
+                   "their union (a cross-scenario <arch>.all)")
     t.add_argument("--store", help="dataset store (default: $CLUTTERBENCH_STORE or ~/.cache/clutterbench/datasets)")
     t.add_argument("--out", required=True, help="checkpoint folder to write (config.json, model.safetensors, metrics.json)")
     from .zoo.train import TrainConfig

@@ -122,6 +122,37 @@ class Task(abc.ABC):
     def load(self, ds: Dataset, split: str) -> dict:
         """Implemented by each role's task."""
 
+    def load_all(self, datasets: list[Dataset], split: str) -> dict:
+        """The split of one dataset, or of several (a cross-scenario ``.all`` model) as one: each
+        dataset's keys prefixed with its ``NAME@VERSION`` and ``/`` (so its clutters stay apart), see :meth:`concat`."""
+        if len(datasets) == 1:
+            return self.load(datasets[0], split)
+        return self.concat([self.load(ds, split) for ds in datasets], [ds.ref for ds in datasets])
+
+    # per-scene tables: the observed clouds must agree in size; other columns are zero-padded
+    SCENE_TABLES = ("scene_points", "scene_labels")
+
+    def concat(self, parts: list[dict], names: list[str]) -> dict:
+        """Data dicts of several datasets as one. A ``scene`` column (an index into the ``scene_*``
+        tables) is offset by the scenes before it; arrays whose trailing shape differs between the
+        parts (per-scene object matrices of piles of different sizes) are zero-padded, as each load
+        pads its own piles, except the observed clouds, which must agree."""
+        out = {}
+        for k in parts[0]:
+            cols = [p[k] for p in parts]
+            if k == "keys":
+                out[k] = np.array([f"{n}/{x}" for n, c in zip(names, cols) for x in c], dtype=object)
+                continue
+            if k == "scene":
+                offsets = np.cumsum([0] + [len(p["scene_points"]) for p in parts[:-1]])
+                cols = [c + o for c, o in zip(cols, offsets)]
+            shape = np.max([c.shape[1:] for c in cols], axis=0) if cols[0].ndim > 1 else ()
+            if k in self.SCENE_TABLES and any(c.shape[1:] != tuple(shape) for c in cols):
+                raise ValueError(f"cannot train on {', '.join(names)} together: their observed clouds differ in size "
+                                 f"({', '.join(str(c.shape[1]) for c in cols)} points)")
+            out[k] = np.concatenate([np.pad(c, [(0, 0)] + [(0, int(m) - n) for m, n in zip(shape, c.shape[1:])]) for c in cols])
+        return out
+
     def size(self, data: dict) -> int:
         return len(data["keys"])
 
@@ -131,7 +162,8 @@ class Task(abc.ABC):
     def split_validation(self, data: dict, fraction: float) -> tuple[dict, dict | None]:
         if fraction <= 0:
             return data, None
-        val = np.array([is_validation_clutter(str(k).split("_", 1)[0], fraction) for k in data["keys"]])
+        # a union's keys carry their dataset's name: the clutter alone decides, as for its own dataset
+        val = np.array([is_validation_clutter(str(k).split("_", 1)[0].rsplit("/", 1)[-1], fraction) for k in data["keys"]])
         if val.all() or not val.any():
             return data, None
         return self.subset(data, ~val), self.subset(data, val)

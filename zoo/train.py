@@ -183,7 +183,25 @@ def _better(a: float, b: float | None, mode: str) -> bool:
     return b is None or (a > b if mode == "max" else a < b)
 
 
-def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConfig = TrainConfig(), overrides: dict | None = None,
+def open_datasets(data, store=None) -> list[Dataset]:
+    """The training data: a Dataset, a ``NAME@VERSION`` or directory, or several refs joined by commas
+    (one model on their union, e.g. a cross-scenario ``.all`` model); each at most once."""
+    if isinstance(data, Dataset):
+        return [data]
+    if isinstance(data, (list, tuple)):
+        dss = [d if isinstance(d, Dataset) else open_dataset(d, store=store) for d in data]
+    else:
+        refs = [r.strip() for r in str(data).split(",")] if "@" in str(data) else [str(data)]
+        if "" in refs:
+            raise ValueError(f"data {data!r}: expected dataset refs NAME@VERSION separated by commas, with none empty")
+        dss = [open_dataset(r, store=store) for r in refs]
+    names = [d.ref for d in dss]
+    if len(set(names)) != len(names):
+        raise ValueError(f"data {data!r} names one dataset more than once ({', '.join(names)}); each may appear once")
+    return dss
+
+
+def train(arch: str, data: str | Path | Dataset | list, out: str | Path, cfg: TrainConfig = TrainConfig(), overrides: dict | None = None,
           progress: bool = True, store: str | Path | None = None, resume: bool = False) -> dict:
     """Train ``arch`` on ``data`` (``NAME@VERSION``, a directory or a Dataset); the best epoch is
     written to the checkpoint folder ``out``. ``resume`` continues ``<out>.train/last``."""
@@ -193,13 +211,18 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
     device = _device(cfg.device, world)
     if cfg.batch_size % world:
         raise ValueError(f"batch-size {cfg.batch_size} must be divisible by the {world} DDP processes")
-    ds = data if isinstance(data, Dataset) else open_dataset(data, store=store)
+    dss = open_datasets(data, store)
     overrides = dict(overrides or {})
     first = create_model(arch, **overrides)  # bad names fail before any data is read
     task = task_for(first, cfg.train_objects)
-    if ds.kind != task.kind:
-        raise ValueError(f"{arch} ({task.role}) trains on a {task.kind} dataset, got {ds.ref} ({ds.kind})")
-    for k, v in task.model_overrides(ds).items():
+    for d in dss:
+        if d.kind != task.kind:
+            raise ValueError(f"{arch} ({task.role}) trains on a {task.kind} dataset, got {d.ref} ({d.kind})")
+    fixed = [task.model_overrides(d) for d in dss]
+    if any(f != fixed[0] for f in fixed):
+        raise ValueError(f"cannot train {arch} on {', '.join(d.ref for d in dss)} together: they fix different model "
+                         f"settings ({'; '.join(str(f) for f in fixed)})")
+    for k, v in fixed[0].items():
         overrides.setdefault(k, v)
     if cfg.lr is None:
         cfg = dataclasses.replace(cfg, lr=default_lr(first))
@@ -207,22 +230,22 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
     model = create_model(arch, **overrides).to(device)
     task.device = device
     t_load = time.perf_counter()
-    train_all = task.load(ds, "train")
+    train_all = task.load_all(dss, "train")
     load_s = time.perf_counter() - t_load
     train_set, val_set = task.split_validation(train_all, cfg.val_fraction)
     if cfg.train_clutters is not None:
-        train_set = task.first_clutters(train_set, cfg.train_clutters, ds.ref)
-    has_test = any(s["split"] == "test" for s in ds.manifest["shards"])
+        train_set = task.first_clutters(train_set, cfg.train_clutters, ",".join(d.ref for d in dss))
+    has_test = all(any(s["split"] == "test" for s in d.manifest["shards"]) for d in dss)
     n = task.size(train_set)
     batch = min(cfg.batch_size, n - n % world) if n < cfg.batch_size else cfg.batch_size
     if batch < world:
-        raise ValueError(f"dataset {ds.ref} has only {n} training samples, too few for {world} processes")
+        raise ValueError(f"dataset {','.join(d.ref for d in dss)} has only {n} training samples, too few for {world} processes")
     steps_per_epoch = max(1, n // batch)
     total = steps_per_epoch * cfg.epochs if cfg.max_steps is None else min(cfg.max_steps, steps_per_epoch * cfg.epochs)
     pos_weight = task.pos_weight(train_set) if cfg.balance else None
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    run = {"arch": arch, "model": dataclasses.asdict(model.config), "config": dataclasses.asdict(cfg), "data": ds.ref,
-           "dataset": ds.name, "manifest_sha256": ds.manifest_sha256, "train_samples": n,
+    run = {"arch": arch, "model": dataclasses.asdict(model.config), "config": dataclasses.asdict(cfg), "data": ",".join(d.ref for d in dss),
+           "dataset": ",".join(d.name for d in dss), "manifest_sha256": ",".join(d.manifest_sha256 for d in dss), "train_samples": n,
            "val_samples": task.size(val_set) if val_set else 0, "world_size": world, "steps_per_epoch": steps_per_epoch,
            "total_steps": total, "balancing": "BCE pos_weight = negatives/positives of the training split" if pos_weight is not None else "none",
            "primary_metric": list(task.primary)}
@@ -338,7 +361,7 @@ def train(arch: str, data: str | Path | Dataset, out: str | Path, cfg: TrainConf
             metrics["val"] = relation_metrics(*rel, task.relation_groups(val_set))
             metrics["calibration"] = calibrate_relation_threshold(*rel)
     if has_test:
-        test_set = task.load(ds, "test")
+        test_set = task.load_all(dss, "test")
         rel = task.relation_probabilities(best_model, test_set)
         if rel is None:
             metrics["test"] = task.evaluate(best_model, test_set)

@@ -160,3 +160,40 @@ def test_context_ldp_trains_and_the_evaluator_builds_the_contexts_it_trained_on(
         assert np.array_equal(data["pts_i"][n], src.particles(i)) and np.array_equal(data["pts_j"][n], src.particles(j))
         want = task.predict(model, {k: v[n:n + 1] for k, v in data.items()})
         assert np.allclose(p, want, atol=1e-6)
+
+
+@pytest.mark.parametrize("arch", ["ldp-object", "rd-gnn"])
+def test_one_model_trains_on_the_union_of_two_datasets(arch, tiny, tiny_cfg, tmp_path_factory, one_thread):
+    """`--data A,B` (a cross-scenario `.all` model): the training and test splits are the union, each
+    clutter keeps its own dataset's validation choice, and the checkpoint names both datasets."""
+    import dataclasses
+
+    from clutterbench.datagen.pipeline import generate_all
+    from clutterbench.zoo.train import open_datasets
+
+    store = tmp_path_factory.mktemp("other")
+    kind = task_for(create_model(arch)).kind
+    other = generate_all(dataclasses.replace(tiny_cfg, seed=11), "0.1.1", store, progress=False,
+                         stages=("clutters", "directions", "dynamics"))[kind]
+    one = tiny[kind]
+    task = task_for(create_model(arch))
+    a, b, both = task.load(one, "train"), task.load(other, "train"), task.load_all([one, other], "train")
+    assert task.size(both) == task.size(a) + task.size(b)
+    assert sorted(both["keys"]) == sorted([f"{one.ref}/{k}" for k in a["keys"]] + [f"{other.ref}/{k}" for k in b["keys"]])
+    if "scene" in both:  # the second dataset's scenes follow the first's
+        assert both["scene"].max() == len(both["scene_points"]) - 1
+        assert np.array_equal(both["scene_points"][both["scene"][-1]], b["scene_points"][b["scene"][-1]])
+    _, val_a = task.split_validation(a, 0.5)
+    _, val_both = task.split_validation(both, 0.5)
+    if val_a is not None:
+        assert {f"{one.ref}/{k}" for k in val_a["keys"]} <= set(val_both["keys"])
+    out = tmp_path_factory.mktemp("union") / f"{arch}.all"
+    m = train(arch, [one, other], out, TrainConfig(epochs=1, max_steps=2, batch_size=2, val_fraction=0.0), progress=False)
+    assert "test" in m
+    training = json.loads((out / "config.json").read_text())["training"]
+    assert training["data"] == f"{one.ref},{other.ref}"
+    assert training["manifest_sha256"] == f"{one.manifest_sha256},{other.manifest_sha256}"
+    with pytest.raises(ValueError, match="more than once"):
+        open_datasets(f"{other.ref},{other.ref}", store)
+    with pytest.raises(ValueError, match="none empty"):
+        open_datasets(f"{other.ref},", store)
