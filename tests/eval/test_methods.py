@@ -115,8 +115,8 @@ def test_unknown_method_missing_checkpoint_and_unknown_tag():
 def test_a_scenario_without_its_own_checkpoint_says_which_one_it_uses(capsys):
     assert resolve_checkpoints(["ldp-particle"], "desk") == {"ldp-particle": "ldp-particle.desk"}
     assert capsys.readouterr().err == ""
-    assert resolve_checkpoints(["ldp-particle"], "food") == {"ldp-particle": "ldp-particle.demo"}
-    assert "the zoo has no ldp-particle.food; ldp-particle uses ldp-particle.demo (trained on demo-dynamics@0.1.0)" in capsys.readouterr().err
+    assert resolve_checkpoints(["allpairs"], "kitchen") == {"allpairs": "allpairs.demo"}
+    assert "the zoo has no allpairs.kitchen; allpairs uses allpairs.demo (trained on demo-dynamics@0.1.0)" in capsys.readouterr().err
 
 
 def test_the_direction_slot_takes_the_scenarios_best_direction_predictor(capsys):
@@ -130,7 +130,9 @@ def test_the_direction_slot_takes_the_scenarios_best_direction_predictor(capsys)
         "direction-cvae": "direction-cvae.desk"}
     # kitchen: direction-corridor.kitchen gains +0.044 over up on held-out leaves, direction-cvae.kitchen +0.029
     assert resolve_checkpoints(["direction-cvae"], "kitchen") == {"direction-cvae": "direction-corridor.kitchen"}
-    assert resolve_checkpoints(["direction-cvae"], "food") == {"direction-cvae": "direction-cvae.demo"}
+    # food: direction-corridor.food +0.025, direction-cvae.food +0.000 (it picks up throughout)
+    assert resolve_checkpoints(["direction-cvae"], "food") == {"direction-cvae": "direction-corridor.food"}
+    assert resolve_checkpoints(["direction-cvae"], "demo") == {"direction-cvae": "direction-cvae.demo"}
 
 
 def test_gripper_execution_grasps_the_top_box_and_refuses_a_covered_one(stack):
