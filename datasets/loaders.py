@@ -51,9 +51,11 @@ def load_pairs(data: str | os.PathLike | Dataset, split: str = "train", check: b
     cols: dict[str, list] = {"pts_i": [], "pts_j": [], "direction": [], "moved": [], "keys": []}
     if others:
         cols["others"], by_clutter = [], {}
-        for key in sorted(particles):  # c<seed>_o<i:02d>: ascending object id within a clutter
+        for key in particles:  # c<seed>_o<i:02d>
             clutter, obj = key.rsplit("_o", 1)
             by_clutter.setdefault(clutter, []).append((int(obj), particles[key]))
+        for objs in by_clutter.values():  # ascending object id, as the evaluator lists the visible ones
+            objs.sort(key=lambda o: o[0])
     for s in pairs:
         meta = s["json"]
         if adjacent_only and not meta.get("adjacent", True):

@@ -201,10 +201,8 @@ class PairCloudPredictor(DynamicsPredictor):
             context = context.to(xyz.dtype)
             centroid = pts_i.to(xyz.dtype).mean(dim=1, keepdim=True)
             table = context[..., 3:4]
-            flags = torch.cat([torch.zeros(*context.shape[:2], self.IN_CHANNELS, dtype=xyz.dtype, device=xyz.device),
-                               1.0 - table, table], dim=-1)
-            feats = torch.cat([torch.cat([feats, torch.zeros(*feats.shape[:2], CONTEXT_FLAGS, dtype=feats.dtype,
-                                                             device=feats.device)], dim=-1), flags], dim=1)
+            flags = F.pad(torch.cat([1.0 - table, table], dim=-1), (self.IN_CHANNELS, 0))  # zeros where the pair's channels are
+            feats = torch.cat([F.pad(feats, (0, CONTEXT_FLAGS)), flags.to(feats.dtype)], dim=1)
             xyz = torch.cat([xyz, context[..., :3] - centroid], dim=1)
             heights.append(context[..., 2:3])
         elif context is not None:
