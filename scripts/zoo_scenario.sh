@@ -6,12 +6,26 @@
 #   scripts/zoo_scenario.sh SCENARIO VERSION [STORE] [ARCH...]
 #   e.g. scripts/zoo_scenario.sh kitchen 1.2.0                 (all of them)
 #        scripts/zoo_scenario.sh kitchen 1.2.0 runs/store ldp-particle
+# SCENARIO `all` trains the cross-scenario `<arch>.all` on the union of several scenarios' data
+# (`train --data A,B,...`); VERSION then lists SCENARIO@VERSION parts:
+#        scripts/zoo_scenario.sh all "desk@1.1.0 sundries@1.1.0 kitchen@1.2.0 food@1.2.0" runs/store ldp-object
 # Runs one training at a time with one thread; start two with disjoint ARCH lists to use two cores.
 set -euo pipefail
 s=${1:?scenario}; v=${2:?version}; store=${3:-runs/store}
 shift $(( $# < 3 ? $# : 3 ))
 only=" $* "
 cb=.venv/bin/clutterbench
+data() {  # kind -> the dataset ref(s) to train on
+  if [ "$s" != all ]; then echo "$s-$1@$v"; return; fi
+  local refs=() p
+  for p in $v; do refs+=("${p%@*}-$1@${p#*@}"); done
+  (IFS=,; echo "${refs[*]}")
+}
+if [ "$s" = all ]; then
+  for p in $v; do
+    [[ "$p" == ?*@?* ]] || { echo "zoo_scenario.sh: '$p' in VERSION: expected SCENARIO@VERSION parts for scenario all" >&2; exit 2; }
+  done
+fi
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 compact=(--set 'sa_centers=[64,16]' --set 'sa_neighbors=[16,16]' --set 'sa_mlps=[[32,64],[64,128]]' --set 'global_mlp=[128]')
 train() {  # arch data epochs [train args]
@@ -28,12 +42,12 @@ train() {  # arch data epochs [train args]
   fi
   $cb zoo push "$arch.$s" --checkpoint "$out" --to zoo/weights --replace
 }
-train direction-corridor "$s-directions@$v" 15 --batch-size 16 --lr 3e-3 --val-fraction 0.2
-train rd-gnn "$s-directions@$v" 30 --batch-size 4 --lr 1e-3
-train safepicking "$s-directions@$v" 30 --batch-size 4 --lr 1e-3
-train ldp-object "$s-dynamics@$v" 10 --lr 3e-3
-train ldp-particle "$s-dynamics@$v" 6 --batch-size 64 --lr 1e-3 "${compact[@]}" \
+train direction-corridor "$(data directions)" 15 --batch-size 16 --lr 3e-3 --val-fraction 0.2
+train rd-gnn "$(data directions)" 30 --batch-size 4 --lr 1e-3
+train safepicking "$(data directions)" 30 --batch-size 4 --lr 1e-3
+train ldp-object "$(data dynamics)" 10 --lr 3e-3
+train ldp-particle "$(data dynamics)" 6 --batch-size 64 --lr 1e-3 "${compact[@]}" \
   --set 'fp_mlps=[[64],[64],[64]]' --set 'head_hidden=[64]'
-train direction-cvae "$s-directions@$v" 8 --batch-size 16 --lr 1e-3 --val-fraction 0.2 "${compact[@]}" \
+train direction-cvae "$(data directions)" 8 --batch-size 16 --lr 1e-3 --val-fraction 0.2 "${compact[@]}" \
   --set score_loss=listwise --set grid_candidates=17 --set scorer=swept --set object_points=0
-train allpairs "$s-dynamics@$v" 3 --batch-size 32 --lr 1e-3
+train allpairs "$(data dynamics)" 3 --batch-size 32 --lr 1e-3
