@@ -23,8 +23,10 @@ def _fmt(v) -> str:
 
 def _metrics_table(metrics: dict) -> list[str]:
     rows = []
-    for split in ("train", "val", "test", "test_calibrated"):
-        m = metrics.get(split)
+    named = [(split, metrics.get(split)) for split in ("train", "val", "test", "test_calibrated")]
+    for ref, parts in (metrics.get("test_by_data") or {}).items():  # a union's datasets, each on its own
+        named += [(f"{split} · `{ref}`", parts.get(split)) for split in ("test", "test_calibrated")]
+    for split, m in named:
         if isinstance(m, dict):
             keys = [k for k in m if isinstance(m[k], (int, float))]
             rows.append((split, keys, m))

@@ -210,7 +210,7 @@ class Task(abc.ABC):
         return None
 
     def calibrated(self, model, calibration: dict):
-        """``model`` with :meth:`calibrate`'s setting applied to its config."""
+        """``model`` with :meth:`calibrate`'s setting applied to its config (a copy; ``model`` is unchanged)."""
         return model
 
 
@@ -464,10 +464,12 @@ class DirectionTask(_SceneTask):
         return calibrate_up_margin(best_ok[leaf], up_ok[leaf], gap[leaf]) if leaf.any() else None
 
     def calibrated(self, model, calibration: dict):
+        import copy
         import dataclasses
 
-        model.config = dataclasses.replace(model.config, up_margin=calibration["up_margin"])
-        return model
+        out = copy.copy(model)  # the same weights; the given model keeps its own config
+        out.config = dataclasses.replace(model.config, up_margin=calibration["up_margin"])
+        return out
 
 
 def calibrate_up_margin(best_ok: np.ndarray, up_ok: np.ndarray, gap: np.ndarray) -> dict:

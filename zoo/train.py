@@ -201,6 +201,22 @@ def open_datasets(data, store=None) -> list[Dataset]:
     return dss
 
 
+def _test_metrics(task, model, calibrated, data: dict, calibration: dict | None) -> dict:
+    """``test`` (at the 0.5 cutoff, or the paper's rule) and, where the validation clutters fitted a
+    setting, ``test_calibrated`` at it: a relation threshold, or the ``calibrated`` model's own setting."""
+    rel = task.relation_probabilities(model, data)
+    if rel is None:
+        out = {"test": task.evaluate(model, data)}
+        if calibrated is not None:
+            out["test_calibrated"] = task.evaluate(calibrated, data)
+        return out
+    groups = task.relation_groups(data)
+    out = {"test": relation_metrics(*rel, groups)}
+    if calibration is not None:
+        out["test_calibrated"] = relation_metrics(*rel, groups, calibration["relation_threshold"])
+    return out
+
+
 def train(arch: str, data: str | Path | Dataset | list, out: str | Path, cfg: TrainConfig = TrainConfig(), overrides: dict | None = None,
           progress: bool = True, store: str | Path | None = None, resume: bool = False) -> dict:
     """Train ``arch`` on ``data`` (``NAME@VERSION``, a directory or a Dataset); the best epoch is
@@ -360,20 +376,16 @@ def train(arch: str, data: str | Path | Dataset | list, out: str | Path, cfg: Tr
         else:  # one prediction pass: the metrics at 0.5 and the threshold that fits the validation clutters best
             metrics["val"] = relation_metrics(*rel, task.relation_groups(val_set))
             metrics["calibration"] = calibrate_relation_threshold(*rel)
+    calibrated = task.calibrated(best_model, fitted) if fitted is not None else None  # the checkpoint carries it
     if has_test:
         test_set = task.load_all(dss, "test")
-        rel = task.relation_probabilities(best_model, test_set)
-        if rel is None:
-            metrics["test"] = task.evaluate(best_model, test_set)
-        else:
-            groups = task.relation_groups(test_set)
-            metrics["test"] = relation_metrics(*rel, groups)
-            if "calibration" in metrics:
-                metrics["test_calibrated"] = relation_metrics(*rel, groups, metrics["calibration"]["relation_threshold"])
-    if fitted is not None:  # the checkpoint carries the fitted setting; `test_calibrated` scores the split at it
-        best_model = task.calibrated(best_model, fitted)
-        if has_test:
-            metrics["test_calibrated"] = task.evaluate(best_model, test_set)
+        metrics.update(_test_metrics(task, best_model, calibrated, test_set, metrics.get("calibration")))
+        if len(dss) > 1:  # a union: each dataset's held-out split on its own too (its keys carry the dataset's ref)
+            part_of = np.array([str(k).split("/", 1)[0] for k in test_set["keys"]])
+            metrics["test_by_data"] = {d.ref: _test_metrics(task, best_model, calibrated, task.subset(test_set, part_of == d.ref),
+                                                            metrics.get("calibration")) for d in dss}
+    if calibrated is not None:
+        best_model = calibrated
     training = {**{k: v for k, v in run.items() if k not in ("arch", "model")}}
     save_checkpoint(best_model, out, training, metrics)
     _barrier(world)

@@ -162,10 +162,11 @@ def test_context_ldp_trains_and_the_evaluator_builds_the_contexts_it_trained_on(
         assert np.allclose(p, want, atol=1e-6)
 
 
-@pytest.mark.parametrize("arch", ["ldp-object", "rd-gnn"])
+@pytest.mark.parametrize("arch", ["ldp-object", "rd-gnn", "direction-corridor"])
 def test_one_model_trains_on_the_union_of_two_datasets(arch, tiny, tiny_cfg, tmp_path_factory, one_thread):
     """`--data A,B` (a cross-scenario `.all` model): the training and test splits are the union, each
-    clutter keeps its own dataset's validation choice, and the checkpoint names both datasets."""
+    clutter keeps its own dataset's validation choice, the checkpoint names both datasets, and its
+    metrics give each dataset's held-out split on its own, as that dataset alone scores it."""
     import dataclasses
 
     from clutterbench.datagen.pipeline import generate_all
@@ -188,11 +189,21 @@ def test_one_model_trains_on_the_union_of_two_datasets(arch, tiny, tiny_cfg, tmp
     if val_a is not None:
         assert {f"{one.ref}/{k}" for k in val_a["keys"]} <= set(val_both["keys"])
     out = tmp_path_factory.mktemp("union") / f"{arch}.all"
-    m = train(arch, [one, other], out, TrainConfig(epochs=1, max_steps=2, batch_size=2, val_fraction=0.0), progress=False)
+    m = train(arch, [one, other], out, TrainConfig(epochs=1, max_steps=2, batch_size=2, val_fraction=0.5), progress=False)
     assert "test" in m
     training = json.loads((out / "config.json").read_text())["training"]
     assert training["data"] == f"{one.ref},{other.ref}"
     assert training["manifest_sha256"] == f"{one.manifest_sha256},{other.manifest_sha256}"
+    by = m["test_by_data"]
+    assert list(by) == [one.ref, other.ref]
+    assert sum(by[r]["test"]["samples"] for r in by) == m["test"]["samples"]
+    model = load_checkpoint(out)
+    alone = task.evaluate(model, task.load(other, "test"))  # at 0.5, or the published direction model's up margin
+    split = "test_calibrated" if "up_margin" in (m.get("calibration") or {}) else "test"
+    assert (split == "test_calibrated") == (task.role == "direction")
+    for k in ("samples", task.primary[0]):
+        assert by[other.ref][split][k] == pytest.approx(alone[k]), k
+    assert f"test · `{other.ref}`" in (out / "card.md").read_text()
     with pytest.raises(ValueError, match="more than once"):
         open_datasets(f"{other.ref},{other.ref}", store)
     with pytest.raises(ValueError, match="none empty"):
