@@ -221,7 +221,7 @@ class Affordance(nn.Module):
     CARD = {"intended_use": "Where and how to grasp an object the solver chose: per-point scores M1 (graspable) minus the "
                             "largest predicted influence M2 on nearby points of other objects, then a grasp pose from the "
                             "cVAE ranked by the scorer. The evaluator's gripper execution uses it to plan every method's grasps.",
-            "limits": "Trained on floating-gripper rollouts of one scenario (grasps datasets hold few safe grasps: 8-21%); "
+            "limits": "Trained on floating-gripper rollouts in piles of the scenarios named above (grasps datasets hold few safe grasps: 8-21%); "
                       "the gripper opens at most 9 cm, so wide objects are out of its reach whatever the score says. "
                       "Sees one partial view: hidden neighbours are not scored."}
 

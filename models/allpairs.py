@@ -106,7 +106,7 @@ class AllPairs(PairCloudPredictor):
                             "observation instead of broadcasting from the target.",
             "limits": "Far-apart pairs are mostly negatives, so its positives are rarer than the LDP's; indirect "
                       "motion through a chain of objects must be read from two partial point sets. Simulated piles "
-                      "of one scenario only."}
+                      "only, of the scenarios it was trained on (above)."}
     CONFIG = AllPairsConfig
     IN_CHANNELS = IN_CHANNELS
 

@@ -285,7 +285,7 @@ class DirectionCVAE(nn.Module):
     CARD = {"intended_use": "The retrieval direction predictor: proposes K directions in the upper hemisphere for an object "
                             "in the observed scene and picks the best-scored one; the recursive solver asks it once per "
                             "graph node.",
-            "limits": "Trained on the 9 or 17 probed directions of simulated piles of one scenario; the score is the "
+            "limits": "Trained on the 9 or 17 probed directions of simulated piles of the scenarios it was trained on (above); the score is the "
                       "probes' disturbance of the other objects, not grasp feasibility. Compare its direction success "
                       "with `up_direction_success` (always straight up) in the metrics: on piles where up is usually "
                       "safe the two are close."}

@@ -116,7 +116,7 @@ class DirectionCorridor(nn.Module):
                             "from how many observed points of other objects lie in the corridor it would sweep, and picks "
                             "the best (or straight up, unless another direction beats it by the calibrated up margin).",
             "limits": "Sees only the single-view cloud: what is hidden behind or under the object does not count. "
-                      "Trained on the 17 probed directions of simulated piles of one scenario."}
+                      "Trained on the 17 probed directions of simulated piles of the scenarios it was trained on (above)."}
 
     def __init__(self, config: DirectionCorridorConfig | None = None) -> None:
         super().__init__()

@@ -233,7 +233,7 @@ class LDPParticle(PairCloudPredictor):
                             "from the target outwards to build the support graph.",
             "limits": "Trained on adjacent pairs only (observed points within 4 cm); its answers for far-apart pairs are "
                       "not meaningful. Particles come from a single partial view: hidden contacts are invisible to it. "
-                      "Trained on simulated piles of one scenario."}
+                      "Simulated piles only, of the scenarios it was trained on (above)."}
     CONFIG = LDPParticleConfig
     IN_CHANNELS = IN_CHANNELS
 

@@ -158,7 +158,7 @@ class LDPObject(DynamicsPredictor):
                             "covariance descriptor per object, no particles); queried by the recursive solver exactly "
                             "like ldp-particle.",
             "limits": "Sees each object's extent and pose only, so shape details (rims, concavities, contact "
-                      "patches) are invisible to it. Trained on adjacent pairs of simulated piles of one scenario."}
+                      "patches) are invisible to it. Trained on adjacent pairs of simulated piles of the scenarios it was trained on (above)."}
 
     def __init__(self, config: LDPObjectConfig | None = None) -> None:
         super().__init__()

@@ -144,7 +144,7 @@ class RDGNN(nn.Module):
                             "(i supports j: retrieving i along its best direction moves j); the evaluator plans from the "
                             "predicted graph.",
             "limits": "Has no direction model (the evaluator retrieves straight up); trained on whole scenes, so a few "
-                      "dozen clutters give few distinct graphs. Simulated piles of one scenario only."}
+                      "dozen clutters give few distinct graphs. Simulated piles only, of the scenarios it was trained on (above)."}
 
     def __init__(self, config: RDGNNConfig | None = None) -> None:
         super().__init__()

@@ -261,7 +261,7 @@ class SafePicking(nn.Module):
                             "object along each discrete motion; retrieve the target when its value clears min_retrieve_value, "
                             "else the best-valued neighbour of the target (module docstring).",
             "limits": "Object-level inputs (pose map from the observed points), no physics reasoning between objects "
-                      "beyond attention; its motions are the dataset's probed directions. Simulated piles of one scenario only."}
+                      "beyond attention; its motions are the dataset's probed directions. Simulated piles only, of the scenarios it was trained on (above)."}
 
     def __init__(self, config: SafePickingConfig | None = None) -> None:
         super().__init__()

@@ -119,3 +119,27 @@ def test_direction_labels_scores_one_checkpoint_on_several_directions_datasets(t
                                                       "dynamics records, expected a directions dataset")
     r = subprocess.run([*script, "ldp-object.demo", data, "--store", str(tiny_store)], capture_output=True, text=True, timeout=600)
     assert r.returncode == 2 and "is a dynamics checkpoint (ldp-object); expected a direction one" in r.stderr
+
+
+def test_compare_directions_pairs_two_checkpoints_on_the_same_objects(tiny_store):
+    from conftest import TINY_VERSION
+
+    script = [sys.executable, str(ROOT / "bench" / "compare_directions.py")]
+    data = ["--data", f"demo-directions@{TINY_VERSION}", "--store", str(tiny_store)]
+    r = subprocess.run([*script, "direction-cvae.demo", "direction-cvae.demo", *data], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in r.stdout.splitlines() if line.startswith("| ") and " | " in line}
+    assert set(rows) >= {"leaves", "all visible"}, r.stdout
+    assert rows["all visible"][5].startswith("+0.0000") and rows["all visible"][6] == "0 / 0", r.stdout
+    r = subprocess.run([*script, "direction-corridor.desk", "direction-cvae.demo", *data], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    leaves = next(line.split(" | ") for line in r.stdout.splitlines() if line.startswith("| leaves |"))
+    # the same checkpoint's leaf success as its card's evaluation prints it
+    one = subprocess.run([sys.executable, str(ROOT / "bench" / "direction_labels.py"), "direction-corridor.desk",
+                          f"demo-directions@{TINY_VERSION}", "--store", str(tiny_store)], capture_output=True, text=True, timeout=600)
+    assert one.returncode == 0, one.stderr[-2000:]
+    row = next(line.split(" | ") for line in one.stdout.splitlines() if line.startswith(f"| demo-directions@{TINY_VERSION} |"))
+    assert leaves[2].split()[0] == row[2].split()[0], (r.stdout, one.stdout)
+    r = subprocess.run([*script, "ldp-object.demo", "direction-cvae.demo", *data], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and r.stderr.strip() == ("compare_directions.py: error: ldp-object.demo is a dynamics checkpoint "
+                                                      "(ldp-object); expected a direction one (direction-cvae, direction-corridor)")

@@ -21,6 +21,14 @@ def _fmt(v) -> str:
     return f"{v:.3f}" if isinstance(v, float) else str(v)
 
 
+# The metrics tables' first and last columns, the others in name order: a card made at the end of
+# training (the metrics in the order they were measured) and one remade from metrics.json (written
+# with sorted keys) are the same text.
+_LEAD = ("accuracy", "precision", "recall", "f1", "direction_success", "up_direction_success", "gain_over_up",
+         "leaf_direction_success", "leaf_up_direction_success", "leaf_gain_over_up", "target_direction_success")
+_TAIL = ("samples", "positive_rate", "predicted_positive_rate", "clutters")
+
+
 def _metrics_table(metrics: dict) -> list[str]:
     rows = []
     named = [(split, metrics.get(split)) for split in ("train", "val", "test", "test_calibrated")]
@@ -32,7 +40,9 @@ def _metrics_table(metrics: dict) -> list[str]:
             rows.append((split, keys, m))
     if not rows:
         return ["(no metrics recorded)"]
-    keys = list(dict.fromkeys(k for _, ks, _ in rows for k in ks))
+    seen = list(dict.fromkeys(k for _, ks, _ in rows for k in ks))  # known columns first, in one order for every card
+    keys = ([k for k in _LEAD if k in seen] + sorted(k for k in seen if k not in _LEAD + _TAIL)
+            + [k for k in _TAIL if k in seen])
     out = ["| split | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
     for split, _, m in rows:
         out.append(f"| {split} | " + " | ".join(_cell(m, k) for k in keys) + " |")

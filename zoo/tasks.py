@@ -430,6 +430,12 @@ class DirectionTask(_SceneTask):
             return best_ok
         return np.where(gap >= margin, best_ok, up_ok)
 
+    def successes(self, model, data: dict, k: int = 16) -> tuple[np.ndarray, np.ndarray]:
+        """Per item of ``data``: whether the model's chosen direction (by its own ``up_margin``)
+        succeeds, and whether straight up does (1/0 floats), for paired comparisons."""
+        _, _, best_ok, up_ok, gap = self._choices(model, data, k)
+        return self._rule(best_ok, up_ok, gap, model.config.up_margin).astype(float), up_ok.astype(float)
+
     @torch.no_grad()
     def evaluate(self, model, data: dict, k: int = 16) -> dict:
         """Direction success (the chosen direction's against the best probed one's disturbance) on

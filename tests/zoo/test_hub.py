@@ -10,6 +10,7 @@ import torch
 from clutterbench.cli import main
 from clutterbench.datasets.serve import serve
 from clutterbench.zoo import hub
+from clutterbench.zoo.card import model_card
 from clutterbench.zoo.checkpoint import CheckpointError, load_checkpoint
 from clutterbench.zoo.train import TrainConfig, train
 
@@ -116,6 +117,8 @@ def test_every_committed_zoo_model_verifies_and_loads():
         model = load_checkpoint(name)
         assert model.arch == e["arch"] and sum(p.numel() for p in model.parameters()) == e["params"]
         assert (d / "card.md").read_text().startswith(f"# {e['arch']}")
+        remade = model_card(model, json.loads((d / "config.json").read_text()), json.loads((d / "metrics.json").read_text()))
+        assert (d / "card.md").read_text() == remade, f"{name}: card.md is stale; run scripts/refresh_cards.py {name}"
 
 
 def test_checkpoints_from_before_a_config_field_load_as_they_were_trained(tmp_path):

@@ -9,6 +9,7 @@ import torch
 
 from clutterbench.datasets.loaders import load_pairs
 from clutterbench.models import create_model
+from clutterbench.zoo.card import model_card
 from clutterbench.zoo.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from clutterbench.zoo.train import TrainConfig, train
 
@@ -39,6 +40,9 @@ def test_train_writes_checkpoint_that_round_trips(tiny, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["card.md", "config.json", "metrics.json", "model.safetensors"]
     card = (out / "card.md").read_text()
     assert "# ldp-particle" in card and "demo-dynamics@0.1.0" in card and "| test |" in card and "parameters:" in card
+    # the card is a function of the folder's files: remade from them (metrics.json keeps sorted keys) it is the same text
+    files = {n: json.loads((out / n).read_text()) for n in ("config.json", "metrics.json")}
+    assert model_card(load_checkpoint(out), files["config.json"], files["metrics.json"]) == card
     assert m["steps"] == 3 and len(m["history"]) == 1 and "val" in m["history"][0]
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["arch"] == "ldp-particle" and cfg["training"]["manifest_sha256"]
