@@ -494,14 +494,39 @@ def cmd_testbed(a) -> int:
     return 0
 
 
+def _zoo_grid(idx: dict) -> int:
+    """`zoo list --grid`: which ``ARCH.TAG`` the index has, architectures by scenario (then demo,
+    all and any other tag), and the per-scenario ones still missing."""
+    from .datagen.clutter import SCENARIOS
+    from .models import list_models
+
+    scenarios = [s for s in SCENARIOS if s != "demo"]
+    tags = scenarios + ["all", "demo"]
+    tags += sorted({n.split(".", 1)[1] for n in idx if "." in n} - set(tags))
+    archs = list_models()
+    print("| architecture | " + " | ".join(tags) + " |")
+    print("|---|" + "---|" * len(tags))
+    for arch in archs:
+        print(f"| {arch} | " + " | ".join("yes" if f"{arch}.{t}" in idx else "–" for t in tags) + " |")
+    missing = [f"{arch}.{s}" for arch in archs for s in scenarios if f"{arch}.{s}" not in idx]
+    have = len(archs) * len(scenarios) - len(missing)
+    print(f"\nper-scenario checkpoints: {have} of {len(archs) * len(scenarios)}"
+          + (f"; missing: {', '.join(missing)}" if missing else ""))
+    return 0
+
+
 def cmd_zoo(a) -> int:
     from .zoo import hub
 
+    if a.grid and a.action != "list":
+        raise UsageError(f"--grid goes with zoo list, not zoo {a.action}")
     if a.action == "list":
         idx = hub.load_index()["models"]
         if not idx:
             print(f"the zoo index {hub.index_path()} lists no models yet")
             return 0
+        if a.grid:
+            return _zoo_grid(idx)
         print("| model | role | params | trained on | held-out | MB | here |")
         print("|---|---|---|---|---|---|---|")
         for name, e in idx.items():
@@ -787,6 +812,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "weights' sha256 as superseded); without it such a push is refused")
     z.add_argument("--out", help="calibrate: the folder to write the recalibrated checkpoint to")
     z.add_argument("--store", default=None, help="calibrate: the dataset store holding the checkpoint's training data")
+    z.add_argument("--grid", action="store_true",
+                   help="list: which ARCH.TAG the zoo has, architectures by scenario, and the per-scenario ones missing")
     z.add_argument("--quiet", action="store_true", help="no progress bars")
     z.set_defaults(fn=cmd_zoo)
 

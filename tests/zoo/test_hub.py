@@ -172,3 +172,22 @@ def test_a_config_field_that_moved_to_training_is_left_out_of_the_model():
     assert create_model("direction-cvae", **cfg).config.min_good_score == 0.8
     with pytest.raises(ValueError, match="unknown config key.*train_objects"):
         create_model("direction-cvae", train_objects="leaves")
+
+
+def test_the_zoo_grid_shows_which_architecture_has_which_scenario(capsys):
+    from clutterbench.datagen.clutter import SCENARIOS
+    from clutterbench.models import list_models
+
+    assert main(["zoo", "list", "--grid"]) == 0
+    out = capsys.readouterr().out
+    idx = hub.load_index()["models"]
+    head = out.splitlines()[0].strip("| ").split(" | ")
+    rows = {line.split(" | ")[0][2:]: line.strip("| ").split(" | ")[1:] for line in out.splitlines()[2:] if line.startswith("| ")}
+    assert set(rows) == set(list_models())
+    for arch, cells in rows.items():  # every cell says whether the index has ARCH.TAG
+        assert cells == ["yes" if f"{arch}.{t}" in idx else "–" for t in head[1:]], arch
+    scenarios = [s for s in SCENARIOS if s != "demo"]
+    have = sum(f"{a}.{s}" in idx for a in list_models() for s in scenarios)
+    assert f"per-scenario checkpoints: {have} of {len(list_models()) * len(scenarios)}" in out
+    assert main(["zoo", "info", "ldp-object.demo", "--grid"]) == 2
+    assert "--grid goes with zoo list, not zoo info" in capsys.readouterr().err
