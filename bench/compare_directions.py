@@ -17,11 +17,10 @@ import sys
 
 import numpy as np
 
-from compare_dynamics import ci  # bench/ is the script's own folder
+from compare_dynamics import ci, open_split, pair_arguments  # bench/ is the script's own folder
 
 from clutterbench.common.stats import cluster_bootstrap, mcnemar_exact
 from clutterbench.datasets.manifest import DatasetError
-from clutterbench.datasets.registry import open_dataset
 from clutterbench.zoo.checkpoint import CheckpointError, load_checkpoint
 from clutterbench.zoo.tasks import task_for
 
@@ -40,18 +39,10 @@ def successes(ref: str, ds, split: str) -> tuple[np.ndarray, np.ndarray, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("a", help="checkpoint A: a zoo name (direction-corridor.all) or a checkpoint folder")
-    ap.add_argument("b", help="checkpoint B, scored on the same objects")
-    ap.add_argument("--data", required=True, help="directions dataset NAME@VERSION")
-    ap.add_argument("--store", default=None, help="dataset store (default: the user cache)")
-    ap.add_argument("--split", default="test", help="split to score (default: test)")
+    pair_arguments(ap, "direction-corridor.all", "directions", "objects")
     args = ap.parse_args(argv)
     try:
-        ds = open_dataset(args.data, store=args.store)
-        if ds.kind != "directions":
-            raise ValueError(f"{args.data} holds {ds.kind} records, expected a directions dataset")
-        if args.split not in ds.manifest["splits"]:
-            raise ValueError(f"{args.data} has no split {args.split!r}; its splits: {', '.join(sorted(ds.manifest['splits']))}")
+        ds = open_split(args.data, "directions", args.store, args.split)
         ca, up, data = successes(args.a, ds, args.split)
         cb, _, data_b = successes(args.b, ds, args.split)
         if list(data["keys"]) != list(data_b["keys"]):

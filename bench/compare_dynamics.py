@@ -48,6 +48,25 @@ def ci(iv, sign: str = "") -> str:
     return f"[{iv.low:{sign}.{4 if sign else 3}f}, {iv.high:{sign}.{4 if sign else 3}f}]"
 
 
+def pair_arguments(ap: argparse.ArgumentParser, example: str, kind: str, items: str) -> None:
+    """The two checkpoints, the dataset and its split: the arguments of every paired comparison."""
+    ap.add_argument("a", help=f"checkpoint A: a zoo name ({example}) or a checkpoint folder")
+    ap.add_argument("b", help=f"checkpoint B, scored on the same {items}")
+    ap.add_argument("--data", required=True, help=f"{kind} dataset NAME@VERSION")
+    ap.add_argument("--store", default=None, help="dataset store (default: the user cache)")
+    ap.add_argument("--split", default="test", help="split to score (default: test)")
+
+
+def open_split(ref: str, kind: str, store: str | None, split: str):
+    """The dataset ``ref``, checked to hold ``kind`` records and the ``split``; ValueError or DatasetError if not."""
+    ds = open_dataset(ref, store=store)
+    if ds.kind != kind:
+        raise ValueError(f"{ref} holds {ds.kind} records, expected a {kind} dataset")
+    if split not in ds.manifest["splits"]:
+        raise ValueError(f"{ref} has no split {split!r}; its splits: {', '.join(sorted(ds.manifest['splits']))}")
+    return ds
+
+
 # bands of movement / threshold (1 = the threshold)
 BANDS = (0.0, 0.1, 0.3, 0.5, 0.8, 1.0, 1.25, 2.0, 4.0, 10.0, float("inf"))
 
@@ -75,19 +94,11 @@ def print_by_movement(ratio: np.ndarray, clutters: np.ndarray, named: list[tuple
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("a", help="checkpoint A: a zoo name (ldp-particle.kitchen) or a checkpoint folder")
-    ap.add_argument("b", help="checkpoint B, scored on the same pairs")
-    ap.add_argument("--data", required=True, help="dynamics dataset NAME@VERSION")
-    ap.add_argument("--store", default=None, help="dataset store (default: the user cache)")
-    ap.add_argument("--split", default="test", help="split to score (default: test)")
+    pair_arguments(ap, "ldp-particle.kitchen", "dynamics", "pairs")
     ap.add_argument("--by-movement", action="store_true", help="also: accuracy per band of how far the neighbour moved")
     args = ap.parse_args(argv)
     try:
-        ds = open_dataset(args.data, store=args.store)
-        if ds.kind != "dynamics":
-            raise ValueError(f"{args.data} holds {ds.kind} records, expected a dynamics dataset")
-        if args.split not in ds.manifest["splits"]:
-            raise ValueError(f"{args.data} has no split {args.split!r}; its splits: {', '.join(sorted(ds.manifest['splits']))}")
+        ds = open_split(args.data, "dynamics", args.store, args.split)
         ca, keys_a, clutters, arch_a = correctness(args.a, ds, args.split)
         cb, keys_b, _, arch_b = correctness(args.b, ds, args.split)
     except (ValueError, CheckpointError, DatasetError) as e:

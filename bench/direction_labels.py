@@ -14,8 +14,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from compare_dynamics import open_split  # bench/ is the script's own folder
+
 from clutterbench.datasets.manifest import DatasetError
-from clutterbench.datasets.registry import open_dataset
 from clutterbench.zoo.checkpoint import CheckpointError, load_checkpoint
 from clutterbench.zoo.tasks import task_for
 
@@ -45,11 +46,7 @@ def main(argv: list[str] | None = None) -> int:
         if task.role != "direction":
             raise ValueError(f"{args.checkpoint} is a {task.role} checkpoint ({model.arch}); expected a direction one")
         for ref in args.data:
-            ds = open_dataset(ref, store=args.store)
-            if ds.kind != "directions":
-                raise ValueError(f"{ref} holds {ds.kind} records, expected a directions dataset")
-            if args.split not in ds.manifest["splits"]:
-                raise ValueError(f"{ref} has no split {args.split!r}; its splits: {', '.join(sorted(ds.manifest['splits']))}")
+            ds = open_split(ref, "directions", args.store, args.split)
             data = task.load(ds, args.split)
             if args.first is not None:
                 have = len(set(task.relation_groups(data)))
