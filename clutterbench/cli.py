@@ -708,7 +708,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "<scenario>-directions datasets and prints the paper's metrics per scenario. Methods: "
                                    + "; ".join(f"{k}: {v.doc.rstrip('.')}" for k, v in METHODS.items()),
                        epilog="Checkpoints: for each architecture a method needs, --checkpoint ARCH=REF, else "
-                              "ARCH.<--zoo-tag>, else ARCH.<scenario> when the zoo has it, else ARCH.demo, else the zoo's first ARCH.*. "
+                              "ARCH.<--zoo-tag>, else ARCH.<scenario> when the zoo has it, else ARCH.all when trained on that scenario too, else ARCH.demo, else the zoo's first ARCH.*. "
                               "An existing --out is resumed: finished episodes are read back, not rerun.")
     src = e.add_mutually_exclusive_group(required=True)
     src.add_argument("--scenarios", help="comma-separated scenarios; episodes come from <scenario>-directions@--version")

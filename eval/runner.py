@@ -672,7 +672,8 @@ def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: 
     ``ARCH.<zoo_tag>`` (and nothing else) when a tag is given, else (for the methods' direction slot,
     :data:`DIRECTION_SLOTS`) the scenario's direction predictor of any architecture with the largest
     held-out gain over always-up on leaves (named on stderr), else ``ARCH.<scenario>`` when the zoo
-    has it, else ``ARCH.demo``, else the zoo's first ``ARCH.*`` (e.g. ``affordance.food``); a
+    has it, else the cross-scenario ``ARCH.all`` when its data holds the scenario's, else
+    ``ARCH.demo``, else the zoo's first ``ARCH.*`` (e.g. ``affordance.food``); a
     fallback for a scenario is named in a warning on stderr."""
     from ..zoo.hub import load_index
 
@@ -691,7 +692,8 @@ def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: 
             out[a] = best
             continue
         have = sorted(n for n in index if n.startswith(a + "."))
-        names = [f"{a}.{zoo_tag}"] if zoo_tag else ([f"{a}.{scenario}"] if scenario else []) + [f"{a}.demo"] + have
+        pooled = [f"{a}.all"] if scenario and _trained_on(index.get(f"{a}.all"), scenario) else []
+        names = [f"{a}.{zoo_tag}"] if zoo_tag else ([f"{a}.{scenario}"] if scenario else []) + pooled + [f"{a}.demo"] + have
         found = next((n for n in names if n in index), None)
         if found is None:
             raise ValueError(f"no checkpoint for architecture {a!r}: the zoo has {', '.join(have) or 'none'}; "
@@ -701,6 +703,11 @@ def resolve_checkpoints(archs: list[str], scenario: str | None = None, zoo_tag: 
                   f"(trained on {index[found].get('data', 'unknown data')})", file=sys.stderr)
         out[a] = found
     return out
+
+
+def _trained_on(entry: dict | None, scenario: str) -> bool:
+    """Whether a zoo index entry's training data (``S-kind@V``, comma-separated for a union) holds ``scenario``'s."""
+    return bool(entry) and any(part.startswith(f"{scenario}-") for part in str(entry.get("data", "")).split(","))
 
 
 DIRECTION_SLOTS = ("direction-cvae",)  # the methods' direction predictor: any direction-role checkpoint serves it

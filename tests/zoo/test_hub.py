@@ -191,3 +191,18 @@ def test_the_zoo_grid_shows_which_architecture_has_which_scenario(capsys):
     assert f"per-scenario checkpoints: {have} of {len(list_models()) * len(scenarios)}" in out
     assert main(["zoo", "info", "ldp-object.demo", "--grid"]) == 2
     assert "--grid goes with zoo list, not zoo info" in capsys.readouterr().err
+
+
+def test_a_scenario_without_its_own_checkpoint_takes_the_cross_scenario_one_trained_on_it(tiny, zoo_env, capsys):
+    """After ARCH.<scenario>, the evaluator takes ARCH.all when the scenario's data is among what it
+    was trained on; otherwise the old order (ARCH.demo, then the zoo's first ARCH.*)."""
+    from clutterbench.eval.runner import resolve_checkpoints
+
+    ck = zoo_env / "ck"
+    train("ldp-object", tiny["dynamics"], ck, TrainConfig(max_steps=2, batch_size=4), progress=False)  # demo-dynamics@0.1.0
+    for name in ("ldp-object.all", "ldp-object.aaa"):
+        assert main(["zoo", "push", name, "--checkpoint", str(ck), "--to", str(zoo_env / "remote")]) == 0
+    capsys.readouterr()
+    assert resolve_checkpoints(["ldp-object"], "demo") == {"ldp-object": "ldp-object.all"}
+    assert "the zoo has no ldp-object.demo; ldp-object uses ldp-object.all (trained on demo-dynamics@0.1.0)" in capsys.readouterr().err
+    assert resolve_checkpoints(["ldp-object"], "desk") == {"ldp-object": "ldp-object.aaa"}  # .all never saw desk
