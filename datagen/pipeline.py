@@ -578,6 +578,20 @@ def _sapien_version() -> str:
     return version("sapien")
 
 
+def code_fingerprint() -> str:
+    """sha256 over the source of the packages that decide a dataset's bytes (the generators, their
+    shared configs, the shard writer): an interrupted run resumes only under the code that began it,
+    so that no dataset mixes units of two versions of the generator."""
+    root = Path(__file__).resolve().parent
+    from .. import common, datasets
+    h = hashlib.sha256()
+    for pkg in (root, Path(common.__file__).resolve().parent, Path(datasets.__file__).resolve().parent):
+        for f in sorted(pkg.glob("*.py")):
+            h.update(f"{pkg.name}/{f.name}\0".encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.PathLike | None = None,
                    parents: dict[str, Dataset] | None = None, out: str | os.PathLike | None = None, workers: int = 1,
                    executor: str = "local", progress: bool = True) -> Dataset:
@@ -639,11 +653,16 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
         if foreign:
             raise ValueError(f"output directory {out} is not empty and holds no clutterbench manifest "
                              f"({len(foreign)} other entries); choose an empty or new location")
-    identity = {"stage": stage, "generator": generator, "lineage": lineage, "format_version": FORMAT_VERSION}
+    identity = {"stage": stage, "generator": generator, "lineage": lineage, "format_version": FORMAT_VERSION,
+                "code": code_fingerprint()}
     work.mkdir(parents=True, exist_ok=True)
     ident_path = work / "identity.json"
     if ident_path.is_file():
         old = json.loads(ident_path.read_text())
+        if {**old, "code": None} == {**identity, "code": None} and old.get("code") != identity["code"]:
+            raise ValueError(f"{work} holds an interrupted run begun under other generator code (source fingerprint "
+                             f"{str(old.get('code'))[:12]}, this code's {identity['code'][:12]}): its finished units would "
+                             "not match what this code makes; resume it with the code that began it, or delete that folder")
         if old != identity:
             raise ValueError(f"{work} holds an interrupted run with a different config ({json.dumps(old['generator'], sort_keys=True)}); "
                              "rerun with that config to resume it, or delete that folder")
