@@ -578,6 +578,22 @@ def _sapien_version() -> str:
     return version("sapien")
 
 
+def cpu_model() -> str:
+    """The CPU's vendor and model name (``/proc/cpuinfo``; elsewhere what :mod:`platform` says). PhysX's
+    settles are bit-stable per CPU family, not across families (DESIGN.md §2), so an interrupted run
+    resumes only on the CPU that began it."""
+    import platform
+
+    try:
+        info = dict(line.split(":", 1) for line in Path("/proc/cpuinfo").read_text().splitlines()[:30] if ":" in line)
+        info = {k.strip(): v.strip() for k, v in info.items()}
+        if info.get("model name"):
+            return f"{info.get('vendor_id', '')} {info['model name']}".strip()
+    except OSError:
+        pass
+    return f"{platform.machine()} {platform.processor()}".strip()
+
+
 def code_fingerprint() -> str:
     """sha256 over the source of the packages that decide a dataset's bytes (the generators, their
     shared configs, the shard writer): an interrupted run resumes only under the code that began it,
@@ -654,15 +670,20 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
             raise ValueError(f"output directory {out} is not empty and holds no clutterbench manifest "
                              f"({len(foreign)} other entries); choose an empty or new location")
     identity = {"stage": stage, "generator": generator, "lineage": lineage, "format_version": FORMAT_VERSION,
-                "code": code_fingerprint()}
+                "code": code_fingerprint(), "cpu": cpu_model()}
     work.mkdir(parents=True, exist_ok=True)
     ident_path = work / "identity.json"
     if ident_path.is_file():
         old = json.loads(ident_path.read_text())
-        if {**old, "code": None} == {**identity, "code": None} and old.get("code") != identity["code"]:
+        same_config = {**old, "code": None, "cpu": None} == {**identity, "code": None, "cpu": None}
+        if same_config and old.get("code") != identity["code"]:
             raise ValueError(f"{work} holds an interrupted run begun under other generator code (source fingerprint "
                              f"{str(old.get('code'))[:12]}, this code's {identity['code'][:12]}): its finished units would "
                              "not match what this code makes; resume it with the code that began it, or delete that folder")
+        if same_config and old.get("cpu") != identity["cpu"]:
+            raise ValueError(f"{work} holds an interrupted run begun on another CPU ({old.get('cpu')!r}; this one is "
+                             f"{identity['cpu']!r}): piles and grasps settle bit for bit per CPU family only, so a dataset "
+                             "of both machines' units would rebuild on neither; resume it on such a CPU, or delete that folder")
         if old != identity:
             raise ValueError(f"{work} holds an interrupted run with a different config ({json.dumps(old['generator'], sort_keys=True)}); "
                              "rerun with that config to resume it, or delete that folder")

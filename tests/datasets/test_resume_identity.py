@@ -1,6 +1,7 @@
-"""An interrupted generator run resumes only under the code that began it: units made by another
-version of the generator are refused, never mixed into one dataset (a sundries grasps run once
-resumed 70 units of older code and wrote a manifest no rebuild matches)."""
+"""An interrupted generator run resumes only under the code and on the CPU family that began it:
+units of another generator version or another machine are refused, never mixed into one dataset (a
+sundries grasps run once resumed 70 units made on another machine and wrote a manifest that no
+rebuild matches)."""
 
 import json
 import pathlib
@@ -16,9 +17,11 @@ class Killed(RuntimeError):
     pass
 
 
-def _interrupt(monkeypatch, store, cfg, fingerprint):
-    """Begin a clutters run whose identity names ``fingerprint``; it dies before its first unit."""
+def _interrupt(monkeypatch, store, cfg, fingerprint, cpu=None):
+    """Begin a clutters run whose identity names ``fingerprint`` (and ``cpu``); it dies before its first unit."""
+    cpu = cpu or pipeline.cpu_model()
     monkeypatch.setattr(pipeline, "code_fingerprint", lambda: fingerprint)
+    monkeypatch.setattr(pipeline, "cpu_model", lambda: cpu)
 
     def killed(*a, **k):
         raise Killed("killed")
@@ -38,6 +41,14 @@ def test_a_run_begun_under_other_code_is_refused(tmp_path, tiny_cfg, monkeypatch
     with pytest.raises(ValueError, match=r"other generator code \(source fingerprint aaaaaaaaaaaa, this code's [0-9a-f]{12}\).*delete that folder"):
         pipeline.generate_stage("clutters", tiny_cfg, "0.9.0", store, progress=False)
     assert (work / "identity.json").read_bytes() == before, "the interrupted run's identity is left as it was"
+    assert not (store / "demo-clutters" / "0.9.0" / MANIFEST).exists()
+
+
+def test_a_run_begun_on_another_cpu_is_refused(tmp_path, tiny_cfg, monkeypatch):
+    store = tmp_path / "store"
+    _interrupt(monkeypatch, store, tiny_cfg, pipeline.code_fingerprint(), cpu="VendorX Test CPU 9000 (not this machine)")
+    with pytest.raises(ValueError, match=r"another CPU \('VendorX Test CPU 9000 \(not this machine\)'; this one is .*resume it on such a CPU"):
+        pipeline.generate_stage("clutters", tiny_cfg, "0.9.0", store, progress=False)
     assert not (store / "demo-clutters" / "0.9.0" / MANIFEST).exists()
 
 
