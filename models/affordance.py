@@ -221,8 +221,10 @@ class Affordance(nn.Module):
     CARD = {"intended_use": "Where and how to grasp an object the solver chose: per-point scores M1 (graspable) minus the "
                             "largest predicted influence M2 on nearby points of other objects, then a grasp pose from the "
                             "cVAE ranked by the scorer. The evaluator's gripper execution uses it to plan every method's grasps.",
-            "limits": "Trained on floating-gripper rollouts in piles of the scenarios named above (grasps datasets hold few safe grasps: 8-21%); "
-                      "the gripper opens at most 9 cm, so wide objects are out of its reach whatever the score says. "
+            "limits": "Trained on floating-gripper rollouts in piles of the scenarios named above, with the hand its grasps "
+                      "dataset names (the manifest's `gripper`: 1 opens 9 cm, 2 opens 14 cm, 3 opens 20 cm), so objects wider "
+                      "than that stroke are out of its reach whatever the score says; the share of safe grasps differs by "
+                      "dataset (8-21% in the 0.x ones, 33% desk-grasps@1.1.0, 51% sundries-grasps@1.1.0). "
                       "Sees one partial view: hidden neighbours are not scored."}
 
     def __init__(self, config: AffordanceConfig | None = None) -> None:
