@@ -42,6 +42,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import platform
 import shutil
 import sys
 from pathlib import Path
@@ -582,15 +583,11 @@ def cpu_model() -> str:
     """The CPU's vendor and model name (``/proc/cpuinfo``; elsewhere what :mod:`platform` says). PhysX's
     settles are bit-stable per CPU family, not across families (DESIGN.md §2), so an interrupted run
     resumes only on the CPU that began it."""
-    import platform
-
-    try:
-        info = dict(line.split(":", 1) for line in Path("/proc/cpuinfo").read_text().splitlines()[:30] if ":" in line)
-        info = {k.strip(): v.strip() for k, v in info.items()}
-        if info.get("model name"):
-            return f"{info.get('vendor_id', '')} {info['model name']}".strip()
-    except OSError:
-        pass
+    cpuinfo = Path("/proc/cpuinfo")
+    lines = cpuinfo.read_text().splitlines()[:30] if cpuinfo.is_file() else []
+    info = {k.strip(): v.strip() for k, _, v in (line.partition(":") for line in lines)}
+    if info.get("model name"):
+        return f"{info.get('vendor_id', '')} {info['model name']}".strip()
     return f"{platform.machine()} {platform.processor()}".strip()
 
 

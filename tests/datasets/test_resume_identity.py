@@ -14,7 +14,7 @@ from clutterbench.datasets.manifest import MANIFEST
 
 
 class Killed(RuntimeError):
-    pass
+    """The stand-in for a SIGKILL right after the work folder's identity is written."""
 
 
 def _interrupt(monkeypatch, store, cfg, fingerprint, cpu=None):
