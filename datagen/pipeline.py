@@ -674,8 +674,10 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
         old = json.loads(ident_path.read_text())
         same_config = {**old, "code": None, "cpu": None} == {**identity, "code": None, "cpu": None}
         if same_config and old.get("code") != identity["code"]:
-            raise ValueError(f"{work} holds an interrupted run begun under other generator code (source fingerprint "
-                             f"{str(old.get('code'))[:12]}, this code's {identity['code'][:12]}): its finished units would "
+            began = (f"source fingerprint {old['code'][:12]}" if old.get("code")
+                     else "from before work folders recorded a source fingerprint")
+            raise ValueError(f"{work} holds an interrupted run begun under other generator code ({began}; "
+                             f"this code's {identity['code'][:12]}): its finished units would "
                              "not match what this code makes; resume it with the code that began it, or delete that folder")
         if same_config and old.get("cpu") != identity["cpu"]:
             raise ValueError(f"{work} holds an interrupted run begun on another CPU ({old.get('cpu')!r}; this one is "

@@ -38,9 +38,20 @@ def test_a_run_begun_under_other_code_is_refused(tmp_path, tiny_cfg, monkeypatch
     work = store / "demo-clutters" / "0.9.0.partial"
     before = (work / "identity.json").read_bytes()
     assert json.loads(before)["code"] == "a" * 64
-    with pytest.raises(ValueError, match=r"other generator code \(source fingerprint aaaaaaaaaaaa, this code's [0-9a-f]{12}\).*delete that folder"):
+    with pytest.raises(ValueError, match=r"other generator code \(source fingerprint aaaaaaaaaaaa; this code's [0-9a-f]{12}\).*delete that folder"):
         pipeline.generate_stage("clutters", tiny_cfg, "0.9.0", store, progress=False)
     assert (work / "identity.json").read_bytes() == before, "the interrupted run's identity is left as it was"
+    assert not (store / "demo-clutters" / "0.9.0" / MANIFEST).exists()
+
+
+def test_a_work_folder_from_before_fingerprints_is_refused_by_name(tmp_path, tiny_cfg, monkeypatch):
+    store = tmp_path / "store"
+    _interrupt(monkeypatch, store, tiny_cfg, pipeline.code_fingerprint())
+    ident = store / "demo-clutters" / "0.9.0.partial" / "identity.json"
+    old = json.loads(ident.read_text())
+    ident.write_text(json.dumps({k: v for k, v in old.items() if k not in ("code", "cpu")}))
+    with pytest.raises(ValueError, match=r"other generator code \(from before work folders recorded a source fingerprint; this code's"):
+        pipeline.generate_stage("clutters", tiny_cfg, "0.9.0", store, progress=False)
     assert not (store / "demo-clutters" / "0.9.0" / MANIFEST).exists()
 
 
