@@ -114,9 +114,11 @@ def test_unknown_method_missing_checkpoint_and_unknown_tag():
 
 def test_a_scenario_without_its_own_checkpoint_says_which_one_it_uses(capsys):
     assert resolve_checkpoints(["ldp-particle"], "desk") == {"ldp-particle": "ldp-particle.desk"}
+    assert resolve_checkpoints(["allpairs"], "kitchen") == {"allpairs": "allpairs.kitchen"}
     assert capsys.readouterr().err == ""
-    assert resolve_checkpoints(["allpairs"], "kitchen") == {"allpairs": "allpairs.demo"}
-    assert "the zoo has no allpairs.kitchen; allpairs uses allpairs.demo (trained on demo-dynamics@0.1.0)" in capsys.readouterr().err
+    # the zoo has no affordance.demo and no affordance.all: the first affordance.* by name stands in
+    assert resolve_checkpoints(["affordance"], "demo") == {"affordance": "affordance.desk"}
+    assert "the zoo has no affordance.demo; affordance uses affordance.desk (trained on desk-grasps@1.1.0)" in capsys.readouterr().err
 
 
 def test_the_direction_slot_takes_the_scenarios_best_direction_predictor(capsys):
