@@ -224,7 +224,7 @@ class Affordance(nn.Module):
             "limits": "Trained on floating-gripper rollouts in piles of the scenarios named above, with the hand its grasps "
                       "dataset names (the manifest's `gripper`: 1 opens 9 cm, 2 opens 14 cm, 3 opens 20 cm), so objects wider "
                       "than that stroke are out of its reach whatever the score says; the share of safe grasps differs by "
-                      "dataset (8-21% in the 0.x ones, 33% desk-grasps@1.1.0, 41% kitchen-grasps@1.1.0, 51% sundries-grasps@1.1.0). "
+                      "grasps dataset (this checkpoint's, per split, is `safe_positive_rate` in the metrics above). "
                       "Sees one partial view: hidden neighbours are not scored."}
 
     def __init__(self, config: AffordanceConfig | None = None) -> None:

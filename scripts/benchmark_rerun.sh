@@ -7,7 +7,11 @@
 # rerun the same command after a kill; a later call with more METHODS adds them to the same table.
 #   scripts/benchmark_rerun.sh SCENARIO FROM TO [EPISODES] [METHODS]
 #   e.g. scripts/benchmark_rerun.sh kitchen runs/bench-1.1/kitchen/standard runs/bench-1.2/kitchen/standard 100 ours,wo-dp,wo-ga,oracle,naive
+#        REUSE=ours,wo-dp CHECKPOINTS="allpairs=allpairs.kitchen ..." scripts/benchmark_rerun.sh kitchen ... (wo-rb alone runs)
 #        TRACK=hard scripts/benchmark_rerun.sh kitchen runs/bench-1.1/kitchen/hard runs/bench-1.2/kitchen/hard 94
+# REUSE=METHOD,... reads those methods' episodes back from FROM too (a method none of whose checkpoints
+# changed: the runner checks every record it reads against the method's inputs and refuses one made
+# from others), so that only the methods whose checkpoints changed run again.
 # CHECKPOINTS="ARCH=REF ..." pins checkpoints (a resume must load the same ones: pin what the first
 # call chose when the zoo may gain a better-rated one meanwhile); WORKERS (default 2), STORE.
 set -euo pipefail
@@ -22,7 +26,8 @@ methods=${5:-$default_methods}
 store=${STORE:-runs/store}
 cb=.venv/bin/clutterbench
 [ -d "$from/$s/episodes" ] || { echo "benchmark_rerun.sh: $from holds no $s episodes ($from/$s/episodes is missing)" >&2; exit 2; }
-for m in oracle oracle-ms naive; do
+reuse=${REUSE:-}
+for m in oracle oracle-ms naive ${reuse//,/ }; do
   for part in episodes recordings; do
     if [ -d "$from/$s/$part/$m" ]; then mkdir -p "$to/$s/$part" && cp -rn "$from/$s/$part/$m" "$to/$s/$part/"; fi
   done
