@@ -30,7 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from .layers import coerce_fields
@@ -122,22 +121,9 @@ class AllPairs(PairCloudPredictor):
             ``xyz (B, r_i + r_j, 3)`` metres, centred at the centroid of ``pts_i``, and
             ``feats (B, r_i + r_j, 12)``.
         """
-        if pts_i.dim() != 3 or pts_i.shape[-1] != 3 or pts_j.dim() != 3 or pts_j.shape[-1] != 3:
-            raise ValueError(f"pts_i, pts_j must be (B, r, 3), got {tuple(pts_i.shape)}, {tuple(pts_j.shape)}")
-        batch, r_i, _ = pts_i.shape
-        r_j = pts_j.shape[1]
-        if pts_j.shape[0] != batch or direction.shape != (batch, 3):
-            raise ValueError(
-                f"batch mismatch: pts_i {tuple(pts_i.shape)}, pts_j {tuple(pts_j.shape)}, "
-                f"direction {tuple(direction.shape)} (expected ({batch}, 3))"
-            )
-        if r_i < 1 or r_j < 1:
-            raise ValueError(f"each object needs at least one particle, got r_i={r_i}, r_j={r_j}")
+        pts_i, pts_j, direction = self.pair_inputs(pts_i, pts_j, direction)
+        r_i, r_j = pts_i.shape[1], pts_j.shape[1]
         cfg = self.config
-        dtype = pts_i.dtype if pts_i.is_floating_point() else torch.float32
-        pts_i, pts_j, direction = pts_i.to(dtype), pts_j.to(dtype), direction.to(dtype)
-        if cfg.normalize_direction:
-            direction = F.normalize(direction, dim=-1)
         c_i = pts_i.mean(dim=1, keepdim=True)  # (B, 1, 3)
         c_j = pts_j.mean(dim=1, keepdim=True)
         xyz = torch.cat([pts_i - c_i, pts_j - c_i], dim=1)

@@ -137,6 +137,26 @@ class DynamicsPredictor(nn.Module):
         finally:
             self.train(was_training)
 
+    def pair_inputs(self, pts_i: Tensor, pts_j: Tensor, direction: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """A pair's inputs checked (``(B, r_i, 3)``, ``(B, r_j, 3)``, ``(B, 3)``, at least one particle
+        each), in one floating dtype (``pts_i``'s, float32 for integer points), the direction normalised
+        when the config's ``normalize_direction`` says so."""
+        if pts_i.dim() != 3 or pts_i.shape[-1] != 3 or pts_j.dim() != 3 or pts_j.shape[-1] != 3:
+            raise ValueError(f"pts_i, pts_j must be (B, r, 3), got {tuple(pts_i.shape)}, {tuple(pts_j.shape)}")
+        batch = pts_i.shape[0]
+        if pts_j.shape[0] != batch or direction.shape != (batch, 3):
+            raise ValueError(
+                f"batch mismatch: pts_i {tuple(pts_i.shape)}, pts_j {tuple(pts_j.shape)}, "
+                f"direction {tuple(direction.shape)} (expected ({batch}, 3))"
+            )
+        if pts_i.shape[1] < 1 or pts_j.shape[1] < 1:
+            raise ValueError(f"each object needs at least one particle, got r_i={pts_i.shape[1]}, r_j={pts_j.shape[1]}")
+        dtype = pts_i.dtype if pts_i.is_floating_point() else torch.float32
+        pts_i, pts_j, direction = pts_i.to(dtype), pts_j.to(dtype), direction.to(dtype)
+        if self.config.normalize_direction:
+            direction = F.normalize(direction, dim=-1)
+        return pts_i, pts_j, direction
+
     @staticmethod
     def loss(logits: Tensor, labels: Tensor, pos_weight: float | Tensor | None = None) -> Tensor:
         """BCE-with-logits loss; see :func:`ldp_loss`."""
@@ -249,19 +269,8 @@ class LDPParticle(PairCloudPredictor):
             ``xyz (B, r_i + r_j, 3)`` centred at the centroid of ``pts_i``, and
             ``feats (B, r_i + r_j, 5)`` = ``[d, 1, 0]`` for ``O_i``, ``[0, 0, 0, 0, 1]`` for ``O_j``.
         """
-        if pts_i.dim() != 3 or pts_i.shape[-1] != 3 or pts_j.dim() != 3 or pts_j.shape[-1] != 3:
-            raise ValueError(f"pts_i, pts_j must be (B, r, 3), got {tuple(pts_i.shape)}, {tuple(pts_j.shape)}")
-        batch, r_i, _ = pts_i.shape
-        r_j = pts_j.shape[1]
-        if pts_j.shape[0] != batch or direction.shape != (batch, 3):
-            raise ValueError(
-                f"batch mismatch: pts_i {tuple(pts_i.shape)}, pts_j {tuple(pts_j.shape)}, "
-                f"direction {tuple(direction.shape)} (expected ({batch}, 3))"
-            )
-        pts_j = pts_j.to(pts_i.dtype)
-        direction = direction.to(pts_i.dtype)
-        if self.config.normalize_direction:
-            direction = F.normalize(direction, dim=-1)
+        pts_i, pts_j, direction = self.pair_inputs(pts_i, pts_j, direction)
+        r_i, r_j = pts_i.shape[1], pts_j.shape[1]
         # Centring on O_i makes the prediction invariant to a common translation.
         centroid = pts_i.mean(dim=1, keepdim=True)
         xyz = torch.cat([pts_i - centroid, pts_j - centroid], dim=1)

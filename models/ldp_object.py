@@ -31,7 +31,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from .layers import mlp
@@ -178,20 +177,7 @@ class LDPObject(DynamicsPredictor):
             ``(B, 42)`` float features, 4 more with ``table_height`` and 7 more with ``swept_features``
             (layout in the module docstring).
         """
-        if pts_i.dim() != 3 or pts_i.shape[-1] != 3 or pts_j.dim() != 3 or pts_j.shape[-1] != 3:
-            raise ValueError(f"pts_i, pts_j must be (B, r, 3), got {tuple(pts_i.shape)}, {tuple(pts_j.shape)}")
-        batch = pts_i.shape[0]
-        if pts_j.shape[0] != batch or direction.shape != (batch, 3):
-            raise ValueError(
-                f"batch mismatch: pts_i {tuple(pts_i.shape)}, pts_j {tuple(pts_j.shape)}, "
-                f"direction {tuple(direction.shape)} (expected ({batch}, 3))"
-            )
-        if pts_i.shape[1] < 1 or pts_j.shape[1] < 1:
-            raise ValueError(f"each object needs at least one particle, got r_i={pts_i.shape[1]}, r_j={pts_j.shape[1]}")
-        dtype = pts_i.dtype if pts_i.is_floating_point() else torch.float32
-        pts_i, pts_j, direction = pts_i.to(dtype), pts_j.to(dtype), direction.to(dtype)
-        if self.config.normalize_direction:
-            direction = F.normalize(direction, dim=-1)
+        pts_i, pts_j, direction = self.pair_inputs(pts_i, pts_j, direction)
         s = self.config.length_scale
         desc_i, c_i, lo_i, hi_i = object_descriptor(pts_i, s)
         desc_j, c_j, lo_j, hi_j = object_descriptor(pts_j, s)
