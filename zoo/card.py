@@ -32,7 +32,9 @@ _TAIL = ("samples", "positive_rate", "predicted_positive_rate", "clutters")
 def _metrics_table(metrics: dict) -> list[str]:
     rows = []
     named = [(split, metrics.get(split)) for split in ("train", "val", "test", "test_calibrated")]
-    for ref, parts in (metrics.get("test_by_data") or {}).items():  # a union's datasets, each on its own
+    # a union's datasets, each on its own, in name order (metrics.json is written with sorted keys, so a
+    # card made at the end of training and one remade from the file list them alike)
+    for ref, parts in sorted((metrics.get("test_by_data") or {}).items()):
         named += [(f"{split} · `{ref}`", parts.get(split)) for split in ("test", "test_calibrated")]
     for split, m in named:
         if isinstance(m, dict):

@@ -206,3 +206,19 @@ def test_a_scenario_without_its_own_checkpoint_takes_the_cross_scenario_one_trai
     assert resolve_checkpoints(["ldp-object"], "demo") == {"ldp-object": "ldp-object.all"}
     assert "the zoo has no ldp-object.demo; ldp-object uses ldp-object.all (trained on demo-dynamics@0.1.0)" in capsys.readouterr().err
     assert resolve_checkpoints(["ldp-object"], "desk") == {"ldp-object": "ldp-object.aaa"}  # .all never saw desk
+
+
+def test_a_union_card_lists_its_datasets_alike_before_and_after_metrics_json():
+    """A union checkpoint's card at the end of training (its datasets in training order) is the card
+    remade from metrics.json (written with sorted keys): the datasets come in name order in both."""
+    model = load_checkpoint("ldp-particle.all")
+    src = hub.resolve("ldp-particle.all")
+    config = json.loads((src / "config.json").read_text())
+    metrics = json.loads((src / "metrics.json").read_text())
+    parts = metrics["test_by_data"]
+    shuffled = {k: parts[k] for k in sorted(parts, reverse=True)}
+    assert list(shuffled) != list(parts)
+    card = model_card(model, config, {**metrics, "test_by_data": shuffled})
+    assert card == model_card(model, config, metrics)
+    named = [line.split("`")[1] for line in card.splitlines() if line.startswith("| test · ")]
+    assert list(dict.fromkeys(named)) == sorted(parts)
