@@ -1,9 +1,13 @@
 """How the candidates of a grasps dataset fared: held and safe over all candidates, over those the
 cloud check called clear and the obstructed ones, over the first clear candidate of each object
 (what the analytic planner takes in episodes), by candidate kind and by object category, and per
-object the first candidate against the best any ranking of its candidates could pick.
+object the first candidate against the best any ranking of its candidates could pick. With
+``--graphs`` a directions dataset of the same piles splits the first clear candidates into the
+objects that are leaves of the ground-truth support graph (retrieving them along their best direction
+moves nothing: what the solver retrieves in episodes) and the others.
 
     .venv/bin/python scripts/grasp_report.py desk-grasps@1.1.0 [--store runs/store] [--split train,test] [--first N]
+        [--graphs desk-directions@1.2.0]
 
 Counts with 95% Wilson intervals over candidates (which understate the spread over piles).
 """
@@ -29,6 +33,8 @@ def main(argv=None) -> int:
 
     p.add_argument("--first", type=positive, help="only the first N clutters of each split (to compare datasets "
                    "made with different --first on the same piles)")
+    p.add_argument("--graphs", help="a directions dataset of the same piles: first clear candidates of its support "
+                   "graphs' leaves apart from the others")
     a = p.parse_args(argv)
     from clutterbench.common.stats import wilson
     from clutterbench.datasets.reader import read_samples
@@ -39,11 +45,14 @@ def main(argv=None) -> int:
         if ds.manifest.get("kind") != "grasps":
             raise DatasetError(f"{a.data} is a {ds.manifest.get('kind')} dataset; expected a grasps dataset")
         clutters = ds.parent("clutters", a.store)
+        graphs = open_dataset(a.graphs, store=a.store) if a.graphs else None
+        if graphs is not None and graphs.manifest.get("kind") != "directions":
+            raise DatasetError(f"--graphs {a.graphs} is a {graphs.manifest.get('kind')} dataset; expected a directions dataset")
     except (DatasetError, ValueError, KeyError) as e:
         print(f"grasp_report: error: {e}", file=sys.stderr)
         return 2
     splits = [s for s in a.split.split(",") if s]
-    rows, category = [], {}
+    rows, category, leaf = [], {}, {}  # leaf: (clutter, object) -> nothing moves when it goes (--graphs)
     for split in splits:
         if split not in ds.manifest["splits"]:
             print(f"grasp_report: error: split {split!r} is not in {a.data} (it has {', '.join(ds.manifest['splits'])})", file=sys.stderr)
@@ -54,6 +63,9 @@ def main(argv=None) -> int:
             keys.append(c["__key__"])
         kept = set(keys[:a.first] if a.first else keys)
         rows += [(k, r["json"]) for r in read_samples(ds.shards("grasps", split)) if (k := r["__key__"].split("_", 1)[0]) in kept]
+        if graphs is not None and split in graphs.manifest["splits"]:
+            for r in read_samples(graphs.shards("graphs", split)):
+                leaf.update({(r["__key__"], i): not row.any() for i, row in enumerate(r["support.npy"])})
 
     def line(name: str, js: list[dict]) -> str:
         n, held, safe = len(js), sum(j["success"] for j in js), sum(j["safe"] for j in js)
@@ -81,6 +93,12 @@ def main(argv=None) -> int:
     print(line("clear of the cloud", clear))
     print(line("obstructed", [j for _, j in rows if j.get("cloud_hits", 0) > 0]))
     print(line("first clear of each object", list(first.values())))
+    if graphs is not None:
+        if not any(k in leaf for k in first):
+            print(f"grasp_report: error: --graphs {a.graphs} covers none of {a.data}'s piles", file=sys.stderr)
+            return 2
+        for name, want in (("leaves", True), ("not leaves", False)):
+            print(line(f"first clear, {name} of {a.graphs}", [j for k, j in first.items() if leaf.get(k) is want]))
     for kind in sorted({j.get("kind", "?") for j in clear}):
         print(line(f"clear, kind {kind}", [j for j in clear if j.get("kind", "?") == kind]))
     for cat in sorted({category[k][o] for k, o in first if k in category}):

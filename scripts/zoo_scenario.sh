@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 14 item 6: one scenario's zoo checkpoints, trained on its directions and dynamics datasets
+# Issue 14 item 6: one scenario's zoo checkpoints, trained on its directions, dynamics and grasps datasets
 # (scripts/zoo_1_0.sh makes them) with the recipes the desk and sundries checkpoints used, then
 # published into zoo/weights with their cards. Each training resumes exactly after a kill (--resume);
 # a published one is skipped, so rerun the same command.
@@ -51,3 +51,6 @@ train ldp-particle "$(data dynamics)" 6 --batch-size 64 --lr 1e-3 "${compact[@]}
 train direction-cvae "$(data directions)" 8 --batch-size 16 --lr 1e-3 --val-fraction 0.2 "${compact[@]}" \
   --set score_loss=listwise --set grid_candidates=17 --set scorer=swept --set object_points=0
 train allpairs "$(data dynamics)" 3 --batch-size 32 --lr 1e-3
+# the affordance predictor trains on the grasps datasets (VERSION names the grasps release: 1.1.0 is
+# gripper 2's, 1.2.0 gripper 3's); at lr 1e-3 it stayed at the class prior (README.md, "Gripper")
+train affordance "$(data grasps)" 8 --batch-size 8 --lr 3e-4 --val-fraction 0.15

@@ -201,3 +201,13 @@ def test_grasp_report_counts_a_grasps_dataset_and_refuses_another_kind(tiny_stor
     assert "| all |" in r.stdout and "| first clear of each object |" in r.stdout and "first clear, " in r.stdout
     bad = subprocess.run([sys.executable, str(script), "demo-dynamics@0.1.0", "--store", str(tiny_store)], capture_output=True, text=True)
     assert bad.returncode == 2 and "is a dynamics dataset; expected a grasps dataset" in bad.stderr
+    # --graphs: the first clear candidates of the support graphs' leaves and of the rest, which add up
+    r = subprocess.run([sys.executable, str(script), "demo-grasps@0.1.0", "--store", str(tiny_store), "--graphs", "demo-directions@0.1.0"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-1500:]
+    counts = {row.split(" | ")[0].lstrip("| "): int(row.split(" | ")[1]) for row in r.stdout.splitlines() if row.startswith("| first clear")}
+    leaves, rest = counts["first clear, leaves of demo-directions@0.1.0"], counts["first clear, not leaves of demo-directions@0.1.0"]
+    assert leaves > 0 and leaves + rest == counts["first clear of each object"]
+    bad = subprocess.run([sys.executable, str(script), "demo-grasps@0.1.0", "--store", str(tiny_store), "--graphs", "demo-dynamics@0.1.0"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "--graphs demo-dynamics@0.1.0 is a dynamics dataset; expected a directions dataset" in bad.stderr
