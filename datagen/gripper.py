@@ -99,11 +99,22 @@ class GraspConfig:
     # the face's normal comes first and is centred on the object's observed points, not on its upper
     # edge (a top-down grasp meets a tilted slab's two edges centimetres apart in height); False in 1 and 2
     normal_first: bool = True
+    # a guarded approach (N): through the approach and the dwell, the wrist stops where contacts with
+    # anything but the grasped object push the hand back along its approach harder than this (a finger
+    # landing on a neighbour hidden under the object's edge, or on the table; a finger that meets the
+    # object itself goes on, as a round one's side is where it closes), and backs off
+    # ``guard_backoff`` m; None: the wrist
+    # goes to the grasp pose whatever it meets (grippers 1-3: in sundries piles a finger pressed a
+    # bottle under a tilted box with 60-120 N while the other squeezed the box, which then slid out)
+    guard_force: float | None = None
+    guard_backoff: float = 0.003
 
 
 # the grasp execution of each gripper version (GenConfig.gripper; datasets record theirs)
 GRASPS = {1: GraspConfig(depth=0.03, hand=HANDS[1], slip_tolerance=float("inf"), dwell_steps=0, fit_depth=False, normal_first=False),
-          2: GraspConfig(hand=HANDS[2], dwell_steps=0, fit_depth=False, normal_first=False), 3: GraspConfig()}
+          2: GraspConfig(hand=HANDS[2], dwell_steps=0, fit_depth=False, normal_first=False), 3: GraspConfig(),
+          4: GraspConfig(guard_force=5.0)}
+HANDS[4] = HANDS[3]  # gripper 4 is gripper 3's hand with the guarded approach
 
 
 class Gripper:
@@ -190,6 +201,20 @@ class Gripper:
             if entity_name in names and names & fingers:
                 pts += [[float(x) for x in p.position] for p in c.points if p.separation < 1e-3]
         return pts
+
+    def pushback(self, approach: np.ndarray, ignore: str = "") -> float:
+        """The force (N) with which contacts push the hand back against ``approach`` now, summed
+        over its links' contacts with everything else (the table included) but the entity named
+        ``ignore`` (the object being grasped)."""
+        out = 0.0
+        for c in self.sim.scene.get_contacts():
+            names = [x.entity.name for x in c.bodies]
+            ours = [n in self.LINK_NAMES for n in names]
+            if ours[0] == ours[1] or not c.points or ignore in names:
+                continue
+            sign = 1.0 if ours[0] else -1.0  # a contact point's impulse acts on its first body
+            out += sign * float(np.dot(sum(np.asarray(p.impulse, float) for p in c.points), -approach))
+        return out / self.sim.scene.timestep
 
     def opening(self) -> float:
         return float(self.art.qpos[6] + self.art.qpos[7])
@@ -308,10 +333,28 @@ def execute_grasp(sim: Sim, obj: int, point: np.ndarray, rot: np.ndarray, direct
     snapshot("pre-grasp")
     if g.touching():
         return GraspOutcome(False, 0.0, opening, "pre-grasp pose in collision", g, trace=trace)
+    approach = np.asarray(rot, float)[:, 2]
+    target, guarded = sim.entities[obj].name, False
+
+    def guard() -> bool:  # the guarded approach: stop where something pushes the hand back
+        nonlocal goal, guarded
+        if cfg.guard_force is None or guarded or g.pushback(approach, target) <= cfg.guard_force:
+            return False
+        guarded = True
+        goal = np.asarray(g.art.qpos[:6], float).copy()
+        goal[:3] -= approach * cfg.guard_backoff
+        g.set_wrist(goal, opening)
+        trace["guarded_at"] = taken
+        return True
+
     for s in range(1, cfg.approach_steps + 1):
         g.set_wrist(start + (goal - start) * s / cfg.approach_steps, opening)
         step()
-    step(cfg.dwell_steps)
+        if guard():
+            break
+    for _ in range(cfg.dwell_steps):
+        step()
+        guard()
     g.close(cfg.grip_force)
     step(cfg.close_steps)
     held = g.opening()

@@ -161,9 +161,10 @@ class GenConfig:
                             f"taken away; datasets before this option held {PullConfig().hold}", check=nonnegative_int)
     pull_settle: int = option(GEN_PULL.settle, "physics steps the scene settles after the object is taken away, before "
                               f"the measurement; datasets before this option settled {PullConfig().settle}", check=positive_int)
-    gripper: int = option(3, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 3, a "
+    gripper: int = option(3, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 4, "
+                          "gripper 3 with a guarded approach (the wrist stops where a finger meets a neighbour); 3, a "
                           "20 cm stroke whose wrist settles before closing (README.md, \"Gripper\"); 2, the 14 cm hand of "
-                          "the 1.1.0 grasps datasets; 1, the 9 cm hand of the 0.x ones", choices=(1, 2, 3))
+                          "the 1.1.0 grasps datasets; 1, the 9 cm hand of the 0.x ones", choices=(1, 2, 3, 4))
     cells: str = option("fine", "wall decomposition of the concave shells (bowl, plate, mug, cup, glass) in new "
                         "piles: fine (every release so far: bowl 37 convex cells, plate 33) or coarse (bowl 17, "
                         "plate 11; datagen/objects.py CELLS; README.md, \"Cheaper labels\")", choices=tuple(CELLS))

@@ -132,22 +132,32 @@ def summarise(per: dict[str, dict[str, dict]], seed: int = 0, reference: str = R
 def grasp_rates(per: dict[str, dict[str, dict]], seed: int = 0) -> dict[str, dict]:
     """Per method, over the grasps of its gripper-execution episodes: how many, the share that held
     (the object was retrieved) and the share that was safe (held, and no other object moved in that
-    step), each pooled over grasps with a 95% bootstrap CI over whole episodes. Empty for kinematic runs."""
+    step), each pooled over grasps with a 95% bootstrap CI over whole episodes; and the same over each
+    object's first grasp in an episode (``first_*``: a failed grasp's retries, which the hard objects
+    pile up, left out). Empty for kinematic runs."""
     out = {}
     for k, (m, recs) in enumerate(per.items()):
-        held, safe, groups = [], [], []
+        held, safe, groups, first = [], [], [], []  # first: is this the object's first grasp in its episode
         for e, r in recs.items():
             if r.get("grasp_failures") is None:
                 continue  # kinematic
+            tried = set()
             for s in r["step_records"]:
                 ok = bool(s["retrieved"])
                 held.append(float(ok))
                 safe.append(float(ok and not s["moved"]))
                 groups.append(e)
+                first.append(s["obj"] not in tried)
+                tried.add(s["obj"])
         if held:
+            f = np.flatnonzero(first)
+            pick = lambda xs: [xs[i] for i in f]  # noqa: E731
             out[m] = {"grasps": len(held), "episodes": len(set(groups)),
                       "hold_rate": cluster_bootstrap(held, groups, seed=seed * 1000 + 700 + k),
                       "safe_rate": cluster_bootstrap(safe, groups, seed=seed * 1000 + 800 + k),
+                      "first_grasps": len(f),
+                      "first_hold_rate": cluster_bootstrap(pick(held), pick(groups), seed=seed * 1000 + 900 + k),
+                      "first_safe_rate": cluster_bootstrap(pick(safe), pick(groups), seed=seed * 1000 + 950 + k),
                       "planner": next(iter({r.get("grasp_planner") for r in recs.values()} - {None}), None)}
     return out
 
@@ -207,9 +217,11 @@ def markdown(report: dict, paper: bool = False, failures: bool = False) -> str:
             if s.get("grasps"):
                 lines += ["", "Grasps (gripper execution), pooled over each method's grasps, 95% bootstrap CI over episodes "
                               "(safe: held, and nothing else moved in that step):", "",
-                          "| method | planner | episodes | grasps | held | safe |", "|---|---|---|---|---|---|"]
+                          "| method | planner | episodes | grasps | held | safe | first grasps of an object | held | safe |",
+                          "|---|---|---|---|---|---|---|---|---|"]
                 for m, g in s["grasps"].items():
-                    lines.append(f"| {m} | {g['planner']} | {g['episodes']} | {g['grasps']} | {g['hold_rate'].fmt(2)} | {g['safe_rate'].fmt(2)} |")
+                    lines.append(f"| {m} | {g['planner']} | {g['episodes']} | {g['grasps']} | {g['hold_rate'].fmt(2)} | {g['safe_rate'].fmt(2)} "
+                                 f"| {g['first_grasps']} | {g['first_hold_rate'].fmt(2)} | {g['first_safe_rate'].fmt(2)} |")
             if failures:
                 lines += ["", "Failed episodes by the first disturbing step's cause:", "",
                           "| method | episodes | failed | " + " | ".join(FAILURE_KINDS) + " |", "|---|---|---|" + "---|" * len(FAILURE_KINDS)]
@@ -240,7 +252,7 @@ def csv_text(report: dict) -> str:
                     iv = row[key]
                     w.writerow([scenario, track, m, key, *_nums(iv), iv.n, "", "", ""])
             for m, g in s.get("grasps", {}).items():
-                for key in ("hold_rate", "safe_rate"):
+                for key in ("hold_rate", "safe_rate", "first_hold_rate", "first_safe_rate"):
                     iv = g[key]
                     w.writerow([scenario, track, m, f"grasp_{key}", *_nums(iv), iv.n, "", "", ""])
             for m, p in s["summary"]["paired"].items():

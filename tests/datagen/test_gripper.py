@@ -94,3 +94,24 @@ def test_a_leaning_slab_is_grasped_along_its_face_normal_with_both_pads_at_one_h
 
     (old, _), *_ = pile_grasps(own, labels, 0, 4, dataclasses.replace(GRASPS[3], normal_first=False))
     assert old.kind == "top"
+
+
+def test_the_guarded_approach_stops_on_a_neighbour_under_a_finger():
+    """Gripper 4's wrist stops where a finger lands on a low box beside the grasped one (the contact
+    pushes the hand back) and the neighbour stays put; gripper 3 drives that finger on into it."""
+    from clutterbench.datagen.grasp_candidates import frame_with_opening
+    from clutterbench.datagen.gripper import GRASPS, execute_grasp
+    from clutterbench.datagen.sim import Sim
+
+    items = [box(0.0, 0.0, 0.02, (0.06, 0.06, 0.04)), box(0.0, 0.075, 0.01, (0.08, 0.06, 0.02))]
+    spec = settled_spec([s for s, _ in items], np.stack([p for _, p in items]))
+    rot = frame_with_opening(DOWN, np.array([0.0, 1.0, 0.0]))
+    shift = {}
+    for v in (3, 4):
+        sim = Sim.from_poses(spec.geometries(), spec.poses, physics=GRASPS[v].retrieve.physics)
+        before = sim.poses()
+        out = execute_grasp(sim, 0, top_point(spec, 0), rot, np.array([0.0, 0.0, 1.0]), GRASPS[v], opening=0.1)
+        assert out.success, (v, out.reason)
+        shift[v] = float(np.linalg.norm(sim.poses()[1, :3] - before[1, :3]))
+        assert ("guarded_at" in out.trace) == (v == 4)
+    assert shift[4] < 5e-4 < 2e-3 < shift[3], shift

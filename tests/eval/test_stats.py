@@ -86,8 +86,10 @@ def test_report_gives_grasp_hold_and_safe_rates_for_gripper_runs(tmp_path):
     run = tmp_path / "run" / "desk"
     for k in range(12):
         r = _record(f"c{k}", "ours", True)
-        # per episode 4 grasps: the first fails, the second holds but moves object 3, two hold cleanly
+        # per episode 5 grasps: the first fails, the second holds but moves object 3, the retry of the
+        # first holds cleanly (not a first grasp of its object), two more hold cleanly
         r["step_records"] = [{"retrieved": False, "moved": [], "obj": 1}, {"retrieved": True, "moved": [3], "obj": 2},
+                             {"retrieved": True, "moved": [], "obj": 1},
                              {"retrieved": True, "moved": [], "obj": 4}, {"retrieved": True, "moved": [], "obj": 0}]
         r["grasp_failures"], r["grasp_planner"] = 1, "top"
         p = run / "episodes" / "ours" / f"c{k}.json"
@@ -99,12 +101,15 @@ def test_report_gives_grasp_hold_and_safe_rates_for_gripper_runs(tmp_path):
         (run / "episodes" / "wo-dp" / f"c{k}.json").write_text(json.dumps(q))
     rep = build_report(tmp_path / "run")
     g = rep["scenarios"]["desk"]["all"]["grasps"]
-    assert set(g) == {"ours"} and g["ours"]["grasps"] == 48 and g["ours"]["episodes"] == 12 and g["ours"]["planner"] == "top"
-    assert g["ours"]["hold_rate"].mean == 0.75 and g["ours"]["safe_rate"].mean == 0.5 and g["ours"]["hold_rate"].n == 12
+    assert set(g) == {"ours"} and g["ours"]["grasps"] == 60 and g["ours"]["episodes"] == 12 and g["ours"]["planner"] == "top"
+    assert g["ours"]["hold_rate"].mean == 0.8 and g["ours"]["safe_rate"].mean == 0.6 and g["ours"]["hold_rate"].n == 12
+    # each object's first grasp only: 4 per episode, 3 held, 2 safe
+    assert g["ours"]["first_grasps"] == 48 and g["ours"]["first_hold_rate"].mean == 0.75 and g["ours"]["first_safe_rate"].mean == 0.5
     md = markdown(rep)
-    assert "Grasps (gripper execution)" in md and "| ours | top | 12 | 48 | 0.75" in md
+    assert "Grasps (gripper execution)" in md and "| ours | top | 12 | 60 | 0.80" in md and "| 48 | 0.75" in md
     write_report(tmp_path / "run", config=ReportConfig(plots=False))
-    assert "grasp_hold_rate" in (tmp_path / "run" / "report.csv").read_text()
+    csv_text = (tmp_path / "run" / "report.csv").read_text()
+    assert "grasp_hold_rate" in csv_text and "grasp_first_safe_rate" in csv_text
 
 
 def _write_run(root, recs):
