@@ -103,9 +103,9 @@ class GraspConfig:
     # anything but the grasped object push the hand back along its approach harder than this (a finger
     # landing on a neighbour hidden under the object's edge, or on the table; a finger that meets the
     # object itself goes on, as a round one's side is where it closes), and backs off
-    # ``guard_backoff`` m; None: the wrist
-    # goes to the grasp pose whatever it meets (grippers 1-3: in sundries piles a finger pressed a
-    # bottle under a tilted box with 60-120 N while the other squeezed the box, which then slid out)
+    # ``guard_backoff`` m; None: the wrist goes to the grasp pose whatever it meets (grippers 1-3: in
+    # sundries piles a finger pressed a bottle under a tilted box with 60-120 N while the other pad
+    # squeezed the box, which then slid out). The trace records the step where the guard stopped it.
     guard_force: float | None = None
     guard_backoff: float = 0.003
 
