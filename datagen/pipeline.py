@@ -64,6 +64,7 @@ from .clutter import SCENARIOS, ClutterSpec, UnstableClutter, generate_clutter, 
 from .objects import CELLS
 from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe, visible_points
 from .probe import choose_target, graph_hops, longest_chain, null_probe, sweep, transitive_closure
+from .gripper import GRASPS
 from .sim import PHYSX_DEFAULTS, MovementThresholds, PhysicsConfig, PullConfig, Sim
 from .step import LABEL_RULE, LABEL_RULES, pull_config
 
@@ -164,7 +165,7 @@ class GenConfig:
     gripper: int = option(3, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 4, "
                           "gripper 3 with a guarded approach (the wrist stops where a finger meets a neighbour); 3, a "
                           "20 cm stroke whose wrist settles before closing (README.md, \"Gripper\"); 2, the 14 cm hand of "
-                          "the 1.1.0 grasps datasets; 1, the 9 cm hand of the 0.x ones", choices=(1, 2, 3, 4))
+                          "the 1.1.0 grasps datasets; 1, the 9 cm hand of the 0.x ones", choices=tuple(GRASPS))
     cells: str = option("fine", "wall decomposition of the concave shells (bowl, plate, mug, cup, glass) in new "
                         "piles: fine (every release so far: bowl 37 convex cells, plate 33) or coarse (bowl 17, "
                         "plate 11; datagen/objects.py CELLS; README.md, \"Cheaper labels\")", choices=tuple(CELLS))
@@ -379,7 +380,7 @@ def grasps_unit(cfg: GenConfig, clutter: dict) -> dict:
     """Candidate grasps of every visible object, executed with the floating gripper (gripper 1: the
     0.x random candidates; gripper 2: :func:`~clutterbench.datagen.grasp_candidates.pile_grasps`)."""
     from .grasp_candidates import pile_grasps, pre_opening, sample_grasps
-    from .gripper import GRASPS, grasp_rollout
+    from .gripper import grasp_rollout
 
     meta = clutter["json"]
     key, seed, n = clutter["__key__"], meta["seed"], meta["n"]

@@ -137,27 +137,24 @@ def grasp_rates(per: dict[str, dict[str, dict]], seed: int = 0) -> dict[str, dic
     pile up, left out). Empty for kinematic runs."""
     out = {}
     for k, (m, recs) in enumerate(per.items()):
-        held, safe, groups, first = [], [], [], []  # first: is this the object's first grasp in its episode
+        rows = []  # (held, safe, episode, the object's first grasp in its episode) per grasp
         for e, r in recs.items():
             if r.get("grasp_failures") is None:
                 continue  # kinematic
             tried = set()
             for s in r["step_records"]:
                 ok = bool(s["retrieved"])
-                held.append(float(ok))
-                safe.append(float(ok and not s["moved"]))
-                groups.append(e)
-                first.append(s["obj"] not in tried)
+                rows.append((float(ok), float(ok and not s["moved"]), e, s["obj"] not in tried))
                 tried.add(s["obj"])
-        if held:
-            f = np.flatnonzero(first)
-            pick = lambda xs: [xs[i] for i in f]  # noqa: E731
+        if rows:
+            held, safe, groups, _ = map(list, zip(*rows))
+            fh, fs, fg = (list(c) for c in zip(*[x[:3] for x in rows if x[3]]))
             out[m] = {"grasps": len(held), "episodes": len(set(groups)),
                       "hold_rate": cluster_bootstrap(held, groups, seed=seed * 1000 + 700 + k),
                       "safe_rate": cluster_bootstrap(safe, groups, seed=seed * 1000 + 800 + k),
-                      "first_grasps": len(f),
-                      "first_hold_rate": cluster_bootstrap(pick(held), pick(groups), seed=seed * 1000 + 900 + k),
-                      "first_safe_rate": cluster_bootstrap(pick(safe), pick(groups), seed=seed * 1000 + 950 + k),
+                      "first_grasps": len(fg),
+                      "first_hold_rate": cluster_bootstrap(fh, fg, seed=seed * 1000 + 900 + k),
+                      "first_safe_rate": cluster_bootstrap(fs, fg, seed=seed * 1000 + 950 + k),
                       "planner": next(iter({r.get("grasp_planner") for r in recs.values()} - {None}), None)}
     return out
 
