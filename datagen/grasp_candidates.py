@@ -213,29 +213,42 @@ def points_between_pads(own: np.ndarray, c: "Candidate", cfg: GraspConfig = GRAS
 PINCH_CLEARANCE = 0.003  # m: the finger tips stop this far short of another object's point between the pads
 
 
-def fit_depth(c: "Candidate", others: np.ndarray, cfg: GraspConfig = GRASPS[GRIPPER]) -> "Candidate":
+def fit_depth(c: "Candidate", others: np.ndarray, cfg: GraspConfig = GRASPS[GRIPPER],
+              own: np.ndarray | None = None) -> "Candidate | None":
     """The candidate moved back along its approach so that the closing pads end above the observed
     points of other objects that lie between them (the tips :data:`PINCH_CLEARANCE` short of the
     shallowest), or unchanged when none does. Without it the pads, 5 cm long and centred
     ``cfg.depth`` beyond the grasp point, reach past a thin object's underside and pinch the rim of
-    what it lies on (a box on a wider box came up together with it)."""
+    what it lies on (a box on a wider box came up together with it).
+
+    "Between" is the pads' closing gap and the fingers' own width beside it, or with
+    ``cfg.fit_inner`` the gap alone (a neighbour under a finger is the cloud check's to find: lifting
+    the hand over it left the pads closing on the object's top centimetre). With ``cfg.min_grip``
+    and the object's observed points ``own``, a candidate whose tips end less than that far (m) beyond
+    the object's shallowest point between the pads is dropped (None)."""
     pads, _ = grasp_pads(c.point, c.rotation, c.opening, cfg)
     local = (np.asarray(others, float).reshape(-1, 3) - pads) @ c.rotation
-    between = ((np.abs(local[:, 0]) <= FINGER_HALF[0]) & (np.abs(local[:, 1]) <= c.opening / 2 + 2 * FINGER_HALF[1])
-               & (np.abs(local[:, 2]) <= FINGER_HALF[2]))
+    reach = c.opening / 2 + (0.0 if cfg.fit_inner else 2 * FINGER_HALF[1])
+    between = ((np.abs(local[:, 0]) <= FINGER_HALF[0]) & (np.abs(local[:, 1]) <= reach) & (np.abs(local[:, 2]) <= FINGER_HALF[2]))
     if not between.any():
         return c
     back = FINGER_HALF[2] + PINCH_CLEARANCE - float(local[between, 2].min())
+    if cfg.min_grip > 0 and own is not None and back > 0:
+        mine = (np.asarray(own, float).reshape(-1, 3) - pads) @ c.rotation
+        gap = (np.abs(mine[:, 0]) <= FINGER_HALF[0]) & (np.abs(mine[:, 1]) <= c.opening / 2)
+        if not gap.any() or FINGER_HALF[2] - back - float(mine[gap, 2].min()) < cfg.min_grip:
+            return None
     return dataclasses.replace(c, point=c.point - c.rotation[:, 2] * back)
 
 
-YAWS = (30.0, -30.0, 60.0, -60.0)  # deg: the top grasp's opening axis turned, for a clear way between neighbours
+YAWS = GraspConfig.yaws  # deg: the top grasp's opening axis turned, for a clear way between neighbours (grippers 1-4)
 TILT = 20.0  # deg: the top grasp tilted away from each horizontal axis
 
 
-def _variants(own: np.ndarray, hand: HandConfig, margin: float, normal_first: bool = False) -> list[Candidate]:
+def _variants(own: np.ndarray, hand: HandConfig, margin: float, normal_first: bool = False,
+              yaws: tuple[float, ...] = YAWS) -> list[Candidate]:
     """The pile's candidates of one object, in preference order: the analytic planner's, the top
-    grasp across the other axis, the top grasp with its opening turned (:data:`YAWS`) and tilted
+    grasp across the other axis, the top grasp with its opening turned (``yaws``, deg) and tilted
     (:data:`TILT`), and along the normal of a top face tilted more than 15 deg (a leaning book) at
     the centre of the top face's points; with ``normal_first`` the normal grasps come first, at the
     centre of all the object's observed points: closing along the face's level line (both pads at
@@ -256,7 +269,7 @@ def _variants(own: np.ndarray, hand: HandConfig, margin: float, normal_first: bo
     base = top.rotation[:, 1] if top is not None else minor
     other = major if abs(base @ major) < abs(base @ minor) else minor
     add("top-across", centre, frame_with_opening(down, other))
-    for yaw in YAWS:
+    for yaw in yaws:
         c, s_ = np.cos(np.radians(yaw)), np.sin(np.radians(yaw))
         add("top-yaw", centre, frame_with_opening(down, np.array([c * base[0] - s_ * base[1], s_ * base[0] + c * base[1], 0.0])))
     for axis in (base, -base, np.cross([0.0, 0.0, 1.0], base), -np.cross([0.0, 0.0, 1.0], base)):
@@ -298,10 +311,10 @@ def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cf
     own, others = pts[labels == obj], pts[labels != obj]
     if len(own) < 3:
         return []
-    variants = _variants(own, cfg.hand, margin, cfg.normal_first)
+    variants = _variants(own, cfg.hand, margin, cfg.normal_first, cfg.yaws)
     if cfg.fit_depth:
-        variants = [fit_depth(c, others, cfg) for c in variants]
-    scored = [(c, points_in_hand(others, hand_boxes(c.point, c.rotation, c.opening, cfg))) for c in variants
+        variants = [f for c in variants if (f := fit_depth(c, others, cfg, own)) is not None]
+    scored = [(c, points_in_hand(others, hand_boxes(c.point, c.rotation, c.opening, cfg), cfg.clearance_margin)) for c in variants
               if points_between_pads(own, c, cfg) >= MIN_BETWEEN]
     clear = [x for x in scored if x[1] == 0]
     if clear:

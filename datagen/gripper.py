@@ -60,9 +60,12 @@ class HandConfig:
 #    iterations for the hand (at SAPIEN's own, 7 of 48 book grasps slipped in the hand), finger tips
 #    kept 1.5 mm above the table (README.md, "Gripper": every testbed grasp of 13 categories held);
 # 3: gripper 2's fingers on a 20 cm stroke (a wider palm), so that the flat wide objects of desk and
-#    kitchen piles (books, tablets, trays, plates, bowls: 13-20 cm across their narrow side) fit.
+#    kitchen piles (books, tablets, trays, plates, bowls: 13-20 cm across their narrow side) fit;
+# 5: gripper 3's stroke and fingers on a compact palm, 10 cm across (the fingers ride out past its
+#    ends when opened wider): gripper 3's 23 cm palm, just above the object's top, met any taller
+#    neighbour within 11.5 cm, so that 16% of the support graphs' leaves had no clear candidate for it alone.
 HANDS = {1: HandConfig(0.09, 0.045, 2e3, 0.0, 0, None), 2: HandConfig(0.14, 0.085, 300.0, -0.02, 40, 0.0015),
-         3: HandConfig(0.20, 0.115, 300.0, -0.02, 40, 0.0015)}
+         3: HandConfig(0.20, 0.115, 300.0, -0.02, 40, 0.0015), 5: HandConfig(0.20, 0.05, 300.0, -0.02, 40, 0.0015)}
 GRIPPER = 3  # the default hand and grasp execution (episodes, the grasps stage, the testbed)
 HAND = HANDS[GRIPPER]
 MAX_OPENING = HAND.max_opening
@@ -108,6 +111,24 @@ class GraspConfig:
     # squeezed the box, which then slid out). The trace records the step where the guard stopped it.
     guard_force: float | None = None
     guard_backoff: float = 0.003
+    # a finger landing on the grasped object itself (N): where the object pushes the hand back along
+    # its approach harder than this before the pads reach the grasp, a finger is on its top (its far
+    # side was hidden, so the observed extent was short and off centre): the wrist backs off
+    # ``widen_backoff`` m, that finger moves ``widen`` m further out (the other stays; at most the
+    # stroke) and the approach goes on, once; None: off
+    widen_force: float | None = None
+    widen: float = 0.05
+    widen_backoff: float = 0.03
+    widen_steps: int = 30
+    # pile candidates: how far (m) the hand's swept boxes must stay from other objects' observed points
+    # to count as clear of the cloud (grasp_candidates.points_in_hand), and the turns (deg) of the top
+    # grasp's opening axis tried after the analytic planner's two (grasp_candidates.YAWS)
+    clearance_margin: float = 0.005
+    yaws: tuple[float, ...] = (30.0, -30.0, 60.0, -60.0)
+    # fit_depth's reach (grasp_candidates.fit_depth): the pads' gap alone, not the fingers beside it;
+    # and the least grip (m) its back-off may leave on the object (0: any)
+    fit_inner: bool = False
+    min_grip: float = 0.0
 
 
 # the grasp execution of each gripper version (GenConfig.gripper; datasets record theirs)
@@ -115,6 +136,11 @@ GRASPS = {1: GraspConfig(depth=0.03, hand=HANDS[1], slip_tolerance=float("inf"),
           2: GraspConfig(hand=HANDS[2], dwell_steps=0, fit_depth=False, normal_first=False), 3: GraspConfig(),
           4: GraspConfig(guard_force=5.0)}
 HANDS[4] = HANDS[3]  # gripper 4 is gripper 3's hand with the guarded approach
+# gripper 5: the compact palm; pile candidates with a 2 mm clearance in the cloud check (the raycast
+# cloud has no depth noise), the top grasp turned in steps of 15 deg, fit_depth between the pads alone
+# and 1 cm of grip kept; a finger landing on the object's top moved out (DESIGN.md; README.md, "Gripper")
+GRASPS[5] = GraspConfig(hand=HANDS[5], clearance_margin=0.002, yaws=(15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0, 75.0, -75.0, 90.0),
+                        fit_inner=True, min_grip=0.01, widen_force=15.0)
 
 
 class Gripper:
@@ -202,19 +228,34 @@ class Gripper:
                 pts += [[float(x) for x in p.position] for p in c.points if p.separation < 1e-3]
         return pts
 
-    def pushback(self, approach: np.ndarray, ignore: str = "") -> float:
+    def pushback(self, approach: np.ndarray, ignore: str = "", only: str | None = None) -> float:
         """The force (N) with which contacts push the hand back against ``approach`` now, summed
         over its links' contacts with everything else (the table included) but the entity named
-        ``ignore`` (the object being grasped)."""
+        ``ignore`` (the object being grasped), or with the entity named ``only`` alone."""
         out = 0.0
         for c in self.sim.scene.get_contacts():
             names = [x.entity.name for x in c.bodies]
             ours = [n in self.LINK_NAMES for n in names]
-            if ours[0] == ours[1] or not c.points or ignore in names:
+            if ours[0] == ours[1] or not c.points or ignore in names or (only is not None and only not in names):
                 continue
             sign = 1.0 if ours[0] else -1.0  # a contact point's impulse acts on its first body
             out += sign * float(np.dot(sum(np.asarray(p.impulse, float) for p in c.points), -approach))
         return out / self.sim.scene.timestep
+
+    def finger_side(self, entity_name: str, across: np.ndarray) -> float:
+        """+1 or -1: the side along ``across`` of the finger that touches the entity named
+        ``entity_name`` hardest now (+1 where neither does)."""
+        best, side = 0.0, 1.0
+        palm = np.asarray(self.palm_pose().p, float)
+        for c in self.sim.scene.get_contacts():
+            links = [x for x in c.bodies if x.entity.name in ("finger_l", "finger_r")]
+            if not links or entity_name not in [x.entity.name for x in c.bodies] or not c.points:
+                continue
+            force = float(sum(np.linalg.norm(p.impulse) for p in c.points))
+            if force > best:
+                best = force
+                side = 1.0 if np.dot(np.asarray(links[0].entity.pose.p, float) - palm, across) >= 0 else -1.0
+        return side
 
     def opening(self) -> float:
         return float(self.art.qpos[6] + self.art.qpos[7])
@@ -347,11 +388,29 @@ def execute_grasp(sim: Sim, obj: int, point: np.ndarray, rot: np.ndarray, direct
         trace["guarded_at"] = taken
         return True
 
+    widened = False
+
+    def widen(s: int) -> bool:  # a finger on the object's top: back off, move that finger out, go on
+        nonlocal opening, widened, start, goal
+        if cfg.widen_force is None or widened or g.pushback(approach, only=target) <= cfg.widen_force:
+            return False
+        widened = True
+        across = np.asarray(rot, float)[:, 1]
+        side = g.finger_side(target, across)
+        new_opening = float(min(cfg.hand.max_opening, opening + cfg.widen))
+        shift = np.r_[across * side * (new_opening - opening) / 2, np.zeros(3)]
+        start, goal, opening = start + shift, goal + shift, new_opening
+        g.set_wrist(start + (goal - start) * s / cfg.approach_steps - np.r_[approach * cfg.widen_backoff, np.zeros(3)], opening)
+        step(cfg.widen_steps)
+        trace["widened_at"] = taken
+        return True
+
     for s in range(1, cfg.approach_steps + 1):
         g.set_wrist(start + (goal - start) * s / cfg.approach_steps, opening)
         step()
         if guard():
             break
+        widen(s)
     for _ in range(cfg.dwell_steps):
         step()
         guard()

@@ -115,3 +115,45 @@ def test_the_guarded_approach_stops_on_a_neighbour_under_a_finger():
         shift[v] = float(np.linalg.norm(sim.poses()[1, :3] - before[1, :3]))
         assert ("guarded_at" in out.trace) == (v == 4)
     assert shift[4] < 5e-4 < 2e-3 < shift[3], shift
+
+
+def test_a_finger_landing_on_the_object_moves_out_and_the_grasp_holds():
+    """A grasp centred 3.5 cm off a 10 cm box (its far side hidden, the observed extent short): one
+    finger lands on the box's top. Gripper 5 feels the box push back, moves that finger out and
+    holds it; gripper 3 drives on and closes above it."""
+    from clutterbench.datagen.grasp_candidates import frame_with_opening
+    from clutterbench.datagen.gripper import GRASPS, execute_grasp
+    from clutterbench.datagen.sim import Sim
+
+    objs, poses = zip(*[box(0.0, 0.0, 0.03, (0.06, 0.10, 0.06))])
+    spec = settled_spec(objs, np.stack(poses))
+    rot = frame_with_opening(DOWN, np.array([0.0, 1.0, 0.0]))
+    point = top_point(spec, 0) + [0.0, 0.035, 0.0]
+    held = {}
+    for v in (3, 5):
+        sim = Sim.from_poses(spec.geometries(), spec.poses, physics=GRASPS[v].retrieve.physics)
+        out = execute_grasp(sim, 0, point, rot, np.array([0.0, 0.0, 1.0]), GRASPS[v], opening=0.10)
+        held[v] = out.success
+        assert ("widened_at" in out.trace) == (v == 5), v
+    assert held == {3: False, 5: True}, held
+
+
+def test_fit_depth_keeps_the_pads_down_beside_a_neighbour_under_a_finger():
+    """A neighbour's points under a finger (not between the pads): gripper 3's fit_depth lifts the
+    hand over them, leaving the pads on the object's top; gripper 5's leaves the pads down (the
+    cloud check is to find the neighbour) and drops a candidate its back-off would leave without grip."""
+    import dataclasses
+
+    from clutterbench.datagen.grasp_candidates import Candidate, fit_depth, frame_with_opening
+    from clutterbench.datagen.gripper import GRASPS
+
+    rot = frame_with_opening(DOWN, np.array([0.0, 1.0, 0.0]))
+    c = Candidate("top", np.array([0.0, 0.0, 0.06]), rot, 0.09, 0.06)
+    own = np.array([[0.0, y, z] for y in np.linspace(-0.03, 0.03, 7) for z in (0.02, 0.04, 0.06)])
+    beside = np.array([[0.0, 0.05, 0.055]])  # under the +y finger (pad face at 4.5 cm), 5 mm below the top
+    lifted = fit_depth(c, beside, GRASPS[3], own)
+    assert lifted.point[2] > 0.09  # the tips end above the neighbour: the pads hold the top 5 mm at best
+    assert np.array_equal(fit_depth(c, beside, GRASPS[5], own).point, c.point)
+    between = np.array([[0.0, 0.035, 0.055]])  # between the pads, near the top: no grip left above it
+    assert fit_depth(c, between, GRASPS[5], own) is None
+    assert fit_depth(c, between, dataclasses.replace(GRASPS[5], min_grip=0.0), own) is not None

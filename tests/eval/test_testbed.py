@@ -211,3 +211,29 @@ def test_grasp_report_counts_a_grasps_dataset_and_refuses_another_kind(tiny_stor
     bad = subprocess.run([sys.executable, str(script), "demo-grasps@0.1.0", "--store", str(tiny_store), "--graphs", "demo-dynamics@0.1.0"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "--graphs demo-dynamics@0.1.0 is a dynamics dataset; expected a directions dataset" in bad.stderr
+
+
+def test_leaf_grasps_compares_grippers_on_the_same_leaves(tiny_store, tmp_path):
+    """scripts/leaf_grasps.py grasps every visible leaf once per gripper, writes one CSV row for each,
+    pairs the grippers on the same leaves, and refuses an unknown gripper and a wrong dataset kind."""
+    import csv
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "scripts" / "leaf_grasps.py"
+    base = [sys.executable, str(script), "demo", "--store", str(tiny_store), "--clutters", "demo-clutters@0.1.0",
+            "--directions", "demo-directions@0.1.0", "--piles", "1"]
+    out = tmp_path / "leaves.csv"
+    r = subprocess.run([*base, "--grippers", "3,5", "--csv", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-1500:]
+    rows = list(csv.DictReader(out.open()))
+    by = {g: [(x["pile"], x["object"]) for x in rows if x["gripper"] == g] for g in ("3", "5")}
+    assert by["3"] and by["3"] == by["5"]  # the same leaves, once per gripper
+    assert all(x["held"] in ("True", "False") and (x["safe"] == "False" or x["held"] == "True") for x in rows)
+    assert "| 3 | " in r.stdout and "| gripper − 3 |" in r.stdout
+    bad = subprocess.run([*base, "--grippers", "3,9"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "'3,9': expected comma-separated gripper versions" in bad.stderr
+    bad = subprocess.run([sys.executable, str(script), "demo", "--store", str(tiny_store), "--clutters", "demo-dynamics@0.1.0",
+                          "--directions", "demo-directions@0.1.0"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "is a dynamics dataset; expected a clutters dataset" in bad.stderr
