@@ -220,11 +220,10 @@ class Gripper:
 
     def pad_contacts(self, entity_name: str) -> list[list[float]]:
         """World points where the fingers touch the entity named ``entity_name`` now."""
-        fingers = {"finger_l", "finger_r"}
         pts = []
         for c in self.sim.scene.get_contacts():
             names = {x.entity.name for x in c.bodies}
-            if entity_name in names and names & fingers:
+            if entity_name in names and names & self.FINGER_LINKS:
                 pts += [[float(x) for x in p.position] for p in c.points if p.separation < 1e-3]
         return pts
 
@@ -248,7 +247,7 @@ class Gripper:
         best, side = 0.0, 1.0
         palm = np.asarray(self.palm_pose().p, float)
         for c in self.sim.scene.get_contacts():
-            links = [x for x in c.bodies if x.entity.name in ("finger_l", "finger_r")]
+            links = [x for x in c.bodies if x.entity.name in self.FINGER_LINKS]
             if not links or entity_name not in [x.entity.name for x in c.bodies] or not c.points:
                 continue
             force = float(sum(np.linalg.norm(p.impulse) for p in c.points))
@@ -264,7 +263,8 @@ class Gripper:
         """Take the gripper out of the scene (after a grasp in a live episode)."""
         self.sim.scene.remove_articulation(self.art)
 
-    LINK_NAMES = frozenset(["root", *(name for name, _, _ in _WRIST_CHAIN), "finger_l", "finger_r"])
+    FINGER_LINKS = frozenset(["finger_l", "finger_r"])
+    LINK_NAMES = frozenset(["root", *(name for name, _, _ in _WRIST_CHAIN), *FINGER_LINKS])
 
     def touching(self) -> set[str]:
         """Names of the entities (objects, table) the gripper touches now."""
@@ -388,13 +388,10 @@ def execute_grasp(sim: Sim, obj: int, point: np.ndarray, rot: np.ndarray, direct
         trace["guarded_at"] = taken
         return True
 
-    widened = False
-
-    def widen(s: int) -> bool:  # a finger on the object's top: back off, move that finger out, go on
-        nonlocal opening, widened, start, goal
-        if cfg.widen_force is None or widened or g.pushback(approach, only=target) <= cfg.widen_force:
+    def widen(s: int) -> bool:  # a finger on the object's top: back off, move that finger out, go on (once)
+        nonlocal opening, start, goal
+        if cfg.widen_force is None or "widened_at" in trace or g.pushback(approach, only=target) <= cfg.widen_force:
             return False
-        widened = True
         across = np.asarray(rot, float)[:, 1]
         side = g.finger_side(target, across)
         new_opening = float(min(cfg.hand.max_opening, opening + cfg.widen))
