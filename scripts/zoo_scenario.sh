@@ -35,6 +35,10 @@ train() {  # arch data epochs [train args]
     echo "== $arch.$s: published, trained on $data"; return 0
   fi
   local out="runs/zoo/$arch.$s" resume=()
+  if [ -f "$out/config.json" ] && ! grep -q "\"data\": \"$data\"" "$out/config.json"; then
+    echo "zoo_scenario.sh: $out holds a checkpoint trained on $(grep -o '"data": "[^"]*"' "$out/config.json" | cut -d'"' -f4), not $data: move $out and $out.train aside first" >&2
+    exit 2
+  fi
   echo "== $arch.$s on $data ($(date +%T))"
   if [ ! -f "$out/model.safetensors" ]; then  # the checkpoint folder is written whole at the end
     [ -d "$out.train/last" ] || [ -d "$out.train/last.old" ] && resume=(--resume)
