@@ -222,7 +222,7 @@ class Affordance(nn.Module):
                             "largest predicted influence M2 on nearby points of other objects, then a grasp pose from the "
                             "cVAE ranked by the scorer. The evaluator's gripper execution uses it to plan every method's grasps.",
             "limits": "Trained on floating-gripper rollouts in piles of the scenarios named above, with the hand its grasps "
-                      "dataset names (the manifest's `gripper`: 1 opens 9 cm, 2 opens 14 cm, 3 opens 20 cm), so objects wider "
+                      "dataset names (the manifest's `gripper`: 1 opens 9 cm, 2 opens 14 cm, 3 opens 20 cm, 4 and 5 are 3's stroke with another approach and palm), so objects wider "
                       "than that stroke are out of its reach whatever the score says; the share of safe grasps differs by "
                       "grasps dataset (this checkpoint's, per split, is `safe_positive_rate` in the metrics above). "
                       "Sees one partial view: hidden neighbours are not scored."}
