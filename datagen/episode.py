@@ -9,7 +9,7 @@ import numpy as np
 
 from ..common.configs import check_options, nonnegative_int, one_of, option, positive_int
 from .clutter import ClutterSpec
-from .gripper import GraspConfig, execute_grasp, pregrasp_in_collision
+from .gripper import GRASPS, GRIPPER, GraspConfig, execute_grasp, pregrasp_in_collision
 from .observe import BACKENDS, Camera, Observation, adjacency, observe
 from .probe import ProbeResult, probe
 from .sim import FALLEN_Z, TIMESTEP, PullConfig, Sim, MovementThresholds
@@ -54,7 +54,7 @@ class EpisodeConfig:
     execution: str = option("kinematic", "kinematic: the object is moved along the direction, as in the probes that "
                             "made the training data; gripper: the floating parallel-jaw gripper grasps where the "
                             "affordance predictor says, then retrieves along the direction", choices=EXECUTIONS)
-    grasp: GraspConfig = GraspConfig()
+    grasp: GraspConfig = GRASPS[GRIPPER]
     observation: str = option("raycast", "observation backend: raycast or sapien (needs Vulkan)", check=one_of(*BACKENDS))
     depth_noise: float = 0.0  # m
     views: int = 1

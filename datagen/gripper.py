@@ -66,9 +66,9 @@ class HandConfig:
 #    neighbour within 11.5 cm, so that 16% of the support graphs' leaves had no clear candidate for it alone.
 HANDS = {1: HandConfig(0.09, 0.045, 2e3, 0.0, 0, None), 2: HandConfig(0.14, 0.085, 300.0, -0.02, 40, 0.0015),
          3: HandConfig(0.20, 0.115, 300.0, -0.02, 40, 0.0015), 5: HandConfig(0.20, 0.05, 300.0, -0.02, 40, 0.0015)}
-GRIPPER = 3  # the default hand and grasp execution (episodes, the grasps stage, the testbed)
+GRIPPER = 5  # the default hand and grasp execution (episodes, the grasps stage, the testbed)
 HAND = HANDS[GRIPPER]
-MAX_OPENING = HAND.max_opening
+MAX_OPENING = HAND.max_opening  # every hand from gripper 3 on: the 20 cm stroke
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +88,7 @@ class GraspConfig:
     grip_force: float = 20.0
     retrieve: PullConfig = PullConfig()
     success_fraction: float = 0.75  # the object must follow the gripper this fraction of the retrieval
-    hand: HandConfig = HAND
+    hand: HandConfig = HANDS[3]  # GraspConfig() is gripper 3 (GRASPS); the default one is GRASPS[GRIPPER]
     lift: float = 0.0
     lift_steps: int = 120
     slip_tolerance: float = 0.02
@@ -345,7 +345,7 @@ def _move(step, g: Gripper, q: np.ndarray, offset: np.ndarray, steps: int) -> np
 
 
 def execute_grasp(sim: Sim, obj: int, point: np.ndarray, rot: np.ndarray, direction: np.ndarray,
-                  cfg: GraspConfig = GraspConfig(), opening: float = MAX_OPENING) -> GraspOutcome:
+                  cfg: GraspConfig = GRASPS[GRIPPER], opening: float = MAX_OPENING) -> GraspOutcome:
     """Run one grasp in a live scene: a gripper is added at the pre-grasp pose, approaches along
     rot's z axis to ``point``, closes, lifts ``cfg.lift`` and retrieves along ``direction``, then holds.
 
@@ -440,7 +440,7 @@ def execute_grasp(sim: Sim, obj: int, point: np.ndarray, rot: np.ndarray, direct
 
 
 def pregrasp_in_collision(geoms: list[ObjectGeometry], poses: np.ndarray, present: np.ndarray | None, point: np.ndarray,
-                          rot: np.ndarray, cfg: GraspConfig = GraspConfig(), opening: float = MAX_OPENING,
+                          rot: np.ndarray, cfg: GraspConfig = GRASPS[GRIPPER], opening: float = MAX_OPENING,
                           trace: dict | None = None) -> bool:
     """Would the gripper at the pre-grasp pose touch anything? Checked in a scene rebuilt from
     ``poses``, so a live episode is not pushed around by a gripper placed inside its objects.
@@ -457,7 +457,7 @@ def pregrasp_in_collision(geoms: list[ObjectGeometry], poses: np.ndarray, presen
 
 
 def grasp_rollout(geoms: list[ObjectGeometry], poses: np.ndarray, obj: int, point: np.ndarray, rot: np.ndarray,
-                  direction: np.ndarray = np.array([0.0, 0.0, 1.0]), cfg: GraspConfig = GraspConfig(),
+                  direction: np.ndarray = np.array([0.0, 0.0, 1.0]), cfg: GraspConfig = GRASPS[GRIPPER],
                   th: MovementThresholds = MovementThresholds(), opening: float = MAX_OPENING) -> GraspResult:
     """Approach along rot's z axis to ``point`` on object ``obj`` with the fingers ``opening`` apart
     (see :func:`pre_opening`), close, retrieve along ``direction``, in a scene rebuilt from ``poses``

@@ -64,7 +64,7 @@ from .clutter import SCENARIOS, ClutterSpec, UnstableClutter, generate_clutter, 
 from .objects import CELLS
 from .observe import BACKENDS, Camera, Observation, adjacency, farthest_point_sample, observe, visible_points
 from .probe import choose_target, graph_hops, longest_chain, null_probe, sweep, transitive_closure
-from .gripper import GRASPS
+from .gripper import GRASPS, GRIPPER
 from .sim import PHYSX_DEFAULTS, MovementThresholds, PhysicsConfig, PullConfig, Sim
 from .step import LABEL_RULE, LABEL_RULES, pull_config
 
@@ -162,7 +162,9 @@ class GenConfig:
                             f"taken away; datasets before this option held {PullConfig().hold}", check=nonnegative_int)
     pull_settle: int = option(GEN_PULL.settle, "physics steps the scene settles after the object is taken away, before "
                               f"the measurement; datasets before this option settled {PullConfig().settle}", check=positive_int)
-    gripper: int = option(3, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 4, "
+    gripper: int = option(GRIPPER, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 5, "
+                          "gripper 3's stroke on a compact palm, a 2 mm cloud clearance, 15-degree turns and a finger "
+                          "on the object's top moved out (the default); 4, "
                           "gripper 3 with a guarded approach (the wrist stops where a finger meets a neighbour); 3, a "
                           "20 cm stroke whose wrist settles before closing (README.md, \"Gripper\"); 2, the 14 cm hand of "
                           "the 1.1.0 grasps datasets; 1, the 9 cm hand of the 0.x ones", choices=tuple(GRASPS))

@@ -11,7 +11,7 @@ import pytest
 
 from clutterbench.cli import main
 from clutterbench.datagen.grasp_candidates import analytic_grasps
-from clutterbench.datagen.gripper import HANDS
+from clutterbench.datagen.gripper import GRIPPER, HANDS
 from clutterbench.datagen.objects import CATEGORIES
 from clutterbench.eval import testbed
 
@@ -177,7 +177,7 @@ def test_pile_candidates_hold_the_object_between_the_pads():
 
 def test_hand_ablations_are_settings_of_the_run(tmp_path, capsys):
     cfg = testbed.TestbedConfig(hand="solver_iterations=0,table_clearance=none")
-    assert cfg.grasp().hand == dataclasses.replace(HANDS[3], solver_iterations=0, table_clearance=None)
+    assert cfg.grasp().hand == dataclasses.replace(HANDS[GRIPPER], solver_iterations=0, table_clearance=None)
     assert testbed.unit_inputs(cfg, "pen", 0)["hand"] == "solver_iterations=0,table_clearance=none"
     assert "hand" not in testbed.unit_inputs(testbed.TestbedConfig(), "pen", 0)  # no override, nothing named
     for bad, said in (("grip=3", "is not KEY=VALUE with KEY one of max_opening"), ("finger_stiffness=soft", "must be a number")):
