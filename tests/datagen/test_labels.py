@@ -89,7 +89,7 @@ def test_grasp_records(tiny, tiny_cfg):
     assert grasps and max(per_object.values()) <= tiny_cfg.grasps
     assert set(per_object) <= {(c["__key__"], i) for c in clutters for i in c["json"]["visible"]}
     for g in grasps:
-        assert g["json"]["kind"] in ("top", "side", "top-across", "top-yaw", "top-tilt", "normal") and g["json"]["cloud_hits"] >= 0
+        assert g["json"]["kind"] in ("top", "side", "top-across", "top-yaw", "top-tilt", "normal", "normal-level") and g["json"]["cloud_hits"] >= 0
         r = g["rotation.npy"].astype(np.float64)
         assert np.allclose(r.T @ r, np.eye(3), atol=1e-5)
         j = g["json"]

@@ -197,14 +197,14 @@ def test_affordance_planner_takes_its_best_scored_pile_candidate(zoo_models, sta
     """The affordance planner scores the pile candidates (what its grasps data holds) and takes the
     best; with rank=False, or where the pile offers none, the paper's cVAE rule."""
     from clutterbench.datagen.grasp_candidates import pile_grasps
-    from clutterbench.datagen.gripper import GRASPS
+    from clutterbench.datagen.gripper import GRASPS, GRIPPER
     from clutterbench.eval.grasping import RANK_CANDIDATES, AffordanceGrasp
 
     refs, _ = zoo_models
     model = _load_model(refs["affordance"])
     env = RetrievalEnv(stack, 0, EpisodeConfig(execution="gripper"), seed=1)
     obs = env.observe()
-    cands = pile_grasps(obs.points, obs.labels, 2, RANK_CANDIDATES, GRASPS[3])
+    cands = pile_grasps(obs.points, obs.labels, 2, RANK_CANDIDATES, GRASPS[GRIPPER])
     plan = AffordanceGrasp(model).plan(obs, 2, 0)
     assert plan["ranked"] == len(cands) >= 1
     points, labels = M.scene_tensors(obs)

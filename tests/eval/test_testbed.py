@@ -99,7 +99,7 @@ def test_cli_writes_results_and_refuses_other_settings(tmp_path, capsys):
     assert main(["testbed", "--objects", "1", "--categories", "block", "--out", str(out), "--quiet"]) == 0  # resumed
     assert (out / "units" / "block-000.json").read_bytes() == before
     assert main(["testbed", "--objects", "1", "--categories", "block", "--gripper", "1", "--out", str(out), "--quiet"]) == 2
-    assert "made with gripper 3, this run asks for 1" in capsys.readouterr().err
+    assert f"made with gripper {GRIPPER}, this run asks for 1" in capsys.readouterr().err
 
 
 def test_gripper_1_grasps_regenerate_the_0x_bytes(tiny_store, tmp_path):
@@ -127,28 +127,31 @@ def test_gripper_1_grasps_regenerate_the_0x_bytes(tiny_store, tmp_path):
 
 def test_pile_candidates_check_the_hand_against_the_observed_cloud():
     """Two boxes side by side along x, 1 cm apart: closing across x would put a finger into the
-    neighbour, so the clear candidate (across y) comes first and the other is counted as hitting."""
+    neighbour, so the clear candidate (across y) comes first and the other is counted as hitting.
+    Gripper 3's candidates (gripper 5 drops the boxed-in ones, whose pads would keep under 1 cm of grip)."""
     from clutterbench.datagen.grasp_candidates import frame_with_opening, hand_boxes, pile_grasps, points_in_hand
+    from clutterbench.datagen.gripper import GRASPS
     from clutterbench.datagen.objects import ObjectSpec, build_geometry
     from clutterbench.datagen.observe import observe
 
     objs = [ObjectSpec("box", {"size": [0.05, 0.07, 0.05]}), ObjectSpec("box", {"size": [0.05, 0.07, 0.05]})]
     poses = np.array([[0.0, 0.0, 0.025, 1, 0, 0, 0], [0.06, 0.0, 0.025, 1, 0, 0, 0]], float)
     obs = observe("raycast", [build_geometry(o) for o in objs], poses, num_points=4096, views=4)
-    ranked = pile_grasps(obs.points, obs.labels, 0, 4)
+    ranked = pile_grasps(obs.points, obs.labels, 0, 4, GRASPS[3])
     first = ranked[0][0]
     assert all(h == 0 for _, h in ranked) and abs(first.rotation[1, 1]) > 0.99, "clear grasps only, across y first"
     across_x = frame_with_opening(np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0]))
     others = obs.points[obs.labels != 0]
-    assert points_in_hand(others, hand_boxes(first.point, across_x, 0.08)) > 0, "across x, a finger goes into the neighbour"
+    assert points_in_hand(others, hand_boxes(first.point, across_x, 0.08, GRASPS[3])) > 0, "across x, a finger goes into the neighbour"
     own = obs.points[obs.labels == 0]
-    assert points_in_hand(own, hand_boxes(first.point, first.rotation, first.opening)[:2]) == 0  # the fingers straddle it
+    assert points_in_hand(own, hand_boxes(first.point, first.rotation, first.opening, GRASPS[3])[:2]) == 0  # the fingers straddle it
     # boxed in on every side: no clear grasp, so the least obstructed one alone, with its hits
     ring = [[0.0, 0.0, 0.025, 1, 0, 0, 0]] + [[0.055 * np.cos(a), 0.065 * np.sin(a), 0.025, 1, 0, 0, 0] for a in np.arange(8) * np.pi / 4]
     boxes = [ObjectSpec("box", {"size": [0.05, 0.07, 0.05]})] + [ObjectSpec("box", {"size": [0.03, 0.03, 0.05]})] * 8
     obs = observe("raycast", [build_geometry(o) for o in boxes], np.array(ring, float), num_points=8192, views=4)
-    ((_, hits),) = pile_grasps(obs.points, obs.labels, 0, 4)
+    ((_, hits),) = pile_grasps(obs.points, obs.labels, 0, 4, GRASPS[3])
     assert hits > 0
+    assert pile_grasps(obs.points, obs.labels, 0, 4, GRASPS[5]) == []
 
 
 def test_pile_candidates_hold_the_object_between_the_pads():
