@@ -304,7 +304,8 @@ def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cf
     room for). A candidate whose pads would close with fewer than :data:`MIN_BETWEEN` of the
     object's observed points between them is dropped, and so is a turned or crossed top grasp more
     than :data:`ELONGATED` times as wide across the pads as the narrowest (a pen held by its ends).
-    With ``cfg.fit_depth`` the pads stop above other objects' points between them (:func:`fit_depth`). Each opening is the object's observed extent across the pads + ``margin``; an object
+    With ``cfg.fit_depth`` the pads stop above other objects' points between them (:func:`fit_depth`;
+    with ``cfg.min_grip``, gripper 5's, a candidate left with less grip than that is dropped). Each opening is the object's observed extent across the pads + ``margin``; an object
     wider than the hand across every candidate's axis gets none.
     """
     pts = np.asarray(points, float)

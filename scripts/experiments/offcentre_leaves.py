@@ -73,9 +73,10 @@ def main(argv=None) -> int:
             own, others = pts[lab == i], pts[lab != i]
             _, _, major, _ = principal_axes(own)
             length = float(np.ptp(own @ major))
+            variants = _variants(own, cfg.hand, 0.03, cfg.normal_first, cfg.yaws)
             found = False
             for share in shifts:
-                for v in _variants(own, cfg.hand, 0.03, cfg.normal_first, cfg.yaws):
+                for v in variants:
                     s = dataclasses.replace(v, point=v.point + major * share * length)
                     s = fit_depth(s, others, cfg, own) if cfg.fit_depth else s
                     if s is not None and points_between_pads(own, s, cfg) >= MIN_BETWEEN and \
