@@ -737,8 +737,10 @@ def build_parser() -> argparse.ArgumentParser:
     from .datagen.gripper import GRASPS, GRIPPER
 
     e.add_argument("--gripper", type=int, choices=tuple(GRASPS), default=GRIPPER,
-                   help="gripper execution: the hand and grasp execution (datagen/gripper.py GRASPS; 4: gripper 3 with "
-                        "a guarded approach, 3: the 20 cm stroke, 2: the 14 cm one) (default: %(default)s)")
+                   help="gripper execution: the hand and grasp execution (datagen/gripper.py GRASPS; 6: gripper 5 with "
+                        "off-centre pile candidates and half a thin object's width as its least grip, 5: the compact "
+                        "palm, 4: gripper 3 with a guarded approach, 3: the 20 cm stroke, 2: the 14 cm one) "
+                        "(default: %(default)s)")
     add_options(e, EpisodeConfig, ["observation"])
     add_options(e, ChecksConfig)
     add_options(e, SolverConfig, ["relation_threshold", "miss_cost"])

@@ -225,7 +225,8 @@ def fit_depth(c: "Candidate", others: np.ndarray, cfg: GraspConfig = GRASPS[GRIP
     ``cfg.fit_inner`` the gap alone (a neighbour under a finger is the cloud check's to find: lifting
     the hand over it left the pads closing on the object's top centimetre). With ``cfg.min_grip``
     and the object's observed points ``own``, a candidate whose tips end less than that far (m) beyond
-    the object's shallowest point between the pads is dropped (None)."""
+    the object's shallowest point between the pads is dropped (None); with ``cfg.min_grip_share`` the
+    grip asked is at most that share of the object's width across the pads (``c.width``)."""
     pads, _ = grasp_pads(c.point, c.rotation, c.opening, cfg)
     local = (np.asarray(others, float).reshape(-1, 3) - pads) @ c.rotation
     reach = c.opening / 2 + (0.0 if cfg.fit_inner else 2 * FINGER_HALF[1])
@@ -236,7 +237,8 @@ def fit_depth(c: "Candidate", others: np.ndarray, cfg: GraspConfig = GRASPS[GRIP
     if cfg.min_grip > 0 and own is not None and back > 0:
         mine = (np.asarray(own, float).reshape(-1, 3) - pads) @ c.rotation
         gap = (np.abs(mine[:, 0]) <= FINGER_HALF[0]) & (np.abs(mine[:, 1]) <= c.opening / 2)
-        if not gap.any() or FINGER_HALF[2] - back - float(mine[gap, 2].min()) < cfg.min_grip:
+        need = min(cfg.min_grip, cfg.min_grip_share * c.width) if cfg.min_grip_share > 0 else cfg.min_grip
+        if not gap.any() or FINGER_HALF[2] - back - float(mine[gap, 2].min()) < need:
             return None
     return dataclasses.replace(c, point=c.point - c.rotation[:, 2] * back)
 
@@ -293,6 +295,15 @@ def _variants(own: np.ndarray, hand: HandConfig, margin: float, normal_first: bo
     return cands
 
 
+def offcentre(variants: list[Candidate], own: np.ndarray, shares: tuple[float, ...]) -> list[Candidate]:
+    """``variants`` moved along the object's horizontal major axis by each of ``shares`` of its
+    observed length along it, share by share (the opening and the width across the pads kept); side
+    grasps stay as they are (a standing object's side grasp approaches along that axis)."""
+    _, _, major, _ = principal_axes(own)
+    length = float(np.ptp(np.asarray(own, float) @ major))
+    return [dataclasses.replace(v, point=v.point + major * share * length) for share in shares for v in variants if v.kind != "side"]
+
+
 def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cfg: GraspConfig = GRASPS[GRIPPER],
                 margin: float = 0.03) -> list[tuple[Candidate, int]]:
     """Up to ``count`` grasps of object ``obj`` in an observed pile, each with the number of observed
@@ -305,7 +316,9 @@ def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cf
     object's observed points between them is dropped, and so is a turned or crossed top grasp more
     than :data:`ELONGATED` times as wide across the pads as the narrowest (a pen held by its ends).
     With ``cfg.fit_depth`` the pads stop above other objects' points between them (:func:`fit_depth`;
-    with ``cfg.min_grip``, gripper 5's, a candidate left with less grip than that is dropped). Each opening is the object's observed extent across the pads + ``margin``; an object
+    with ``cfg.min_grip``, gripper 5's, a candidate left with less grip than that is dropped). With
+    ``cfg.offcentre`` (gripper 6) the centred candidates moved along the object's major axis
+    (:func:`offcentre`) follow them. Each opening is the object's observed extent across the pads + ``margin``; an object
     wider than the hand across every candidate's axis gets none.
     """
     pts = np.asarray(points, float)
@@ -313,6 +326,8 @@ def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cf
     if len(own) < 3:
         return []
     variants = _variants(own, cfg.hand, margin, cfg.normal_first, cfg.yaws)
+    if cfg.offcentre:
+        variants += offcentre(variants, own, cfg.offcentre)
     if cfg.fit_depth:
         variants = [f for c in variants if (f := fit_depth(c, others, cfg, own)) is not None]
     scored = [(c, points_in_hand(others, hand_boxes(c.point, c.rotation, c.opening, cfg), cfg.clearance_margin)) for c in variants
@@ -323,5 +338,5 @@ def pile_grasps(points: np.ndarray, labels: np.ndarray, obj: int, count: int, cf
     return sorted(scored, key=lambda x: x[1])[:1]
 
 
-__all__ = ["Candidate", "analytic_grasps", "fit_depth", "frame_with_opening", "grasp_frame", "hand_boxes", "pile_grasps", "points_between_pads", "points_in_hand",
+__all__ = ["Candidate", "analytic_grasps", "fit_depth", "frame_with_opening", "grasp_frame", "hand_boxes", "offcentre", "pile_grasps", "points_between_pads", "points_in_hand",
            "pre_opening", "principal_axes", "sample_grasps"]

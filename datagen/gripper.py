@@ -129,6 +129,15 @@ class GraspConfig:
     # and the least grip (m) its back-off may leave on the object (0: any)
     fit_inner: bool = False
     min_grip: float = 0.0
+    # with ``min_grip``: the grip asked of an object narrower across the pads than twice it is at most
+    # this share of that width (a pen 1 cm across is held at its middle with 5 mm of grip; seen from
+    # above, only its upper half is observed, so 1 cm of grip dropped every pen lying on another
+    # object); 0: ``min_grip`` for every object
+    min_grip_share: float = 0.0
+    # pile candidates: the centred ones moved along the object's horizontal major axis by these shares
+    # of its observed length (grasp_candidates.pile_grasps), tried after every centred one, so that a
+    # leaf whose middle is crowded is grasped where its neighbours leave room; () off
+    offcentre: tuple[float, ...] = ()
 
 
 # the grasp execution of each gripper version (GenConfig.gripper; datasets record theirs)
@@ -141,6 +150,11 @@ HANDS[4] = HANDS[3]  # gripper 4 is gripper 3's hand with the guarded approach
 # and 1 cm of grip kept; a finger landing on the object's top moved out (DESIGN.md; README.md, "Gripper")
 GRASPS[5] = GraspConfig(hand=HANDS[5], clearance_margin=0.002, yaws=(15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0, 75.0, -75.0, 90.0),
                         fit_inner=True, min_grip=0.01, widen_force=15.0)
+# gripper 6: gripper 5 with the grip asked of thin objects at most half their width across the pads,
+# and the centred candidates moved 20% and 35% of the object's length either way along its major
+# axis after them (README.md, "Gripper")
+GRASPS[6] = dataclasses.replace(GRASPS[5], min_grip_share=0.5, offcentre=(0.2, -0.2, 0.35, -0.35))
+HANDS[6] = HANDS[5]
 
 
 class Gripper:

@@ -162,7 +162,8 @@ class GenConfig:
                             f"taken away; datasets before this option held {PullConfig().hold}", check=nonnegative_int)
     pull_settle: int = option(GEN_PULL.settle, "physics steps the scene settles after the object is taken away, before "
                               f"the measurement; datasets before this option settled {PullConfig().settle}", check=positive_int)
-    gripper: int = option(GRIPPER, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 5, "
+    gripper: int = option(GRIPPER, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 6, "
+                          "gripper 5 with half a thin object's width as its least grip and off-centre candidates; 5, "
                           "gripper 3's stroke on a compact palm, a 2 mm cloud clearance, 15-degree turns and a finger "
                           "on the object's top moved out (the default); 4, "
                           "gripper 3 with a guarded approach (the wrist stops where a finger meets a neighbour); 3, a "

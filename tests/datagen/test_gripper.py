@@ -157,3 +157,54 @@ def test_fit_depth_keeps_the_pads_down_beside_a_neighbour_under_a_finger():
     between = np.array([[0.0, 0.035, 0.055]])  # between the pads, near the top: no grip left above it
     assert fit_depth(c, between, GRASPS[5], own) is None
     assert fit_depth(c, between, dataclasses.replace(GRASPS[5], min_grip=0.0), own) is not None
+
+
+def test_gripper_6_asks_a_thin_object_for_half_its_width_of_grip():
+    """A pen (1 cm across the pads) on a box, seen from above (its upper half): the pads stop above
+    the box, leaving 6 mm of grip. Gripper 5 asks 1 cm and drops the candidate; gripper 6 asks at
+    most half the pen's width (5 mm) and keeps it, with the pads above the box."""
+    import dataclasses
+
+    from clutterbench.datagen.grasp_candidates import Candidate, fit_depth, frame_with_opening
+    from clutterbench.datagen.gripper import FINGER_HALF, GRASPS, grasp_pads
+
+    rot = frame_with_opening(DOWN, np.array([0.0, 1.0, 0.0]))
+    top = 0.11  # the pen's top: it lies on a box whose top is 10 cm up
+    c = Candidate("top", np.array([0.0, 0.0, top]), rot, 0.04, 0.01)
+    own = np.array([[x, y, top - 0.005 * (1 - (y / 0.005) ** 2)] for x in np.linspace(-0.05, 0.05, 11)
+                    for y in np.linspace(-0.005, 0.005, 5)])  # the upper half of a 1 cm pen along x
+    box = np.array([[x, y, 0.1] for x in np.linspace(-0.05, 0.05, 11) for y in np.linspace(-0.015, 0.015, 7)])
+    assert fit_depth(c, box, GRASPS[5], own) is None
+    kept = fit_depth(c, box, GRASPS[6], own)
+    assert kept is not None
+    tips = grasp_pads(kept.point, kept.rotation, kept.opening, GRASPS[6])[0][2] - FINGER_HALF[2]
+    assert 0.1 < tips < top - 0.005  # above the box, below the pen's middle
+    # the rest of gripper 6 is gripper 5's: the same hand and execution (its testbed is gripper 5's)
+    assert dataclasses.replace(GRASPS[6], min_grip_share=0.0, offcentre=()) == GRASPS[5]
+
+
+def test_gripper_6_tries_off_centre_candidates_after_the_centred_ones():
+    """A box whose middle has a tall neighbour standing over it: gripper 5 has only candidates that
+    hit the cloud; gripper 6's off-centre candidates (moved along the box's major axis) are clear, and
+    every centred candidate comes first in its list."""
+    from clutterbench.datagen.grasp_candidates import _variants, offcentre, pile_grasps, principal_axes
+    from clutterbench.datagen.gripper import GRASPS
+
+    grid = lambda xs, ys, z: [[x, y, z] for x in xs for y in ys]
+    box = grid(np.linspace(-0.12, 0.12, 49), np.linspace(-0.03, 0.03, 13), 0.05)  # a 24 x 6 cm box, 5 cm tall
+    post = grid(np.linspace(-0.02, 0.02, 5), np.linspace(0.05, 0.065, 4), 0.15)  # beside its middle, 15 cm tall
+    post += [[x, y, z] for x in np.linspace(-0.02, 0.02, 5) for y in (0.05, 0.065) for z in np.linspace(0.0, 0.15, 16)]
+    post += [[x, -y, z] for x, y, z in post]  # and on its other side
+    points = np.array(box + post)
+    labels = np.array([0] * len(box) + [1] * len(post))
+    g5 = pile_grasps(points, labels, 0, 4, GRASPS[5])
+    assert g5 and all(hits > 0 for _, hits in g5)  # the one that hits the fewest points
+    got = pile_grasps(points, labels, 0, 4, GRASPS[6])
+    assert got and all(hits == 0 for _, hits in got)
+    assert all(abs(c.point[0]) > 0.04 for c, _ in got)  # 20% or 35% of the 24 cm along x
+    own = points[labels == 0]
+    centred = _variants(own, GRASPS[6].hand, 0.03, GRASPS[6].normal_first, GRASPS[6].yaws)
+    moved = offcentre(centred, own, (0.2, -0.2))
+    _, _, major, _ = principal_axes(own)
+    assert len(moved) == 2 * len([v for v in centred if v.kind != "side"])
+    assert np.allclose(abs((moved[0].point - centred[0].point) @ major), 0.2 * 0.24)
