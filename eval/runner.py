@@ -298,7 +298,13 @@ def _episode_config(d: dict) -> dict:
     d = strip(d)
     if d.get("execution") == "kinematic":
         d.pop("grasp", None)
+    elif isinstance(d.get("grasp"), dict):  # grasp settings added since, at the value older records were made with
+        d["grasp"] = {k: v for k, v in d["grasp"].items() if not (k in GRASP_ADDED and v == GRASP_ADDED[k])}
     return d
+
+
+# grasp settings added since gripper records were first written -> the value those records were made with
+GRASP_ADDED = {"min_grip_share": 0.0, "offcentre": []}
 
 
 # ----------------------------------------------------------------------------- aggregation

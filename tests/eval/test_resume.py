@@ -128,3 +128,20 @@ def test_records_under_the_old_name_of_a_setting_still_resume(tmp_path, capsys):
     assert "made from a different solver" in capsys.readouterr().err
     assert _eval(out, "--target", "0", "--methods", "naive", "--miss-cost", "2") == 2
     assert "made from a different solver" in capsys.readouterr().err
+
+
+def test_a_gripper_record_from_before_gripper_6_reads_back_as_made_with_the_same_grasp():
+    """Gripper 6 added two grasp settings (``min_grip_share``, ``offcentre``); gripper 5's records,
+    written before, hold neither and must still match gripper 5's config today, and gripper 6's must not."""
+    import dataclasses
+
+    from clutterbench.datagen.episode import EpisodeConfig
+    from clutterbench.datagen.gripper import GRASPS
+    from clutterbench.eval.runner import _cfg_json, _episode_config
+
+    raw = json.loads(json.dumps(dataclasses.asdict(EpisodeConfig(execution="gripper", grasp=GRASPS[5]))))
+    older = json.loads(json.dumps(raw))
+    del older["grasp"]["min_grip_share"], older["grasp"]["offcentre"]  # as records before gripper 6 hold it
+    assert _episode_config(older) == _episode_config(raw) == _cfg_json(EpisodeConfig(execution="gripper", grasp=GRASPS[5]))
+    six = _cfg_json(EpisodeConfig(execution="gripper", grasp=GRASPS[6]))
+    assert six != _episode_config(older) and six["grasp"]["offcentre"] == [0.2, -0.2, 0.35, -0.35]
