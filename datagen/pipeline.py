@@ -52,7 +52,7 @@ import numpy as np
 
 from .. import __version__
 from ..common.directions import hemisphere_directions
-from ..common.configs import check_options, nonnegative_int, nonnegative_number, one_of, option, positive_int, positive_number
+from ..common.configs import check_options, nonnegative_int, nonnegative_number, one_of, option, optional, positive_int, positive_number
 from ..common.executors import make_executor
 from ..datasets.manifest import (DYNAMICS_FORMAT_VERSION, FORMAT_VERSION, MANIFEST, DatasetError, load_manifest,
                                  write_bytes_atomic, write_json_atomic)
@@ -94,6 +94,26 @@ STAGE_FIELDS = {
 # Datasets made before the fields record none and read back as the old step; the 1.1.0 training
 # data of desk and sundries was made with 6 mm and 30 + 30 steps of 1/240 s, which they record.
 GEN_PULL = PullConfig(steps=60, hold=15, settle=15, physics=PhysicsConfig(contact_offset=0.006, timestep=1 / 120))
+# Scenarios whose new directions and certificates take another step: desk's labels moved under the
+# 1/120 s step (moved labels 0.965 of the old step's over desk-directions@1.2.0's 80 test piles, the
+# moved share +0.004), and at 1/180 s with hold and settle as long (22 steps each; 1.82x the old
+# step's rollouts/s) they agree 0.975, with graph entries 0.984 and no shift in the moved share
+# (bench/label_versions.py on desk-directions@1.3.0; README.md, "Cheaper labels").
+SCENARIO_PULL = {"desk": PullConfig(steps=90, hold=22, settle=22, physics=PhysicsConfig(contact_offset=0.006, timestep=1 / 180))}
+
+
+def gen_pull(scenario: str) -> PullConfig:
+    """The retrieval step new directions and certificates of ``scenario`` are made with."""
+    return SCENARIO_PULL.get(scenario, GEN_PULL)
+
+
+def _step_text(field: str) -> str:
+    """A step field's default as the help shows it: the default step's, and the scenarios' own."""
+    value = {"timestep": lambda p: f"1/{round(1 / p.physics.timestep)} s", "pull_hold": lambda p: str(p.hold),
+             "pull_settle": lambda p: str(p.settle)}[field]
+    return f"{value(GEN_PULL)}, " + ", ".join(f"{s} {value(p)}" for s, p in SCENARIO_PULL.items())
+
+
 # the step settings of datasets that do not record them
 LEGACY_STEP = {**dataclasses.asdict(PHYSX_DEFAULTS), "pull_hold": PullConfig().hold, "pull_settle": PullConfig().settle}
 # certificates made before the field was recorded certified episodes that settled this long first
@@ -155,13 +175,17 @@ class GenConfig:
                                    "(datagen/sim.py PhysicsConfig; bench/labels.py measures a setting)", check=positive_number)
     solver_iterations: int = option(GEN_PULL.physics.solver_iterations, "PhysX solver position iterations per object "
                                     "in the probes' and episodes' scenes", check=positive_int)
-    timestep: float = option(GEN_PULL.physics.timestep, "PhysX time step (s) of the probes' and episodes' scenes; the "
-                             "pull keeps its speed (20 cm in 0.5 s), and the hold and settle are counted in steps of it; "
-                             f"datasets before this option ran {PHYSX_DEFAULTS.timestep:.6g}", check=positive_number)
-    pull_hold: int = option(GEN_PULL.hold, "physics steps the pulled object is held still after the pull, before it is "
-                            f"taken away; datasets before this option held {PullConfig().hold}", check=nonnegative_int)
-    pull_settle: int = option(GEN_PULL.settle, "physics steps the scene settles after the object is taken away, before "
-                              f"the measurement; datasets before this option settled {PullConfig().settle}", check=positive_int)
+    # the step's timing: unset (None), the scenario's (gen_pull; resolved once the scenario is known)
+    timestep: float | None = option(None, "PhysX time step (s) of the probes' and episodes' scenes; the "
+                                    "pull keeps its speed (20 cm in 0.5 s), and the hold and settle are counted in steps of it; "
+                                    f"datasets before this option ran {PHYSX_DEFAULTS.timestep:.6g}", check=optional(positive_number),
+                                    default_text=_step_text("timestep"))
+    pull_hold: int | None = option(None, "physics steps the pulled object is held still after the pull, before it is "
+                                   f"taken away; datasets before this option held {PullConfig().hold}", check=optional(nonnegative_int),
+                                   default_text=_step_text("pull_hold"))
+    pull_settle: int | None = option(None, "physics steps the scene settles after the object is taken away, before "
+                                     f"the measurement; datasets before this option settled {PullConfig().settle}",
+                                     check=optional(positive_int), default_text=_step_text("pull_settle"))
     gripper: int = option(GRIPPER, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 6, "
                           "gripper 5 with half a thin object's width as its least grip and off-centre candidates; 5, "
                           "gripper 3's stroke on a compact palm, a 2 mm cloud clearance, 15-degree turns and a finger "
@@ -182,7 +206,19 @@ class GenConfig:
         if not isinstance(self.episode_settle, int) or self.episode_settle < 0:
             raise ValueError(f"episode-settle must be zero or a positive integer, got {self.episode_settle!r}")
 
+    def resolved(self) -> "GenConfig":
+        """This config with the step's unset timing fields filled in from its scenario's step
+        (:func:`gen_pull`): its time step, and its hold and settle lasting as long at the time step set."""
+        pull = gen_pull(self.scenario)
+        timestep = pull.physics.timestep if self.timestep is None else self.timestep
+        at = dataclasses.replace(pull.physics, timestep=timestep)  # the scenario's hold and settle last as long at a set step
+        unset = {"timestep": timestep, "pull_hold": at.steps(pull.hold, pull.physics.timestep),
+                 "pull_settle": at.steps(pull.settle, pull.physics.timestep)}
+        unset = {k: v for k, v in unset.items() if getattr(self, k) is None}
+        return dataclasses.replace(self, **unset) if unset else self
+
     def stage_config(self, stage: str) -> dict:
+        self = self.resolved()
         # ``first`` and ``split`` are recorded only when set, so full derived datasets keep the same config;
         # label rule 1, dynamics format 1 and the legacy episode settle are not recorded (what manifests
         # without the fields were made with)
@@ -194,7 +230,7 @@ class GenConfig:
     @property
     def physics(self) -> PhysicsConfig:
         """The PhysX settings of the probes and episodes of this config's stages."""
-        return PhysicsConfig(self.contact_offset, self.solver_iterations, self.timestep)
+        return PhysicsConfig(self.contact_offset, self.solver_iterations, self.resolved().timestep)
 
     def pull(self, stage: str = "directions") -> PullConfig:
         """The retrieval step of a stage: the label rule's, in this config's physics (the clutters
@@ -202,8 +238,9 @@ class GenConfig:
         if stage in ("clutters", "grasps"):
             return pull_config(self.labels)
         pull = pull_config(self.labels, self.physics)  # rule 1 refuses any physics but PhysX's own
-        return pull if pull.measured_held else dataclasses.replace(pull, steps=self.physics.steps(pull.steps), hold=self.pull_hold,
-                                                                   settle=self.pull_settle)
+        step = self.resolved()
+        return pull if pull.measured_held else dataclasses.replace(pull, steps=self.physics.steps(pull.steps), hold=step.pull_hold,
+                                                                   settle=step.pull_settle)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -648,6 +685,7 @@ def generate_stage(stage: str, cfg: GenConfig, version: str, store: str | os.Pat
             c = parents["clutters"]
             if (c.name, c.version, c.manifest_sha256) not in lin:
                 raise ValueError(f"{parents['directions'].ref} was not made from {c.ref}")
+    cfg = cfg.resolved()  # the step's unset timing: the scenario's, now that the scenario is known
     name = dataset_name(cfg.scenario, stage)
     out = Path(out) if out is not None else store_dir(store, name, version)
     generator = cfg.stage_config(stage)

@@ -95,3 +95,27 @@ def test_a_setting_is_recorded_where_labels_are_made_and_episodes_run_it(tiny, t
     assert "physics" not in _cfg_json(EpisodeConfig())["pull"] and "grasp" not in _cfg_json(EpisodeConfig())  # kinematic: no hand
     assert "physics" not in _cfg_json(EpisodeConfig(execution="gripper"))["grasp"]["retrieve"]
     assert PHYSX_DEFAULTS.is_default and not FAST.is_default
+
+
+def test_desk_takes_its_own_step_unless_a_flag_sets_one():
+    """New desk directions default to the 1/180 s step (SCENARIO_PULL), every other scenario to
+    GEN_PULL; the scenario decides once the stage knows it, a flag overrides it, and hold and
+    settle left unset last as long as the scenario's at the step set. desk-directions@1.3.0 is
+    desk's default: its committed generator config is what `datagen directions --first 80` records."""
+    import json
+    from pathlib import Path
+
+    from clutterbench.cli import _gen_config, build_parser
+    from clutterbench.datagen.pipeline import GEN_PULL, SCENARIO_PULL, GenConfig
+
+    desk = SCENARIO_PULL["desk"]
+    assert (desk.physics.timestep, desk.hold, desk.settle, desk.steps) == (1 / 180, 22, 22, 90)
+    assert GenConfig(scenario="desk").pull() == desk and GenConfig(scenario="kitchen").pull() == GEN_PULL
+    assert dataclasses.replace(GenConfig(), scenario="desk").pull() == desk  # resolved when the scenario is known
+    other = GenConfig(scenario="desk", timestep=1 / 120).pull()
+    assert (other.physics.timestep, other.hold, other.settle, other.steps) == (1 / 120, 15, 15, 60)
+    assert GenConfig(scenario="desk", pull_hold=30).pull().hold == 30
+    a = build_parser().parse_args(["datagen", "directions", "--from", "desk-clutters@1.0.0", "--first", "80"])
+    made = json.loads((Path(__file__).resolve().parents[2] / "datasets/desk-directions/1.3.0/manifest.json").read_text())
+    assert _gen_config(a, scenario="desk").stage_config("directions") == made["generator"]
+    assert _gen_config(a, scenario="desk").pull().to_json() == made["pull"]
