@@ -66,7 +66,8 @@ class HandConfig:
 #    neighbour within 11.5 cm, so that 16% of the support graphs' leaves had no clear candidate for it alone.
 HANDS = {1: HandConfig(0.09, 0.045, 2e3, 0.0, 0, None), 2: HandConfig(0.14, 0.085, 300.0, -0.02, 40, 0.0015),
          3: HandConfig(0.20, 0.115, 300.0, -0.02, 40, 0.0015), 5: HandConfig(0.20, 0.05, 300.0, -0.02, 40, 0.0015)}
-GRIPPER = 5  # the default hand and grasp execution (episodes, the grasps stage, the testbed)
+HANDS[6] = HANDS[5]  # gripper 6 is gripper 5's hand with more pile candidates (GRASPS)
+GRIPPER = 6  # the default hand and grasp execution (episodes, the grasps stage, the testbed)
 HAND = HANDS[GRIPPER]
 MAX_OPENING = HAND.max_opening  # every hand from gripper 3 on: the 20 cm stroke
 
@@ -154,7 +155,6 @@ GRASPS[5] = GraspConfig(hand=HANDS[5], clearance_margin=0.002, yaws=(15.0, -15.0
 # and the centred candidates moved 20% and 35% of the object's length either way along its major
 # axis after them (README.md, "Gripper")
 GRASPS[6] = dataclasses.replace(GRASPS[5], min_grip_share=0.5, offcentre=(0.2, -0.2, 0.35, -0.35))
-HANDS[6] = HANDS[5]
 
 
 class Gripper:

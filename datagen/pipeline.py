@@ -187,9 +187,9 @@ class GenConfig:
                                      f"the measurement; datasets before this option settled {PullConfig().settle}",
                                      check=optional(positive_int), default_text=_step_text("pull_settle"))
     gripper: int = option(GRIPPER, "the hand and grasp execution of the grasps stage (datagen/gripper.py GRASPS): 6, "
-                          "gripper 5 with half a thin object's width as its least grip and off-centre candidates; 5, "
+                          "gripper 5 with half a thin object's width as its least grip and off-centre candidates (the default); 5, "
                           "gripper 3's stroke on a compact palm, a 2 mm cloud clearance, 15-degree turns and a finger "
-                          "on the object's top moved out (the default); 4, "
+                          "on the object's top moved out; 4, "
                           "gripper 3 with a guarded approach (the wrist stops where a finger meets a neighbour); 3, a "
                           "20 cm stroke whose wrist settles before closing (README.md, \"Gripper\"); 2, the 14 cm hand of "
                           "the 1.1.0 grasps datasets; 1, the 9 cm hand of the 0.x ones", choices=tuple(GRASPS))

@@ -4,6 +4,7 @@ gripper executes real grasps in the live scene; scenario runs write tables, CSV 
 import csv
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,7 +119,9 @@ def test_a_scenario_without_its_own_checkpoint_says_which_one_it_uses(capsys):
     assert capsys.readouterr().err == ""
     # the zoo has no affordance.demo and no affordance.all: the first affordance.* by name stands in
     assert resolve_checkpoints(["affordance"], "demo") == {"affordance": "affordance.desk"}
-    assert "the zoo has no affordance.demo; affordance uses affordance.desk (trained on desk-grasps@1.1.0)" in capsys.readouterr().err
+    data = json.loads((Path(__file__).resolve().parents[2] / "zoo" / "index.json").read_text())["models"]["affordance.desk"]["data"]
+    assert data.startswith("desk-grasps@")
+    assert f"the zoo has no affordance.demo; affordance uses affordance.desk (trained on {data})" in capsys.readouterr().err
 
 
 def test_the_direction_slot_takes_the_scenarios_best_direction_predictor(capsys):
