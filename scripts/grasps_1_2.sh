@@ -4,7 +4,7 @@
 # grasps of gripper 2), then the grasp report of each. Resumable: rerun the same command after a kill.
 #   scripts/grasps_1_2.sh [STORE] [SCENARIO...]      e.g. scripts/grasps_1_2.sh runs/store food sundries
 #   WORKERS=2 for two processes (the same bytes for any count); GRIPPER=5 VERSION=1.3.0 for gripper 5's
-#   release of the same piles (defaults: gripper 3, 1.2.0)
+#   release of the same piles, GRIPPER=6 VERSION=1.4.0 for gripper 6's (defaults: gripper 3, 1.2.0)
 set -euo pipefail
 store=${1:-runs/store}; shift $(( $# < 1 ? $# : 1 ))
 scenarios=${*:-food sundries kitchen desk}
