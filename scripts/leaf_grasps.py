@@ -19,16 +19,40 @@ import sys
 import time
 
 
+def config(text: str):
+    """The GraspConfig of ``VERSION[+FIELD=VALUE...]``: a gripper version with settings replaced
+    (``hand.FIELD`` and ``retrieve.FIELD`` reach into its hand and its retrieval)."""
+    import ast
+    import dataclasses
+
+    from clutterbench.datagen.gripper import GRASPS
+
+    base, *sets = text.split("+")
+    cfg = GRASPS[int(base)]
+    for item in sets:
+        field, _, value = item.partition("=")
+        head, _, sub = field.partition(".")
+        if not hasattr(cfg, head) or (sub and not hasattr(getattr(cfg, head), sub)):
+            raise ValueError(f"GraspConfig has no setting {field!r}")
+        v = ast.literal_eval(value)
+        cfg = dataclasses.replace(cfg, **{head: dataclasses.replace(getattr(cfg, head), **{sub: v}) if sub else v})
+    return cfg
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("scenario", help="scenario: the test piles of <scenario>-clutters@1.0.0 (or --clutters)")
     from clutterbench.datagen.gripper import GRASPS
 
-    def grippers(text: str) -> list[int]:
-        out = [int(x) for x in text.split(",") if x.strip().isdigit()]
-        if not out or len(out) != len(text.split(",")) or any(g not in GRASPS for g in out):
-            raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated gripper versions out of {sorted(GRASPS)}")
+    def grippers(text: str) -> list[str]:
+        out = [x.strip() for x in text.split(",")]
+        for x in out:
+            try:
+                config(x)
+            except (KeyError, ValueError, TypeError, SyntaxError) as e:
+                raise argparse.ArgumentTypeError(f"{x!r}: expected a gripper version out of {sorted(GRASPS)}, optionally "
+                                                 f"with +FIELD=VALUE settings of its GraspConfig ({e})") from None
         return out
 
     def count(text: str) -> int:
@@ -36,7 +60,9 @@ def main(argv=None) -> int:
             raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative integer")
         return int(text)
 
-    p.add_argument("--grippers", type=grippers, default=[3, 5], help="gripper versions, the first the reference (default 3,5)")
+    p.add_argument("--grippers", type=grippers, default=["3", "5"],
+                   help="gripper versions, the first the reference (default 3,5); a version may carry changed settings of "
+                   "its GraspConfig, e.g. 6+grip_force=40+retrieve.steps=240 (exploratory variants)")
     p.add_argument("--piles", type=count, default=40, help="test piles (default 40)")
     p.add_argument("--start", type=count, default=0, help="first test pile (default 0)")
     p.add_argument("--store", help="dataset store (default: the configured one)")
@@ -71,6 +97,7 @@ def main(argv=None) -> int:
     for r in read_samples(graphs.shards("graphs", "test")):
         best = r["json"]["best"]
         leaves[r["__key__"]] = [(i, dirs[best[i]]) for i, row in enumerate(r["support.npy"]) if not row.any()]
+    configs = {g: config(g) for g in a.grippers}
     rows, t0 = [], time.perf_counter()
     piles = [c for k, c in enumerate(read_samples(clutters.shards("clutters", "test"))) if a.start <= k < a.start + a.piles]
     for n, c in enumerate(piles, 1):
@@ -84,12 +111,13 @@ def main(argv=None) -> int:
             if obj not in visible:
                 continue
             for g in a.grippers:
-                cands = pile_grasps(c["points.npy"], c["labels.npy"], obj, 1, GRASPS[g])
+                cfg = configs[g]
+                cands = pile_grasps(c["points.npy"], c["labels.npy"], obj, 1, cfg)
                 row = {"pile": key, "object": obj, "category": spec.objects[obj].category, "gripper": g,
                        "kind": "", "cloud_hits": "", "held": False, "safe": False, "reason": "no candidate"}
                 if cands:
                     cand, hits = cands[0]
-                    r = grasp_rollout(geoms, spec.poses, obj, cand.point, cand.rotation, d, cfg=GRASPS[g], opening=cand.opening)
+                    r = grasp_rollout(geoms, spec.poses, obj, cand.point, cand.rotation, d, cfg=cfg, opening=cand.opening)
                     row.update(kind=cand.kind, cloud_hits=hits, held=bool(r.success), safe=bool(r.success and not r.moved.any()),
                                reason=r.reason)
                 rows.append(row)

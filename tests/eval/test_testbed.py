@@ -218,7 +218,8 @@ def test_grasp_report_counts_a_grasps_dataset_and_refuses_another_kind(tiny_stor
 
 def test_leaf_grasps_compares_grippers_on_the_same_leaves(tiny_store, tmp_path):
     """scripts/leaf_grasps.py grasps every visible leaf once per gripper, writes one CSV row for each,
-    pairs the grippers on the same leaves, and refuses an unknown gripper and a wrong dataset kind."""
+    pairs the grippers on the same leaves, and refuses an unknown gripper or setting and a wrong dataset kind;
+    a variant's changed settings take effect (a grip of 1e-4 N holds nothing)."""
     import csv
     import subprocess
     import sys
@@ -235,8 +236,16 @@ def test_leaf_grasps_compares_grippers_on_the_same_leaves(tiny_store, tmp_path):
     assert by["3"] and by["3"] == by["5"]  # the same leaves, once per gripper
     assert all(x["held"] in ("True", "False") and (x["safe"] == "False" or x["held"] == "True") for x in rows)
     assert "| 3 | " in r.stdout and "| gripper − 3 |" in r.stdout
+    weak = subprocess.run([*base, "--grippers", "5,5+grip_force=1e-4+retrieve.steps=60"], capture_output=True, text=True)
+    assert weak.returncode == 0, weak.stderr[-1500:]
+    assert "| 5+grip_force=1e-4+retrieve.steps=60 | " in weak.stdout
+    table = weak.stdout.split("| gripper − 5 |")[0]  # the first table: gripper, leaves, clear, held, safe
+    held = {line.split(" | ")[0][2:]: line.split(" | ")[3] for line in table.splitlines() if line.startswith("| 5")}
+    assert held["5+grip_force=1e-4+retrieve.steps=60"].startswith("0.000") and not held["5"].startswith("0.000"), weak.stdout
     bad = subprocess.run([*base, "--grippers", "3,9"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "'3,9': expected comma-separated gripper versions" in bad.stderr
+    assert bad.returncode == 2 and "'9': expected a gripper version out of [1, 2, 3, 4, 5, 6" in bad.stderr
+    bad = subprocess.run([*base, "--grippers", "5,5+grip_farce=40"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "GraspConfig has no setting 'grip_farce'" in bad.stderr
     bad = subprocess.run([sys.executable, str(script), "demo", "--store", str(tiny_store), "--clutters", "demo-dynamics@0.1.0",
                           "--directions", "demo-directions@0.1.0"], capture_output=True, text=True)
     assert bad.returncode == 2 and "is a dynamics dataset; expected a clutters dataset" in bad.stderr
