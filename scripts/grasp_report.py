@@ -88,15 +88,28 @@ def main(argv=None) -> int:
           f"{sum(j['success'] for j in lead) / n_obj:.2f} and was safe {sum(j['safe'] for j in lead) / n_obj:.2f}; some "
           f"candidate held {sum(any(j['success'] for j in v) for v in by_object.values()) / n_obj:.2f} and was safe "
           f"{sum(any(j['safe'] for j in v) for v in by_object.values()) / n_obj:.2f} (the most a ranking can reach)\n")
+    if graphs is not None and not any(k in leaf for k in first):
+        print(f"grasp_report: error: --graphs {a.graphs} covers none of {a.data}'s piles", file=sys.stderr)
+        return 2
+    if graphs is not None:
+        leaves = {k: v for k, v in by_object.items() if leaf.get(k)}
+        n_leaf = max(1, len(leaves))
+
+        def share(pick) -> str:
+            return f"{sum(bool(pick(v)) for v in leaves.values()) / n_leaf:.3f}"
+
+        def clear_first(v):
+            return min((j for j in v if j.get("cloud_hits", 0) == 0), key=lambda j: j["index"], default=None)
+        print(f"leaves of {a.graphs} with candidates: {len(leaves)}; the first clear candidate held "
+              f"{share(lambda v: (f := clear_first(v)) and f['success'])} and was safe {share(lambda v: (f := clear_first(v)) and f['safe'])}; "
+              f"some clear candidate held {share(lambda v: any(j['success'] for j in v if j.get('cloud_hits', 0) == 0))} and was safe "
+              f"{share(lambda v: any(j['safe'] for j in v if j.get('cloud_hits', 0) == 0))} (the most a ranking of the clear ones can reach)\n")
     print("| candidates | n | held | safe |\n|---|---|---|---|")
     print(line("all", [j for _, j in rows]))
     print(line("clear of the cloud", clear))
     print(line("obstructed", [j for _, j in rows if j.get("cloud_hits", 0) > 0]))
     print(line("first clear of each object", list(first.values())))
     if graphs is not None:
-        if not any(k in leaf for k in first):
-            print(f"grasp_report: error: --graphs {a.graphs} covers none of {a.data}'s piles", file=sys.stderr)
-            return 2
         for name, want in (("leaves", True), ("not leaves", False)):
             print(line(f"first clear, {name} of {a.graphs}", [j for k, j in first.items() if leaf.get(k) is want]))
     for kind in sorted({j.get("kind", "?") for j in clear}):

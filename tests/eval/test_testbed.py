@@ -211,6 +211,14 @@ def test_grasp_report_counts_a_grasps_dataset_and_refuses_another_kind(tiny_stor
     counts = {row.split(" | ")[0].lstrip("| "): int(row.split(" | ")[1]) for row in r.stdout.splitlines() if row.startswith("| first clear")}
     leaves, rest = counts["first clear, leaves of demo-directions@0.1.0"], counts["first clear, not leaves of demo-directions@0.1.0"]
     assert leaves > 0 and leaves + rest == counts["first clear of each object"]
+    # per leaf, what the first clear candidate got and what the best clear one could: never less
+    import re
+
+    ceiling = re.search(r"first clear candidate held ([\d.]+) and was safe ([\d.]+); some clear candidate held ([\d.]+) "
+                        r"and was safe ([\d.]+)", r.stdout)
+    assert ceiling, r.stdout
+    first_held, first_safe, any_held, any_safe = map(float, ceiling.groups())
+    assert any_held >= first_held and any_safe >= first_safe and any_held >= any_safe
     bad = subprocess.run([sys.executable, str(script), "demo-grasps@0.1.0", "--store", str(tiny_store), "--graphs", "demo-dynamics@0.1.0"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "--graphs demo-dynamics@0.1.0 is a dynamics dataset; expected a directions dataset" in bad.stderr
