@@ -7,7 +7,7 @@ palm, the grasped object, another object). Prints a count per phase and toucher 
 ``--csv`` writes one row per moved neighbour.
 
     .venv/bin/python scripts/experiments/grasp_phases.py runs/leaf-grasps6/sundries-5-6.csv --gripper 6
-        [--store runs/store] [--clutters sundries-clutters@1.0.0] [--directions sundries-directions@1.2.0]
+        [--store runs/store] [--scenario sundries]
         [--only unsafe] [--limit 60] [--csv out.csv]
 
 Exploratory (README.md, "Gripper"). It follows :func:`clutterbench.datagen.gripper.execute_grasp`
@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import argparse
 import collections
-import csv
 import sys
+
+from _leaves import load_leaves, write_rows
 
 
 def main(argv=None) -> int:
@@ -29,8 +30,6 @@ def main(argv=None) -> int:
     p.add_argument("rows", help="a leaf_grasps.py --csv file")
     p.add_argument("--gripper", type=int, default=6, help="the gripper whose rows are replayed (default 6)")
     p.add_argument("--store", help="dataset store (default: the configured one)")
-    p.add_argument("--clutters", help="clutters dataset (default <scenario of the piles>-clutters@1.0.0)")
-    p.add_argument("--directions", help="directions dataset of the leaves' best directions (default <scenario>-directions@1.2.0)")
     p.add_argument("--scenario", help="the piles' scenario (default: from the CSV's file name, e.g. sundries-5-6.csv)")
     p.add_argument("--only", choices=("unsafe", "held-unsafe", "all"), default="held-unsafe",
                    help="which rows to replay (default held-unsafe: held, but something else moved)")
@@ -38,38 +37,19 @@ def main(argv=None) -> int:
     p.add_argument("--csv", help="write one row per moved neighbour here")
     a = p.parse_args(argv)
 
-    import os
-
     import numpy as np
 
     from clutterbench.datagen import gripper as gmod
     from clutterbench.datagen.clutter import ClutterSpec
     from clutterbench.datagen.grasp_candidates import pile_grasps
     from clutterbench.datagen.sim import MovementThresholds, Sim, pose_change
-    from clutterbench.datasets.reader import read_samples
-    from clutterbench.datasets.registry import DatasetError, open_dataset
 
-    scen = a.scenario or os.path.basename(a.rows).split("-")[0]
-    with open(a.rows, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r["gripper"] == str(a.gripper) and r["reason"] != "no candidate"]
     keep = {"held-unsafe": lambda r: r["held"] == "True" and r["safe"] == "False",
             "unsafe": lambda r: r["safe"] == "False", "all": lambda r: True}[a.only]
-    rows = [r for r in rows if keep(r)]
+    scen, rows, piles, direction = load_leaves(a.rows, a.gripper, a.store, keep=lambda r: r["reason"] != "no candidate" and keep(r),
+                                               scenario=a.scenario)
     if a.limit:
         rows = rows[:a.limit]
-    if not rows:
-        print(f"grasp_phases: error: no gripper-{a.gripper} rows of kind {a.only!r} in {a.rows}", file=sys.stderr)
-        return 2
-    try:
-        clutters = open_dataset(a.clutters or f"{scen}-clutters@1.0.0", store=a.store)
-        graphs = open_dataset(a.directions or f"{scen}-directions@1.2.0", store=a.store)
-    except (DatasetError, ValueError, KeyError) as e:
-        print(f"grasp_phases: error: {e}", file=sys.stderr)
-        return 2
-    dirs = next(iter(read_samples(graphs.shards("directions", "test"))))["directions.npy"].astype(np.float64)
-    best = {r["__key__"]: r["json"]["best"] for r in read_samples(graphs.shards("graphs", "test"))}
-    want = {r["pile"] for r in rows}
-    piles = {c["__key__"]: c for c in read_samples(clutters.shards("clutters", "test")) if c["__key__"] in want}
     cfg, th = gmod.GRASPS[a.gripper], MovementThresholds()
 
     phase = ["approach"]
@@ -124,7 +104,7 @@ def main(argv=None) -> int:
                 first[int(j)] = (phase[0], count[0], "+".join(sorted(touch - {"table"})) or "nothing", j in handled)
 
         sim.step_awake = step_awake
-        res = gmod.execute_grasp(sim, obj, cand.point, cand.rotation, dirs[best[r["pile"]][obj]], cfg, cand.opening)
+        res = gmod.execute_grasp(sim, obj, cand.point, cand.rotation, direction(r["pile"], obj), cfg, cand.opening)
         dt, dr = pose_change(before, sim.poses())
         moved = [j for j in np.flatnonzero(th.moved(np.nan_to_num(dt), np.nan_to_num(dr))) if j != obj]
         held, safe = res.success, res.success and not moved
@@ -138,11 +118,7 @@ def main(argv=None) -> int:
                         "rotation_deg": round(float(np.rad2deg(dr[j])), 1)})
         print(f"[{n}/{len(rows)}] {r['pile']} o{obj} {r['category']}: {len(moved)} moved", file=sys.stderr, flush=True)
     gmod.Gripper.close, gmod._move = real_close, real_move
-    if a.csv and out:
-        with open(a.csv, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(out[0]))
-            w.writeheader()
-            w.writerows(out)
+    write_rows(a.csv, out)
     print(f"{len(rows)} gripper-{a.gripper} grasps replayed ({a.only}); {mismatched} differ from the CSV's held/safe; "
           f"{len(out)} neighbours moved\n")
     print("The first neighbour to move in each grasp (the hand touched: that neighbour, at any step before it moved):\n")

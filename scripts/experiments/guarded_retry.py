@@ -19,9 +19,9 @@ Exploratory (README.md, "Gripper"): the abandonment is measured by wrapping the 
 from __future__ import annotations
 
 import argparse
-import csv
-import os
 import sys
+
+from _leaves import load_leaves, paired_table, write_rows
 
 
 class Abandoned(Exception):
@@ -42,23 +42,12 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from clutterbench.common.stats import cluster_bootstrap, mcnemar_exact
     from clutterbench.datagen import gripper as gmod
     from clutterbench.datagen.clutter import ClutterSpec
     from clutterbench.datagen.grasp_candidates import pile_grasps
     from clutterbench.datagen.sim import MovementThresholds, Sim, pose_change
-    from clutterbench.datasets.reader import read_samples
-    from clutterbench.datasets.registry import open_dataset
 
-    scen = a.scenario or os.path.basename(a.rows).split("-")[0]
-    with open(a.rows, newline="") as f:
-        base = [r for r in csv.DictReader(f) if r["gripper"] == str(a.gripper)]
-    clutters = open_dataset(f"{scen}-clutters@1.0.0", store=a.store)
-    graphs = open_dataset(f"{scen}-directions@1.2.0", store=a.store)
-    dirs = next(iter(read_samples(graphs.shards("directions", "test"))))["directions.npy"].astype(np.float64)
-    best = {r["__key__"]: r["json"]["best"] for r in read_samples(graphs.shards("graphs", "test"))}
-    want = {r["pile"] for r in base}
-    piles = {c["__key__"]: c for c in read_samples(clutters.shards("clutters", "test")) if c["__key__"] in want}
+    scen, base, piles, direction = load_leaves(a.rows, a.gripper, a.store, scenario=a.scenario)
     cfg, th = gmod.GRASPS[a.gripper], MovementThresholds()
 
     state = {"closing": False, "gripper": None}
@@ -104,7 +93,7 @@ def main(argv=None) -> int:
                     raise Abandoned
 
             sim.step_awake = step_awake
-            d = dirs[best[r["pile"]][obj]]
+            d = direction(r["pile"], obj)
             for cand, _ in cands:
                 row["tries"] += 1
                 if gmod.pregrasp_in_collision(geoms, sim.poses(), None, cand.point, cand.rotation, cfg, cand.opening):
@@ -129,28 +118,11 @@ def main(argv=None) -> int:
         print(f"[{n}/{len(base)}] {r['pile']} o{obj} {r['category']}: {row['reason']} after {row['tries']} "
               f"({row['abandoned']} abandoned)", file=sys.stderr, flush=True)
     gmod.Gripper.__init__, gmod.Gripper.close = real_init, real_close
-    if a.csv:
-        with open(a.csv, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(out[0]))
-            w.writeheader()
-            w.writerows(out)
-    groups = [r["pile"] for r in base]
+    write_rows(a.csv, out)
     print(f"{scen}: {len(base)} leaves; gripper {a.gripper} with approaches abandoned at {a.force:g} N and up to {a.tries} "
           f"candidates, against its first candidate ({a.rows})\n")
-    print("| | held | safe |\n|---|---|---|")
-    for name, rs in (("first candidate", [(x["held"] == "True", x["safe"] == "True") for x in base]),
-                     ("abandon and retry", [(x["held"], x["safe"]) for x in out])):
-        cells = []
-        for k in (0, 1):
-            ci = cluster_bootstrap([float(x[k]) for x in rs], groups)
-            cells.append(f"{ci.mean:.3f} [{ci.low:.3f}, {ci.high:.3f}]")
-        print(f"| {name} | {' | '.join(cells)} |")
-    cells = []
-    for k, field in ((0, "held"), (1, "safe")):
-        dlt = [float(o[field]) - float(b[field] == "True") for o, b in zip(out, base)]
-        ci = cluster_bootstrap(dlt, groups)
-        cells.append(f"{ci.mean:+.3f} [{ci.low:+.3f}, {ci.high:+.3f}] (p {mcnemar_exact(sum(x > 0 for x in dlt), sum(x < 0 for x in dlt)):.3g})")
-    print(f"| difference | {' | '.join(cells)} |")
+    paired_table([r["pile"] for r in base], [(x["held"] == "True", x["safe"] == "True") for x in base],
+                 [(x["held"], x["safe"]) for x in out], "abandon and retry")
     print(f"\nabandoned approaches: {sum(o['abandoned'] for o in out)}; leaves with at least one: "
           f"{sum(o['abandoned'] > 0 for o in out)}")
     return 0

@@ -13,9 +13,9 @@ Exploratory (README.md, "Gripper").
 from __future__ import annotations
 
 import argparse
-import csv
-import os
 import sys
+
+from _leaves import load_leaves
 
 
 def main(argv=None) -> int:
@@ -33,21 +33,8 @@ def main(argv=None) -> int:
     from clutterbench.datagen.gripper import GRASPS, execute_grasp
     from clutterbench.datagen.sim import MovementThresholds, Sim, pose_change
     from clutterbench.datagen.step import settle_after
-    from clutterbench.datasets.reader import read_samples
-    from clutterbench.datasets.registry import open_dataset
 
-    scen = os.path.basename(a.rows).split("-")[0]
-    with open(a.rows, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r["gripper"] == str(a.gripper) and r["reason"] != "no candidate"]
-    if not rows:
-        print(f"label_vs_step: error: no gripper-{a.gripper} rows with a candidate in {a.rows}", file=sys.stderr)
-        return 2
-    clutters = open_dataset(f"{scen}-clutters@1.0.0", store=a.store)
-    graphs = open_dataset(f"{scen}-directions@1.2.0", store=a.store)
-    dirs = next(iter(read_samples(graphs.shards("directions", "test"))))["directions.npy"].astype(np.float64)
-    best = {r["__key__"]: r["json"]["best"] for r in read_samples(graphs.shards("graphs", "test"))}
-    want = {r["pile"] for r in rows}
-    piles = {c["__key__"]: c for c in read_samples(clutters.shards("clutters", "test")) if c["__key__"] in want}
+    scen, rows, piles, direction = load_leaves(a.rows, a.gripper, a.store, keep=lambda r: r["reason"] != "no candidate")
     cfg, th = GRASPS[a.gripper], MovementThresholds()
     out = []
     for n, r in enumerate(rows, 1):
@@ -58,7 +45,7 @@ def main(argv=None) -> int:
         geoms = spec.geometries()
         sim = Sim.from_poses(geoms, spec.poses, physics=cfg.retrieve.physics)
         before = sim.poses()
-        o = execute_grasp(sim, obj, cand.point, cand.rotation, dirs[best[r["pile"]][obj]], cfg, cand.opening)
+        o = execute_grasp(sim, obj, cand.point, cand.rotation, direction(r["pile"], obj), cfg, cand.opening)
         others = np.ones(len(geoms), bool)
         others[obj] = False
         label = step = False

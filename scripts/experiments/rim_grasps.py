@@ -14,10 +14,10 @@ Exploratory (README.md, "Gripper"): not a planner yet.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
-import os
 import sys
+
+from _leaves import load_leaves, paired_table, write_rows
 
 
 def rim_candidates(own, opening: float, bins: int = 8, band: float = 0.005, min_radius: float = 0.03):
@@ -62,20 +62,12 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from clutterbench.common.stats import cluster_bootstrap, mcnemar_exact
     from clutterbench.datagen.clutter import ClutterSpec
     from clutterbench.datagen.grasp_candidates import Candidate, hand_boxes, points_between_pads, points_in_hand
     from clutterbench.datagen.gripper import GRASPS, grasp_rollout
-    from clutterbench.datasets.reader import read_samples
-    from clutterbench.datasets.registry import open_dataset
 
-    scen = os.path.basename(a.rows).split("-")[0]
     cats = set(a.categories.split(","))
-    with open(a.rows, newline="") as f:
-        base = [r for r in csv.DictReader(f) if r["gripper"] == str(a.gripper) and r["category"] in cats]
-    if not base:
-        print(f"rim_grasps: error: no gripper-{a.gripper} rows of {sorted(cats)} in {a.rows}", file=sys.stderr)
-        return 2
+    scen, base, piles, direction = load_leaves(a.rows, a.gripper, a.store, keep=lambda r: r["category"] in cats)
     cfg = GRASPS[a.gripper]
     if a.no_widen:
         cfg = dataclasses.replace(cfg, widen_force=None)
@@ -83,12 +75,6 @@ def main(argv=None) -> int:
         cfg = dataclasses.replace(cfg, grip_force=a.grip_force)
     if a.depth is not None:
         cfg = dataclasses.replace(cfg, depth=a.depth)
-    clutters = open_dataset(f"{scen}-clutters@1.0.0", store=a.store)
-    graphs = open_dataset(f"{scen}-directions@1.2.0", store=a.store)
-    dirs = next(iter(read_samples(graphs.shards("directions", "test"))))["directions.npy"].astype(np.float64)
-    best = {r["__key__"]: r["json"]["best"] for r in read_samples(graphs.shards("graphs", "test"))}
-    want = {r["pile"] for r in base}
-    piles = {c["__key__"]: c for c in read_samples(clutters.shards("clutters", "test")) if c["__key__"] in want}
     out = []
     for n, r in enumerate(base, 1):
         c = piles[r["pile"]]
@@ -104,33 +90,17 @@ def main(argv=None) -> int:
                 continue
             if points_between_pads(own, cand, cfg) < 3:
                 continue
-            g = grasp_rollout(spec.geometries(), spec.poses, obj, point, rot, dirs[best[r["pile"]][obj]], cfg=cfg, opening=a.opening)
+            g = grasp_rollout(spec.geometries(), spec.poses, obj, point, rot, direction(r["pile"], obj), cfg=cfg, opening=a.opening)
             row.update(held=bool(g.success), safe=bool(g.success and not g.moved.any()), reason=g.reason)
             break
         out.append(row)
         print(f"[{n}/{len(base)}] {r['pile']} o{obj} {r['category']}: {row['reason']} (first candidate: {r['reason']})",
               file=sys.stderr, flush=True)
-    if a.csv:
-        with open(a.csv, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(out[0]))
-            w.writeheader()
-            w.writerows(out)
-    groups = [o["pile"] for o in out]
+    write_rows(a.csv, out)
     print(f"{scen}: {len(out)} leaves ({', '.join(sorted(cats))}); rim pinch, {a.opening * 100:g} cm opening"
           f"{', no widening' if a.no_widen else ''}, against gripper {a.gripper}'s first candidate\n")
-    print("| | held | safe |\n|---|---|---|")
-    for name, k in (("first candidate", "base_"), ("rim pinch", "")):
-        cells = []
-        for f in ("held", "safe"):
-            ci = cluster_bootstrap([float(o[k + f]) for o in out], groups)
-            cells.append(f"{ci.mean:.3f} [{ci.low:.3f}, {ci.high:.3f}]")
-        print(f"| {name} | {' | '.join(cells)} |")
-    cells = []
-    for f in ("held", "safe"):
-        d = [float(o[f]) - float(o["base_" + f]) for o in out]
-        ci = cluster_bootstrap(d, groups)
-        cells.append(f"{ci.mean:+.3f} [{ci.low:+.3f}, {ci.high:+.3f}] (p {mcnemar_exact(sum(x > 0 for x in d), sum(x < 0 for x in d)):.3g})")
-    print(f"| difference | {' | '.join(cells)} |")
+    paired_table([o["pile"] for o in out], [(o["base_held"], o["base_safe"]) for o in out], [(o["held"], o["safe"]) for o in out],
+                 "rim pinch")
     for cat in sorted(cats):
         rs = [o for o in out if o["category"] == cat]
         if rs:
