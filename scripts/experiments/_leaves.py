@@ -38,6 +38,19 @@ def load_leaves(rows_path: str, gripper: int, store: str | None, keep=lambda row
     return scen, rows, piles, direction
 
 
+def first_candidate_scene(pile: dict, obj: int, cfg):
+    """The leaf's first pile candidate and a scene rebuilt from its pile: (spec, candidate, sim,
+    poses before anything moved)."""
+    from clutterbench.datagen.clutter import ClutterSpec
+    from clutterbench.datagen.grasp_candidates import pile_grasps
+    from clutterbench.datagen.sim import Sim
+
+    spec = ClutterSpec.from_json(pile["json"]["clutter"])
+    cand, _ = pile_grasps(pile["points.npy"], pile["labels.npy"], obj, 1, cfg)[0]
+    sim = Sim.from_poses(spec.geometries(), spec.poses, physics=cfg.retrieve.physics)
+    return spec, cand, sim, sim.poses()
+
+
 def write_rows(path: str | None, rows: list[dict]) -> None:
     if path and rows:
         with open(path, "w", newline="") as f:

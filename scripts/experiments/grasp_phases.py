@@ -21,7 +21,7 @@ import argparse
 import collections
 import sys
 
-from _leaves import load_leaves, write_rows
+from _leaves import first_candidate_scene, load_leaves, write_rows
 
 
 def main(argv=None) -> int:
@@ -40,9 +40,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     from clutterbench.datagen import gripper as gmod
-    from clutterbench.datagen.clutter import ClutterSpec
-    from clutterbench.datagen.grasp_candidates import pile_grasps
-    from clutterbench.datagen.sim import MovementThresholds, Sim, pose_change
+    from clutterbench.datagen.sim import MovementThresholds, pose_change
 
     keep = {"held-unsafe": lambda r: r["held"] == "True" and r["safe"] == "False",
             "unsafe": lambda r: r["safe"] == "False", "all": lambda r: True}[a.only]
@@ -69,13 +67,8 @@ def main(argv=None) -> int:
     gmod.Gripper.close, gmod._move = close, move
     out, mismatched = [], 0
     for n, r in enumerate(rows, 1):
-        c = piles[r["pile"]]
-        spec = ClutterSpec.from_json(c["json"]["clutter"])
         obj = int(r["object"])
-        cand, _ = pile_grasps(c["points.npy"], c["labels.npy"], obj, 1, cfg)[0]
-        geoms = spec.geometries()
-        sim = Sim.from_poses(geoms, spec.poses, physics=cfg.retrieve.physics)
-        before = sim.poses()
+        spec, cand, sim, before = first_candidate_scene(piles[r["pile"]], obj, cfg)
         names = [e.name for e in sim.entities]
         first: dict[int, tuple] = {}  # neighbour -> (phase, step, touchers)
         handled: set[int] = set()  # objects the hand has touched so far

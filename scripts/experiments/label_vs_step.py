@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from _leaves import load_leaves
+from _leaves import first_candidate_scene, load_leaves
 
 
 def main(argv=None) -> int:
@@ -28,25 +28,18 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from clutterbench.datagen.clutter import ClutterSpec
-    from clutterbench.datagen.grasp_candidates import pile_grasps
     from clutterbench.datagen.gripper import GRASPS, execute_grasp
-    from clutterbench.datagen.sim import MovementThresholds, Sim, pose_change
+    from clutterbench.datagen.sim import MovementThresholds, pose_change
     from clutterbench.datagen.step import settle_after
 
     scen, rows, piles, direction = load_leaves(a.rows, a.gripper, a.store, keep=lambda r: r["reason"] != "no candidate")
     cfg, th = GRASPS[a.gripper], MovementThresholds()
     out = []
     for n, r in enumerate(rows, 1):
-        c = piles[r["pile"]]
-        spec = ClutterSpec.from_json(c["json"]["clutter"])
         obj = int(r["object"])
-        cand, _ = pile_grasps(c["points.npy"], c["labels.npy"], obj, 1, cfg)[0]
-        geoms = spec.geometries()
-        sim = Sim.from_poses(geoms, spec.poses, physics=cfg.retrieve.physics)
-        before = sim.poses()
+        spec, cand, sim, before = first_candidate_scene(piles[r["pile"]], obj, cfg)
         o = execute_grasp(sim, obj, cand.point, cand.rotation, direction(r["pile"], obj), cfg, cand.opening)
-        others = np.ones(len(geoms), bool)
+        others = np.ones(len(spec.objects), bool)
         others[obj] = False
         label = step = False
         if o.reason != "pre-grasp pose in collision":
