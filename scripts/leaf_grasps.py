@@ -28,13 +28,18 @@ def config(text: str):
     from clutterbench.datagen.gripper import GRASPS
 
     base, *sets = text.split("+")
+    if not base.strip().isdigit() or int(base) not in GRASPS:
+        raise ValueError(f"no gripper version {base!r}")
     cfg = GRASPS[int(base)]
     for item in sets:
         field, _, value = item.partition("=")
         head, _, sub = field.partition(".")
         if not hasattr(cfg, head) or (sub and not hasattr(getattr(cfg, head), sub)):
             raise ValueError(f"GraspConfig has no setting {field!r}")
-        v = ast.literal_eval(value)
+        try:
+            v = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            raise ValueError(f"{value!r} for {field} is not a number, tuple or None") from None
         cfg = dataclasses.replace(cfg, **{head: dataclasses.replace(getattr(cfg, head), **{sub: v}) if sub else v})
     return cfg
 

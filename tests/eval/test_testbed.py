@@ -254,6 +254,8 @@ def test_leaf_grasps_compares_grippers_on_the_same_leaves(tiny_store, tmp_path):
     assert bad.returncode == 2 and "'9': expected a gripper version out of [1, 2, 3, 4, 5, 6" in bad.stderr
     bad = subprocess.run([*base, "--grippers", "5,5+grip_farce=40"], capture_output=True, text=True)
     assert bad.returncode == 2 and "GraspConfig has no setting 'grip_farce'" in bad.stderr
+    bad = subprocess.run([*base, "--grippers", "5,5+grip_force=forty"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "'forty' for grip_force is not a number, tuple or None" in bad.stderr
     bad = subprocess.run([sys.executable, str(script), "demo", "--store", str(tiny_store), "--clutters", "demo-dynamics@0.1.0",
                           "--directions", "demo-directions@0.1.0"], capture_output=True, text=True)
     assert bad.returncode == 2 and "is a dynamics dataset; expected a clutters dataset" in bad.stderr
