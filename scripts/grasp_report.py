@@ -98,10 +98,9 @@ def main(argv=None) -> int:
         def share(pick) -> str:
             return f"{sum(bool(pick(v)) for v in leaves.values()) / n_leaf:.3f}"
 
-        def clear_first(v):
-            return min((j for j in v if j.get("cloud_hits", 0) == 0), key=lambda j: j["index"], default=None)
         print(f"leaves of {a.graphs} with candidates: {len(leaves)}; the first clear candidate held "
-              f"{share(lambda v: (f := clear_first(v)) and f['success'])} and was safe {share(lambda v: (f := clear_first(v)) and f['safe'])}; "
+              f"{sum(first[k]['success'] for k in leaves if k in first) / n_leaf:.3f} and was safe "
+              f"{sum(first[k]['safe'] for k in leaves if k in first) / n_leaf:.3f}; "
               f"some clear candidate held {share(lambda v: any(j['success'] for j in v if j.get('cloud_hits', 0) == 0))} and was safe "
               f"{share(lambda v: any(j['safe'] for j in v if j.get('cloud_hits', 0) == 0))} (the most a ranking of the clear ones can reach)\n")
     print("| candidates | n | held | safe |\n|---|---|---|---|")

@@ -25,7 +25,7 @@ from _leaves import load_leaves, paired_table, write_rows
 
 
 class Abandoned(Exception):
-    pass
+    """Raised inside the scene's step when the hand meets a neighbour during the approach."""
 
 
 def main(argv=None) -> int:
