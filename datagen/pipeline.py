@@ -96,9 +96,10 @@ STAGE_FIELDS = {
 GEN_PULL = PullConfig(steps=60, hold=15, settle=15, physics=PhysicsConfig(contact_offset=0.006, timestep=1 / 120))
 # Scenarios whose new directions and certificates take another step: desk's labels moved under the
 # 1/120 s step (moved labels 0.965 of the old step's over desk-directions@1.2.0's 80 test piles, the
-# moved share +0.004), and at 1/180 s with hold and settle as long (22 steps each; 1.82x the old
-# step's rollouts/s) they agree 0.975, with graph entries 0.984 and no shift in the moved share
-# (bench/label_versions.py on desk-directions@1.3.0; README.md, "Cheaper labels").
+# moved share +0.004), and at 1/180 s with hold and settle as long (22 steps each; 1.74x the old
+# step's rollouts/s on 20 test piles, 1.82x on 4 generated ones) they agree 0.975, with graph
+# entries 0.984 and no shift in the moved share (bench/label_versions.py on desk-directions@1.3.0;
+# README.md, "Cheaper labels").
 SCENARIO_PULL = {"desk": PullConfig(steps=90, hold=22, settle=22, physics=PhysicsConfig(contact_offset=0.006, timestep=1 / 180))}
 
 
@@ -237,9 +238,10 @@ class GenConfig:
         and grasps stages keep the default)."""
         if stage in ("clutters", "grasps"):
             return pull_config(self.labels)
-        pull = pull_config(self.labels, self.physics)  # rule 1 refuses any physics but PhysX's own
         step = self.resolved()
-        return pull if pull.measured_held else dataclasses.replace(pull, steps=self.physics.steps(pull.steps), hold=step.pull_hold,
+        physics = step.physics
+        pull = pull_config(self.labels, physics)  # rule 1 refuses any physics but PhysX's own
+        return pull if pull.measured_held else dataclasses.replace(pull, steps=physics.steps(pull.steps), hold=step.pull_hold,
                                                                    settle=step.pull_settle)
 
     def to_json(self) -> dict:
