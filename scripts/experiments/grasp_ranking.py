@@ -9,6 +9,10 @@ candidate (what the analytic planner takes) with a 95% bootstrap CI over clutter
 
     .venv/bin/python scripts/experiments/grasp_ranking.py sundries-grasps@1.3.0 [--store runs/store] [--target safe]
 
+``--train-piles N`` trains on the first N training clutters only, and ``--also DATA`` adds another
+grasps dataset's training split (of any scenario) to the training candidates: how the gain grows
+with the training data.
+
 Deterministic (torch seed 0, one thread). Exploratory: not a zoo model.
 """
 
@@ -28,7 +32,12 @@ def main(argv=None) -> int:
     p.add_argument("--store", help="dataset store (default: the configured one)")
     p.add_argument("--target", choices=("safe", "held"), default="safe", help="the label the scorer learns (default safe)")
     p.add_argument("--epochs", type=int, default=300, help="training epochs over the candidates (default 300)")
+    p.add_argument("--train-piles", type=int, help="train on the first N training clutters of DATA only (default all)")
+    p.add_argument("--also", action="append", default=[], metavar="DATA",
+                   help="another grasps dataset whose training split joins the training candidates (repeatable)")
     a = p.parse_args(argv)
+    if a.train_piles is not None and a.train_piles < 1:
+        p.error(f"--train-piles {a.train_piles}: expected a positive number of clutters")
 
     import numpy as np
     import torch
@@ -39,12 +48,19 @@ def main(argv=None) -> int:
     from clutterbench.datasets.reader import read_samples
     from clutterbench.datasets.registry import DatasetError, open_dataset
 
-    try:
-        ds = open_dataset(a.data, store=a.store)
+    def pile_grasps(ref: str):
+        ds = open_dataset(ref, store=a.store)
         if ds.manifest.get("kind") != "grasps" or int(ds.manifest.get("generator", {}).get("gripper", 1)) < 2:
-            raise DatasetError(f"{a.data} is not a grasps dataset of pile candidates (kind {ds.manifest.get('kind')}, "
+            raise DatasetError(f"{ref} is not a grasps dataset of pile candidates (kind {ds.manifest.get('kind')}, "
                                f"gripper {ds.manifest.get('generator', {}).get('gripper', 1)}); expected gripper 2 or later")
-        clutters = ds.parent("clutters", a.store)
+        return ds, ds.parent("clutters", a.store)
+
+    try:
+        ds, clutters = pile_grasps(a.data)
+        extra = [pile_grasps(ref) for ref in a.also]
+        grippers = {int(d.manifest["generator"]["gripper"]) for d, _ in [(ds, clutters), *extra]}
+        if len(grippers) > 1:
+            raise DatasetError(f"{a.data} and --also {','.join(a.also)} are grasps of grippers {sorted(grippers)}; expected one gripper")
     except (DatasetError, ValueError, KeyError) as e:
         print(f"grasp_ranking: error: {e}", file=sys.stderr)
         return 2
@@ -67,18 +83,22 @@ def main(argv=None) -> int:
         return f + kind + [j["index"] / 8, -rot[2, 2], j["opening"] * 10, (j["opening"] - np.ptp(own @ rot[:, 1])) * 10,
                            grip * 20, gap.mean(), *(ext * 10), own[:, 2].max() * 10, len(own) / 1000]
 
-    def load(split: str):
+    def load(ds, clutters, split: str, piles: int | None = None):
         obs = {c["__key__"]: (c["points.npy"], c["labels.npy"]) for c in read_samples(clutters.shards("clutters", split))}
+        keep = set(sorted(obs)[:piles]) if piles is not None else set(obs)
         x, y, rows = [], [], []
         for r in read_samples(ds.shards("grasps", split)):
             key, j = r["__key__"].split("_", 1)[0], r["json"]
+            if key not in keep:
+                continue
             x.append(features(*obs[key], j, r["point.npy"].astype(float), r["rotation.npy"].astype(float)))
             y.append(float(j["safe"] if a.target == "safe" else j["success"]))
             rows.append((key, j["object"], j["index"], j.get("cloud_hits", 0) == 0, j["success"], j["safe"]))
         return np.array(x, np.float32), np.array(y, np.float32), rows
 
-    xtr, ytr, _ = load("train")
-    xte, _, rows = load("test")
+    parts = [load(ds, clutters, "train", a.train_piles)] + [load(d, c, "train") for d, c in extra]
+    xtr, ytr = np.concatenate([q[0] for q in parts]), np.concatenate([q[1] for q in parts])
+    xte, _, rows = load(ds, clutters, "test")
     mu, sd = xtr.mean(0), xtr.std(0) + 1e-6
     torch.manual_seed(0)
     net = torch.nn.Sequential(torch.nn.Linear(xtr.shape[1], 64), torch.nn.ReLU(), torch.nn.Linear(64, 64), torch.nn.ReLU(),
@@ -105,7 +125,10 @@ def main(argv=None) -> int:
         first.append(min(clear, key=lambda c: c[1][2])[1])
         pick.append(max(clear, key=lambda c: (c[0], -c[1][2]))[1])
         groups.append(key)
-    print(f"{a.data}: scorer trained on {len(xtr)} training candidates ({a.target}); {len(first)} held-out objects")
+    piles = "all" if a.train_piles is None else f"the first {a.train_piles}"
+    also = f" and {', '.join(a.also)}'s {sum(len(q[1]) for q in parts[1:])}" if a.also else ""
+    print(f"{a.data}: scorer trained on {len(parts[0][1])} training candidates of {piles} training clutters{also} ({a.target}); "
+          f"{len(first)} held-out objects")
     for i, what in ((4, "held"), (5, "safe")):
         f, b = np.array([r[i] for r in first], float), np.array([r[i] for r in pick], float)
         iv = cluster_bootstrap(b - f, groups)
