@@ -1,11 +1,25 @@
-"""What the leaf-replay experiments share: the leaves of a ``scripts/leaf_grasps.py`` CSV with their
-piles and best directions, a CSV writer, and the paired held/safe table against the CSV's rows."""
+"""What the leaf-replay and grasps experiments share: the leaves of a ``scripts/leaf_grasps.py`` CSV
+with their piles and best directions, a CSV writer, the paired held/safe table against the CSV's
+rows, and a grasps dataset of pile candidates opened with its clutters."""
 
 from __future__ import annotations
 
 import csv
 import os
 import sys
+
+
+def open_pile_grasps(ref: str, store: str | None):
+    """(grasps dataset, its clutters dataset, gripper) of ``ref``; a DatasetError unless it is a grasps
+    dataset of pile candidates (gripper 2 on)."""
+    from clutterbench.datasets.registry import DatasetError, open_dataset
+
+    ds = open_dataset(ref, store=store)
+    gripper = int(ds.manifest.get("generator", {}).get("gripper", 1))
+    if ds.manifest.get("kind") != "grasps" or gripper < 2:
+        raise DatasetError(f"{ref} is not a grasps dataset of pile candidates (kind {ds.manifest.get('kind')}, "
+                           f"gripper {gripper}); expected gripper 2 or later")
+    return ds, ds.parent("clutters", store), gripper
 
 
 def load_leaves(rows_path: str, gripper: int, store: str | None, keep=lambda row: True, scenario: str | None = None):

@@ -22,6 +22,8 @@ import argparse
 import collections
 import sys
 
+from _leaves import open_pile_grasps
+
 KINDS = ["top", "top-across", "top-yaw", "top-tilt", "normal", "normal-level", "side"]
 
 
@@ -46,25 +48,18 @@ def main(argv=None) -> int:
     from clutterbench.datagen.grasp_candidates import grasp_pads, hand_boxes
     from clutterbench.datagen.gripper import FINGER_HALF, GRASPS
     from clutterbench.datasets.reader import read_samples
-    from clutterbench.datasets.registry import DatasetError, open_dataset
-
-    def pile_grasps(ref: str):
-        ds = open_dataset(ref, store=a.store)
-        if ds.manifest.get("kind") != "grasps" or int(ds.manifest.get("generator", {}).get("gripper", 1)) < 2:
-            raise DatasetError(f"{ref} is not a grasps dataset of pile candidates (kind {ds.manifest.get('kind')}, "
-                               f"gripper {ds.manifest.get('generator', {}).get('gripper', 1)}); expected gripper 2 or later")
-        return ds, ds.parent("clutters", a.store)
+    from clutterbench.datasets.registry import DatasetError
 
     try:
-        ds, clutters = pile_grasps(a.data)
-        extra = [pile_grasps(ref) for ref in a.also]
-        grippers = {int(d.manifest["generator"]["gripper"]) for d, _ in [(ds, clutters), *extra]}
+        ds, clutters, gripper = open_pile_grasps(a.data, a.store)
+        extra = [open_pile_grasps(ref, a.store) for ref in a.also]
+        grippers = {gripper, *(g for _, _, g in extra)}
         if len(grippers) > 1:
             raise DatasetError(f"{a.data} and --also {','.join(a.also)} are grasps of grippers {sorted(grippers)}; expected one gripper")
     except (DatasetError, ValueError, KeyError) as e:
         print(f"grasp_ranking: error: {e}", file=sys.stderr)
         return 2
-    cfg = GRASPS[int(ds.manifest["generator"]["gripper"])]
+    cfg = GRASPS[gripper]
     torch.set_num_threads(1)
 
     def features(pts, lab, j, point, rot) -> list[float]:
@@ -96,7 +91,7 @@ def main(argv=None) -> int:
             rows.append((key, j["object"], j["index"], j.get("cloud_hits", 0) == 0, j["success"], j["safe"]))
         return np.array(x, np.float32), np.array(y, np.float32), rows
 
-    parts = [load(ds, clutters, "train", a.train_piles)] + [load(d, c, "train") for d, c in extra]
+    parts = [load(ds, clutters, "train", a.train_piles)] + [load(d, c, "train") for d, c, _ in extra]
     xtr, ytr = np.concatenate([q[0] for q in parts]), np.concatenate([q[1] for q in parts])
     xte, _, rows = load(ds, clutters, "test")
     mu, sd = xtr.mean(0), xtr.std(0) + 1e-6

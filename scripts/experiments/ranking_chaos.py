@@ -18,6 +18,8 @@ import argparse
 import collections
 import sys
 
+from _leaves import open_pile_grasps
+
 
 def _replay(job):
     """The replayed (held, safe) of each of one pile's candidates: job = (clutter record, candidates, shift, gripper)."""
@@ -53,15 +55,10 @@ def main(argv=None) -> int:
 
     from clutterbench.common.stats import cluster_bootstrap
     from clutterbench.datasets.reader import read_samples
-    from clutterbench.datasets.registry import DatasetError, open_dataset
+    from clutterbench.datasets.registry import DatasetError
 
     try:
-        ds = open_dataset(a.data, store=a.store)
-        gripper = int(ds.manifest.get("generator", {}).get("gripper", 1))
-        if ds.manifest.get("kind") != "grasps" or gripper < 2:
-            raise DatasetError(f"{a.data} is not a grasps dataset of pile candidates (kind {ds.manifest.get('kind')}, "
-                               f"gripper {gripper}); expected gripper 2 or later")
-        clutters = ds.parent("clutters", a.store)
+        ds, clutters, gripper = open_pile_grasps(a.data, a.store)
     except (DatasetError, ValueError, KeyError) as e:
         print(f"ranking_chaos: error: {e}", file=sys.stderr)
         return 2
