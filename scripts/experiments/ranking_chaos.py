@@ -70,14 +70,13 @@ def main(argv=None) -> int:
             by_obj[(r["__key__"].split("_", 1)[0], j["object"])].append(
                 (j["index"], bool(j["success"]), bool(j["safe"]), r["__key__"], r["point.npy"].astype(float),
                  r["rotation.npy"].astype(float), float(j["opening"])))
-    piles = sorted({k for k, _ in by_obj})[:a.piles]
-    keep = set(piles)
-    objs = {k: sorted(v) for k, v in by_obj.items() if k[0] in keep and len(v) >= 2}
-    jobs = []
-    for c in read_samples(clutters.shards("clutters", "test")):
-        cands = {x[3]: (o, x[4], x[5], x[6]) for (pile, o), v in objs.items() if pile == c["__key__"] for x in v}
-        if cands:
-            jobs.append((c, cands, a.shift, gripper))
+    piles = set(sorted({pile for pile, _ in by_obj})[:a.piles])
+    objs = {k: sorted(v) for k, v in sorted(by_obj.items()) if k[0] in piles and len(v) >= 2}
+    of_pile = collections.defaultdict(dict)  # pile -> {record key: (object, point, rot, opening)}
+    for (pile, o), v in objs.items():
+        of_pile[pile].update({x[3]: (o, x[4], x[5], x[6]) for x in v})
+    jobs = [(c, of_pile[c["__key__"]], a.shift, gripper)
+            for c in read_samples(clutters.shards("clutters", "test")) if c["__key__"] in of_pile]
     print(f"{a.data}: replaying {sum(len(j[1]) for j in jobs)} clear candidates of {len(objs)} objects with two or more "
           f"({len(jobs)} test piles), grasp points moved {a.shift:g} m along the approach", file=sys.stderr)
     replay = {}
@@ -88,31 +87,31 @@ def main(argv=None) -> int:
     print(file=sys.stderr)
 
     same = [(x[1], x[2]) == replay[x[3]] for v in objs.values() for x in v]
-    rows = collections.defaultdict(list)
-    groups = []
-    for (pile, _), v in sorted(objs.items()):
+    groups = [pile for pile, _ in objs]
+    # per object, (held, safe) of: the first clear candidate's label, the best label, the first
+    # replayed, the labelled-best replayed, the best replayed
+    picks = {"first, labelled": [], "best, labelled": [], "first, replayed": [], "labelled best, replayed": [],
+             "best, replayed": []}
+    for v in objs.values():
         first, best = v[0], max(v, key=lambda x: (x[2], x[1], -x[0]))
-        groups.append(pile)
-        for what, i in (("held", 1), ("safe", 2)):
-            rows[f"first, labelled {what}"].append(first[i])
-            rows[f"best, labelled {what}"].append(max(x[i] for x in v))
-            rows[f"first, replayed {what}"].append(replay[first[3]][i - 1])
-            rows[f"labelled best, replayed {what}"].append(replay[best[3]][i - 1])
-            rows[f"best, replayed {what}"].append(max(replay[x[3]][i - 1] for x in v))
+        picks["first, labelled"].append(first[1:3])
+        picks["best, labelled"].append((any(x[1] for x in v), any(x[2] for x in v)))
+        picks["first, replayed"].append(replay[first[3]])
+        picks["labelled best, replayed"].append(replay[best[3]])
+        picks["best, replayed"].append(tuple(any(replay[x[3]][i] for x in v) for i in (0, 1)))
     print(f"{len(objs)} objects with 2+ clear candidates in {len(set(groups))} piles; the replay repeats "
           f"{sum(same)} of {len(same)} candidates' (held, safe)\n")
     print("| what | held | safe |\n|---|---|---|")
 
-    def cell(name):
-        iv = cluster_bootstrap(np.array(rows[name], float), groups)
-        return f"{iv.mean:.3f} [{iv.low:.3f}, {iv.high:.3f}]"
+    def ci(values, fmt):
+        iv = cluster_bootstrap(np.asarray(values, float), groups)
+        return f"{iv.mean:{fmt}} [{iv.low:{fmt}}, {iv.high:{fmt}}]"
 
-    for name in ("first, labelled", "best, labelled", "first, replayed", "labelled best, replayed", "best, replayed"):
-        print(f"| {name} | {cell(name + ' held')} | {cell(name + ' safe')} |")
-    for what in ("held", "safe"):
-        d = np.array(rows[f"labelled best, replayed {what}"], float) - np.array(rows[f"first, replayed {what}"], float)
-        iv = cluster_bootstrap(d, groups)
-        print(f"\nlabelled best − first, both replayed, {what}: {iv.mean:+.3f} [{iv.low:+.3f}, {iv.high:+.3f}]", end="")
+    for name, rs in picks.items():
+        print(f"| {name} | {ci([r[0] for r in rs], '.3f')} | {ci([r[1] for r in rs], '.3f')} |")
+    for i, what in enumerate(("held", "safe")):
+        d = [float(b[i]) - float(f[i]) for b, f in zip(picks["labelled best, replayed"], picks["first, replayed"])]
+        print(f"\nlabelled best − first, both replayed, {what}: {ci(d, '+.3f')}", end="")
     print()
     return 0
 
